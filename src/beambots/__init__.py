@@ -1,0 +1,1 @@
+"""beambots: a formally checked safety layer for Python robots."""

@@ -1,0 +1,164 @@
+"""The ``beambots`` command line.
+
+Maintainers: ``verify``, ``generate``, ``diagram``, ``spec-diff``. Operators:
+``status``, ``arm``, ``disarm``, ``force-disarm``, ``journal``, ``guardian``.
+Newcomers: ``demo``. Exit codes: 0 ok, 1 a check failed / request refused,
+2 bad input (a file, key or name the message names).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import BeambotsError, SpecError
+
+DEFAULT_SPEC = Path("spec") / "safety.toml"
+
+
+def find_repo_root(start: Path | None = None) -> Path | None:
+    """The nearest folder at or above ``start`` holding ``spec/safety.toml``."""
+    here = (start or Path.cwd()).resolve()
+    for d in (here, *here.parents):
+        if (d / DEFAULT_SPEC).is_file():
+            return d
+    return None
+
+
+def _spec_path(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    root = find_repo_root()
+    if root is None:
+        raise SpecError(f"no {DEFAULT_SPEC} here or in any parent folder; pass the spec path",
+                        path=str(DEFAULT_SPEC))
+    return root / DEFAULT_SPEC
+
+
+def _generated_dir(spec_path: Path) -> Path:
+    return spec_path.resolve().parent.parent / "src" / "beambots" / "_generated"
+
+
+def _need(module: str, extra: str = "dev"):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise SystemExit(f"beambots: this command needs {exc.name!r}; install beambots[{extra}] "
+                         f"(in this repo: make venv)") from exc
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    if args.target and ":" in args.target and not Path(args.target).exists():
+        robot_proofs = _need("beambots_proofs.robot")
+        return robot_proofs.main([args.target, *(["--spec", args.spec] if args.spec else [])])
+    from .spec import load_spec
+
+    proofs = _need("beambots_proofs")
+    generator = _need("beambots_generator")
+    spec_path = _spec_path(args.target)
+    t0 = time.perf_counter()
+    spec = load_spec(spec_path)
+    print(f"spec {spec_path}: {len(spec.states)} states, {len(spec.events)} events, "
+          f"{len(spec.outcomes)} pairs, {len(spec.invariants)} invariants (sha256:{spec.sha256[:12]})")
+    results = proofs.check_all(spec, depth=args.depth)
+    mutation = proofs.mutation_score(spec)
+    print(proofs.format_report(results, mutation))
+    ok = all(r.holds for r in results) and mutation.killed == mutation.total
+    if args.no_drift:
+        print("drift check skipped (--no-drift)")
+    else:
+        drift = generator.check_drift(spec, _generated_dir(spec_path))
+        if drift:
+            ok = False
+            print(f"generated code drifted ({len(drift)} file(s)):")
+            for d in drift:
+                print(f"  {d}")
+        else:
+            print("generated code matches the spec (no drift)")
+    print(f"verify: {'ok' if ok else 'FAILED'} in {time.perf_counter() - t0:.2f} s")
+    return 0 if ok else 1
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from .spec import load_spec
+
+    generator = _need("beambots_generator")
+    spec_path = _spec_path(args.spec)
+    spec = load_spec(spec_path)
+    out = Path(args.out) if args.out else _generated_dir(spec_path)
+    written = generator.write_all(spec, out)
+    for f in written:
+        print(f"wrote {f}")
+    if not written:
+        print(f"{out}: up to date with {spec_path} (sha256:{spec.sha256[:12]})")
+    return 0
+
+
+def cmd_diagram(args: argparse.Namespace) -> int:
+    from .spec import load_spec
+
+    generator = _need("beambots_generator")
+    spec = load_spec(_spec_path(args.spec))
+    sys.stdout.write(generator.render_all(spec)["safety.mmd"])
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="beambots", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    v = sub.add_parser("verify", help="prove the spec (or a robot definition), score mutants, check drift",
+                       description="Load and validate the spec, run every z3 proof obligation and the "
+                       "mutation catalogue, and fail if src/beambots/_generated/ drifted from the spec. "
+                       "With module:RobotClass, prove that robot's definition together with the spec.")
+    v.add_argument("target", nargs="?", help="spec file (default: spec/safety.toml) or module:RobotClass")
+    v.add_argument("--spec", help="with module:RobotClass, the safety spec to check it against")
+    v.add_argument("--depth", type=int, default=12, help="bounded model-checking depth (default 12)")
+    v.add_argument("--no-drift", action="store_true", help="skip the generated-code drift check")
+    v.set_defaults(func=cmd_verify)
+
+    g = sub.add_parser("generate", help="rewrite src/beambots/_generated/ from the spec")
+    g.add_argument("spec", nargs="?", help="spec file (default: spec/safety.toml)")
+    g.add_argument("--out", help="output folder (default: src/beambots/_generated beside the spec)")
+    g.set_defaults(func=cmd_generate)
+
+    d = sub.add_parser("diagram", help="print the Mermaid state diagram of the spec")
+    d.add_argument("spec", nargs="?", help="spec file (default: spec/safety.toml)")
+    d.set_defaults(func=cmd_diagram)
+
+    _add_later_commands(sub)
+    return p
+
+
+def _add_later_commands(sub: argparse._SubParsersAction) -> None:
+    """Commands whose implementation lives in other modules (imported when run)."""
+    try:
+        from . import _cli_ops
+    except ImportError:
+        return
+    _cli_ops.add_commands(sub)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SpecError as exc:
+        print(f"beambots: {exc}", file=sys.stderr)
+        return 2
+    except BeambotsError as exc:
+        code = getattr(exc, "code", None)
+        print(f"beambots: {exc}" + (f" [code: {code}]" if code else ""), file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,225 @@
+"""Strict loader for ``spec/safety.toml``.
+
+Parses with stdlib :mod:`tomllib`, then checks the schema by hand so every error
+names the file, the dotted key path and (where it can be found) the line. Unknown
+keys, duplicate names, unknown states/events/actions, missing pairs and any
+identifier outside ``[a-z][a-z0-9_]*`` are rejected here, before anything reaches a
+template: a name that could be code in a generated file never gets that far.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from ..errors import SpecError
+from ._model import ACTIONS, EVENT_KINDS, STATE_KINDS, EventDef, Invariant, Outcome, Spec, StateDef
+
+IDENT = re.compile(r"[a-z][a-z0-9_]*\Z")
+_TOP_KEYS = {"machine", "states", "events", "on", "invariants"}
+_MACHINE_KEYS = {"name", "initial", "doc"}
+_STATE_KEYS = {"kind", "admits_commands", "doc"}
+_EVENT_KEYS = {"kind", "doc"}
+_OUTCOME_KEYS = {"to", "actions", "reject"}
+
+
+class _Locator:
+    """Finds the line of a dotted key in the raw TOML text (best effort)."""
+
+    def __init__(self, text: str) -> None:
+        self.lines = text.splitlines()
+
+    def line(self, key: str) -> int | None:
+        parts = key.split(".")
+        # Longest table header that is a prefix of the key, then the leaf below it.
+        for cut in range(len(parts), 0, -1):
+            header = ".".join(parts[:cut])
+            rest = parts[cut:]
+            pat = re.compile(r"\s*\[\s*" + re.escape(header).replace(r"\.", r"\s*\.\s*") + r"\s*\]\s*(#.*)?$")
+            for i, raw in enumerate(self.lines):
+                if pat.match(raw):
+                    if not rest:
+                        return i + 1
+                    leaf = re.compile(r"\s*" + re.escape(rest[0]) + r"\s*=")
+                    for j in range(i + 1, len(self.lines)):
+                        if self.lines[j].lstrip().startswith("["):
+                            break
+                        if leaf.match(self.lines[j]):
+                            return j + 1
+                    return i + 1
+        leaf = re.compile(r"\s*" + re.escape(parts[-1]) + r"\s*=")
+        for i, raw in enumerate(self.lines):
+            if leaf.match(raw):
+                return i + 1
+        return None
+
+
+class _Ctx:
+    def __init__(self, path: str, text: str) -> None:
+        self.path = path
+        self.loc = _Locator(text)
+
+    def fail(self, key: str, message: str) -> SpecError:
+        return SpecError(message, path=self.path, key=key, line=self.loc.line(key))
+
+    def table(self, value: Any, key: str) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(key, f"must be a table, got {type(value).__name__}")
+        return value
+
+    def keys(self, value: dict[str, Any], allowed: set[str], required: set[str], key: str) -> None:
+        for k in value:
+            if k not in allowed:
+                raise self.fail(f"{key}.{k}" if key else k,
+                                f"unknown key {k!r} (expected one of: {', '.join(sorted(allowed))})")
+        for k in sorted(required):
+            if k not in value:
+                raise self.fail(key, f"missing required key {k!r}")
+
+    def ident(self, value: Any, key: str, what: str) -> str:
+        if not isinstance(value, str) or not IDENT.match(value):
+            raise self.fail(key, f"{what} {value!r} is not an identifier matching [a-z][a-z0-9_]*")
+        return value
+
+    def string(self, value: Any, key: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(key, f"must be a string, got {type(value).__name__}")
+        if any(ch in value for ch in "\x00\r") or "\n" in value:
+            raise self.fail(key, "must be a single line of text")
+        return value
+
+
+def load_spec(path: str | Path) -> Spec:
+    """Load and validate a spec file.
+
+    Raises:
+        SpecError: the file is missing, not TOML, or breaks the schema; the message
+            names the file, the key and the line.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise SpecError(f"cannot read spec: {exc.strerror or exc}", path=str(p)) from exc
+    return loads_spec(data, source=str(path))
+
+
+def loads_spec(data: bytes | str, *, source: str = "<spec>") -> Spec:
+    """Validate a spec given as text or bytes (``source`` names it in errors)."""
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", path=source) from exc
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        m = re.search(r"line (\d+)", str(exc))
+        raise SpecError(f"not valid TOML: {exc}", path=source,
+                        line=int(m.group(1)) if m else None) from exc
+    ctx = _Ctx(source, text)
+    ctx.keys(doc, _TOP_KEYS, _TOP_KEYS - {"invariants"}, "")
+
+    machine = ctx.table(doc["machine"], "machine")
+    ctx.keys(machine, _MACHINE_KEYS, {"name", "initial"}, "machine")
+    name = ctx.ident(machine["name"], "machine.name", "machine name")
+    mdoc = ctx.string(machine.get("doc", ""), "machine.doc")
+
+    states: list[StateDef] = []
+    for sname, sval in ctx.table(doc["states"], "states").items():
+        key = f"states.{sname}"
+        ctx.ident(sname, key, "state name")
+        sval = ctx.table(sval, key)
+        ctx.keys(sval, _STATE_KEYS, {"kind", "admits_commands"}, key)
+        kind = sval["kind"]
+        if kind not in STATE_KINDS:
+            raise ctx.fail(f"{key}.kind", f"unknown state kind {kind!r} (expected one of: {', '.join(STATE_KINDS)})")
+        admits = sval["admits_commands"]
+        if not isinstance(admits, bool):
+            raise ctx.fail(f"{key}.admits_commands", f"must be true or false, got {admits!r}")
+        states.append(StateDef(sname, kind, admits, ctx.string(sval.get("doc", ""), f"{key}.doc")))
+    if not states:
+        raise ctx.fail("states", "declares no state")
+    state_names = [s.name for s in states]
+
+    initial = ctx.ident(machine["initial"], "machine.initial", "initial state")
+    if initial not in state_names:
+        raise ctx.fail("machine.initial", f"initial state {initial!r} is not a declared state "
+                       f"(declared: {', '.join(state_names)})")
+
+    events: list[EventDef] = []
+    for ename, evalue in ctx.table(doc["events"], "events").items():
+        key = f"events.{ename}"
+        ctx.ident(ename, key, "event name")
+        evalue = ctx.table(evalue, key)
+        ctx.keys(evalue, _EVENT_KEYS, {"kind"}, key)
+        kind = evalue["kind"]
+        if kind not in EVENT_KINDS:
+            raise ctx.fail(f"{key}.kind", f"unknown event kind {kind!r} (expected one of: {', '.join(EVENT_KINDS)})")
+        events.append(EventDef(ename, kind, ctx.string(evalue.get("doc", ""), f"{key}.doc")))
+    if not events:
+        raise ctx.fail("events", "declares no event")
+    event_names = [e.name for e in events]
+    clash = sorted(set(state_names) & set(event_names))
+    if clash:
+        raise ctx.fail(f"events.{clash[0]}", f"name {clash[0]!r} is both a state and an event")
+
+    on = ctx.table(doc["on"], "on")
+    outcomes: dict[tuple[str, str], Outcome] = {}
+    for sname, row in on.items():
+        key = f"on.{sname}"
+        ctx.ident(sname, key, "state name")
+        if sname not in state_names:
+            raise ctx.fail(key, f"unknown state {sname!r} (declared: {', '.join(state_names)})")
+        row = ctx.table(row, key)
+        for ename, cell in row.items():
+            ckey = f"{key}.{ename}"
+            ctx.ident(ename, ckey, "event name")
+            if ename not in event_names:
+                raise ctx.fail(ckey, f"unknown event {ename!r} (declared: {', '.join(event_names)})")
+            cell = ctx.table(cell, ckey)
+            ctx.keys(cell, _OUTCOME_KEYS, set(), ckey)
+            has_to, has_reject = "to" in cell, "reject" in cell
+            if has_to == has_reject:
+                raise ctx.fail(ckey, "must have exactly one of 'to' (a transition) or 'reject' (an error code)")
+            if has_reject:
+                if "actions" in cell:
+                    raise ctx.fail(f"{ckey}.actions", "a rejection cannot have actions")
+                code = ctx.ident(cell["reject"], f"{ckey}.reject", "rejection code")
+                outcomes[(sname, ename)] = Outcome(sname, ename, reject=code)
+                continue
+            target = ctx.ident(cell["to"], f"{ckey}.to", "target state")
+            if target not in state_names:
+                raise ctx.fail(f"{ckey}.to", f"unknown target state {target!r} (declared: {', '.join(state_names)})")
+            actions = cell.get("actions", [])
+            if not isinstance(actions, list):
+                raise ctx.fail(f"{ckey}.actions", "must be a list of action names")
+            seen: set[str] = set()
+            for a in actions:
+                ctx.ident(a, f"{ckey}.actions", "action")
+                if a not in ACTIONS:
+                    raise ctx.fail(f"{ckey}.actions", f"unknown action {a!r} (expected one of: {', '.join(ACTIONS)})")
+                if a in seen:
+                    raise ctx.fail(f"{ckey}.actions", f"duplicate action {a!r}")
+                seen.add(a)
+            outcomes[(sname, ename)] = Outcome(sname, ename, target=target, actions=tuple(actions))
+    for s in state_names:
+        if s not in on:
+            raise ctx.fail("on", f"missing row [on.{s}]: every state must define every event")
+        for e in event_names:
+            if (s, e) not in outcomes:
+                raise ctx.fail(f"on.{s}", f"missing pair ({s}, {e}): define it as a transition or a rejection")
+
+    invariants: list[Invariant] = []
+    for iname, rationale in ctx.table(doc.get("invariants", {}), "invariants").items():
+        ctx.ident(iname, f"invariants.{iname}", "invariant name")
+        invariants.append(Invariant(iname, ctx.string(rationale, f"invariants.{iname}")))
+
+    return Spec(
+        name=name, initial=initial, doc=mdoc, states=tuple(states), events=tuple(events),
+        outcomes=outcomes, invariants=tuple(invariants),
+        sha256=hashlib.sha256(raw).hexdigest(), source=source,
+    )
