@@ -94,6 +94,16 @@ def _comment(text: str, width: int = 80) -> list[str]:
     return textwrap.wrap(text, width=width, break_long_words=False, break_on_hyphens=False) or [""]
 
 
+def _docstring(text: str, width: int = 84) -> list[str]:
+    """Jinja filter: ``text`` as lines safe inside a triple-quoted docstring.
+
+    Backslashes and double quotes are escaped, so no spec text can end the string
+    (the docstring then reads back as exactly ``text``).
+    """
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"')
+    return _comment(escaped, width)
+
+
 def _xml_comment(text: str) -> str:
     """Jinja filter: ``text`` made safe inside ``<!-- -->`` (no ``--``, no line break)."""
     if len(text.splitlines()) > 1:
@@ -136,6 +146,7 @@ def _environment() -> jinja2.Environment:
     env.filters["ident"] = _ident
     env.filters["pytuple"] = _pytuple
     env.filters["comment"] = _comment
+    env.filters["docstring"] = _docstring
     env.filters["xml_comment"] = _xml_comment
     env.filters["md"] = _md
     env.filters["cell"] = _cell

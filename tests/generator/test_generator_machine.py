@@ -1,0 +1,141 @@
+"""The generated safety machine: its API, and that it is the spec on every pair."""
+
+from __future__ import annotations
+
+import enum
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from beambots._generated import safety_machine as gm
+from beambots_generator import DEFAULT_OUT, render_all
+
+
+def expected(spec, state: str, event: str) -> gm.Step:
+    o = spec.outcome(state, event)
+    return gm.Step(None if o.target is None else gm.SafetyState(o.target), o.actions, o.reject)
+
+
+def test_committed_module_is_from_the_current_spec(spec):
+    assert gm.SPEC_SHA256 == spec.sha256
+
+
+def test_states_and_events_are_str_enums_of_the_spec(spec):
+    assert issubclass(gm.SafetyState, str) and issubclass(gm.SafetyState, enum.Enum)
+    assert [s.value for s in gm.SafetyState] == list(spec.state_names)
+    assert [e.value for e in gm.Event] == list(spec.event_names)
+    assert gm.SafetyState.ARMED == "armed" and str(gm.SafetyState.ARMED) == "armed"
+    assert f"{gm.SafetyState.DISARMING}" == "disarming" and str(gm.Event.ARM) == "arm"
+    assert gm.SafetyState("error") is gm.SafetyState.ERROR
+
+
+def test_constants_are_the_spec(spec):
+    assert gm.INITIAL is gm.SafetyState(spec.initial)
+    assert {s.value: k for s, k in gm.STATE_KIND.items()} == {s.name: s.kind for s in spec.states}
+    assert gm.ADMITS_COMMANDS == {gm.SafetyState(s.name) for s in spec.states if s.admits_commands}
+    assert gm.TRANSIENT == {gm.SafetyState(s.name) for s in spec.states if s.kind == "transient"}
+    assert gm.REJECTION_CODES == frozenset(spec.codes)
+    assert isinstance(gm.ADMITS_COMMANDS, frozenset) and isinstance(gm.TRANSIENT, frozenset)
+
+
+def test_step_is_the_spec_on_every_pair(spec):
+    for state in spec.state_names:
+        for event in spec.event_names:
+            want = expected(spec, state, event)
+            assert gm.step(state, event) == want, (state, event)
+            assert gm.step(gm.SafetyState(state), gm.Event(event)) == want, (state, event)
+            assert gm.step(state, event) is gm.step(gm.SafetyState(state), event)  # prebuilt
+
+
+def test_fire_applies_targets_and_leaves_rejections(spec):
+    for state in spec.state_names:
+        for event in spec.event_names:
+            machine = gm.SafetyMachine(state)
+            result = machine.fire(event)
+            assert result == expected(spec, state, event)
+            want = spec.outcome(state, event).target or state
+            assert machine.state is gm.SafetyState(want), (state, event)
+
+
+def test_machine_is_a_single_slot():
+    machine = gm.SafetyMachine()
+    assert gm.SafetyMachine.__slots__ == ("state",)
+    assert not hasattr(machine, "__dict__")
+    assert machine.state is gm.INITIAL
+    assert repr(machine) == f"SafetyMachine(state={gm.INITIAL.value!r})"
+    machine.state = gm.SafetyState.ERROR  # a plain attribute: the controller may restore it
+    assert machine.fire(gm.Event.FORCE_DISARM).actions == ("acknowledge",)
+    assert machine.state is gm.SafetyState.DISARMED
+
+
+@pytest.mark.parametrize(("state", "event", "named"), [
+    ("armed", "jump", "'jump'"),
+    ("flying", "arm", "'flying'"),
+    ("armed", ["arm"], "['arm']"),
+])
+def test_unknown_state_or_event_is_named(state, event, named):
+    with pytest.raises(gm.UnknownStateOrEvent, match=named) as info:
+        gm.step(state, event)
+    assert isinstance(info.value, KeyError) and isinstance(info.value, ValueError)
+    if state == "armed":
+        machine = gm.SafetyMachine(state)
+        with pytest.raises(ValueError, match=named):
+            machine.fire(event)
+        assert machine.state is gm.SafetyState.ARMED
+
+
+def test_unknown_initial_state_is_named():
+    with pytest.raises(ValueError, match="unknown safety state 'flying'"):
+        gm.SafetyMachine("flying")
+
+
+def test_rendered_table_really_comes_from_the_spec(spec, mutate, run_source):
+    # Mutate one pair (error --arm--> armed) and one code, render, and run the result.
+    mutated = mutate(
+        ('arm = { reject = "in_error" }', 'arm = { to = "armed", actions = ["acknowledge"] }'),
+        ('disarm = { reject = "already_in_error" }', 'disarm = { reject = "error_is_sticky" }'),
+    )
+    module = run_source(render_all(mutated)["safety_machine.py"], "mutated_machine")
+    assert module.SPEC_SHA256 == mutated.sha256 != spec.sha256
+    assert module.step("error", "arm") == (module.SafetyState.ARMED, ("acknowledge",), None)
+    assert module.step("error", "disarm").reject == "error_is_sticky"
+    assert "error_is_sticky" in module.REJECTION_CODES and "in_error" not in module.REJECTION_CODES
+    machine = module.SafetyMachine("error")
+    machine.fire("arm")
+    assert machine.state == "armed"
+    # Every other pair is untouched.
+    for state in spec.state_names:
+        for event in spec.event_names:
+            if (state, event) not in {("error", "arm"), ("error", "disarm")}:
+                got = module.step(state, event)
+                assert tuple(got) == tuple(expected(spec, state, event)), (state, event)
+
+
+def test_rendered_constants_follow_the_spec(mutate, run_source):
+    mutated = mutate(
+        ('initial = "disarmed"', 'initial = "error"'),
+        ('kind = "fault"\nadmits_commands = false', 'kind = "fault"\nadmits_commands = true'),
+    )
+    module = run_source(render_all(mutated)["safety_machine.py"], "initial_error")
+    assert module.INITIAL is module.SafetyState.ERROR
+    assert module.SafetyMachine().state is module.SafetyState.ERROR
+    assert module.SafetyState.ERROR in module.ADMITS_COMMANDS
+
+
+def test_generated_module_imports_only_the_stdlib():
+    # Load the file by path, outside the beambots package, in a clean interpreter.
+    code = textwrap.dedent(f"""
+        import importlib.util, sys
+        before = set(sys.modules)
+        spec = importlib.util.spec_from_file_location("m", {str(DEFAULT_OUT / "safety_machine.py")!r})
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        module.SafetyMachine().fire("arm")
+        new = {{name.partition(".")[0] for name in set(sys.modules) - before}}
+        print(sorted(n for n in new if n not in sys.stdlib_module_names))
+    """)
+    out = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
