@@ -1,0 +1,342 @@
+"""The in-process disarm executor: runs every callback of a disarm at once.
+
+DESIGN.md "Disarm callbacks": all callbacks start at once (no cap from the core
+count), each with its own timeout; the disarm returns within timeout + a few ms even
+when callbacks hang; every failure names its path and kind.
+
+How "at once" is kept cheap. Starting a fresh thread costs ~100 us on the reference
+machine (``bench/bench_disarm.py``), so 100 fresh threads alone would take ~10 ms
+against a 650 us goal. Instead the executor keeps warm parked workers and a shared
+queue of the run's calls. Whoever dequeues a call first wakes (or, if none is idle,
+spawns) one more worker when calls remain, so the pick-up chain never waits for a
+call to *finish*: a slow or hung callback holds only its own worker while the next
+worker takes the next call. No-op callbacks drain through a handful of workers
+without waking a hundred threads. The pool grows without limit when callbacks
+block; idle workers beyond ``max_idle`` exit.
+
+A worker whose callback outlived its run's deadline is abandoned: the run reports
+``timeout``, the executor counts it and logs CRITICAL, and when (if) the callback
+ever returns the worker exits instead of rejoining the pool, so a thread that hung
+once is never reused (STYLE.md "Concurrency": owned or deliberately abandoned).
+"""
+
+from __future__ import annotations
+
+import _thread
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+from beambots.errors import Failed
+
+__all__ = ["CallbackResult", "DisarmReport", "Entry", "ThreadExecutor", "Runner",
+           "RETURNED_ERROR", "EXCEPTION", "TIMEOUT"]
+
+_log = logging.getLogger("beambots.safety.executor")
+
+RETURNED_ERROR = "returned_error"
+EXCEPTION = "exception"
+TIMEOUT = "timeout"
+
+Path = tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    """One registered disarm callback: ``disarm(opts)`` for component ``path``."""
+
+    path: Path
+    disarm: Callable[[Mapping[str, Any]], object]
+    opts: Mapping[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class CallbackResult:
+    """How one callback of a disarm ended.
+
+    Attributes:
+        path: the component path it was registered under.
+        ok: True when it returned None in time.
+        kind: None when ok, else ``"returned_error"``, ``"exception"`` or ``"timeout"``.
+        detail: human-readable detail ("" when ok).
+        seconds: how long it ran (on the executor's clock); for a timeout, how long
+            the run waited for it.
+    """
+
+    path: Path
+    ok: bool
+    kind: str | None
+    detail: str
+    seconds: float
+
+
+@dataclass(frozen=True, slots=True)
+class DisarmReport:
+    """Result of one disarm run, in registration order.
+
+    Attributes:
+        robot: the robot's name.
+        timeout: the per-callback timeout used.
+        results: one :class:`CallbackResult` per callback.
+        seconds: wall time of the whole run on the executor's clock.
+    """
+
+    robot: str
+    timeout: float
+    results: tuple[CallbackResult, ...] = ()
+    seconds: float = 0.0
+    abandoned: tuple[Path, ...] = field(default=())
+
+    @property
+    def ok(self) -> bool:
+        """True when every callback succeeded (vacuously true with none)."""
+        return all(r.ok for r in self.results)
+
+    @property
+    def failures(self) -> list[tuple[Path, str, str]]:
+        """``(path, kind, detail)`` of every failed callback, as ``DisarmFailed`` carries."""
+        return [(r.path, r.kind, r.detail) for r in self.results if not r.ok]  # type: ignore[misc]
+
+
+class Runner(Protocol):
+    """What the controller needs from an executor; the guardian provides another."""
+
+    def run(self, robot: str, entries: Sequence[Entry], timeout: float) -> DisarmReport: ...
+
+
+def classify(value: object) -> tuple[str | None, str]:
+    """Map a callback's return value to ``(kind, detail)``; kind None means success.
+
+    ``None`` is success. ``Failed(reason)`` is the official failure
+    (``returned_error``, detail = reason). Any other value is ALSO a
+    ``returned_error``: a callback returning ``False`` or an error code must never
+    report the hardware safe (invariant ``failed_callbacks_end_in_error``).
+    """
+    if value is None:
+        return None, ""
+    if isinstance(value, Failed):
+        return RETURNED_ERROR, str(value.reason)
+    return RETURNED_ERROR, f"returned {value!r}; a disarm callback must return None or Failed(reason)"
+
+
+class _Run:
+    """Book-keeping of one disarm run, shared by the caller and the workers."""
+
+    __slots__ = ("robot", "entries", "results", "remaining", "cond", "finalized", "deadline",
+                 "started", "clock")
+
+    def __init__(self, robot: str, entries: Sequence[Entry], deadline: float, started: float,
+                 clock: Callable[[], float]) -> None:
+        self.robot = robot
+        self.entries = entries
+        self.results: list[CallbackResult | None] = [None] * len(entries)
+        self.remaining = len(entries)
+        self.cond = threading.Condition(threading.Lock())
+        self.finalized = False
+        self.deadline = deadline
+        self.started = started
+        self.clock = clock
+
+
+class _Call:
+    """One queued callback of a run; executed by a worker."""
+
+    __slots__ = ("run", "index")
+
+    def __init__(self, run: _Run, index: int) -> None:
+        self.run = run
+        self.index = index
+
+    def execute(self) -> bool:
+        """Run the callback; return False when the run had already given up on it."""
+        run = self.run
+        entry = run.entries[self.index]
+        clock = run.clock
+        t0 = clock()
+        try:
+            kind, detail = classify(entry.disarm(entry.opts))
+        except BaseException as exc:  # noqa: BLE001 - even SystemExit in a callback is a failure
+            kind, detail = EXCEPTION, f"{type(exc).__name__}: {exc}"
+            _log.error("disarm callback %s of robot %r raised", "/".join(entry.path), run.robot,
+                       exc_info=True)
+        t1 = clock()
+        with run.cond:
+            if run.finalized:
+                late = True
+            else:
+                late = False
+                if t1 > run.deadline:
+                    # Finished, but after its own timeout: the bound was broken, so it
+                    # counts as a timeout (conservative: never report late hardware safe).
+                    kind, detail = TIMEOUT, (f"returned after {t1 - t0:.3f} s, over its "
+                                             f"{run.deadline - run.started:g} s timeout")
+                run.results[self.index] = CallbackResult(entry.path, kind is None, kind, detail,
+                                                         t1 - t0)
+                run.remaining -= 1
+                if run.remaining == 0:
+                    run.cond.notify_all()
+        if late:
+            _log.warning("abandoned disarm callback %s of robot %r returned after %.3f s; "
+                         "its thread exits", "/".join(entry.path), run.robot, t1 - t0)
+        return not late
+
+
+class ThreadExecutor:
+    """Default :class:`Runner`: callbacks on warm, growable worker threads.
+
+    Args:
+        clock: monotonic clock for timeouts and durations (injectable in tests; the
+            wait re-reads it at least every ``poll`` seconds so a manual clock works).
+        warm: workers to pre-spawn on :meth:`warm_up`.
+        max_idle: idle workers kept parked after a run; extra ones exit.
+        poll: longest single wait between clock reads while callbacks are pending.
+
+    Attributes:
+        abandoned: count of callbacks whose thread was abandoned after a timeout.
+        abandoned_paths: ``(robot, path)`` of each, oldest first.
+    """
+
+    def __init__(self, *, clock: Callable[[], float] = time.monotonic, warm: int = 32,
+                 max_idle: int = 1024, poll: float = 0.05) -> None:
+        self._clock = clock
+        self._warm = warm
+        self._max_idle = max_idle
+        self._poll = poll
+        self._lock = threading.Lock()
+        self._queue: collections.deque[_Call] = collections.deque()
+        self._idle: list[_thread.LockType] = []  # parking locks of idle workers (held = parked)
+        self._pending = 0  # workers woken or spawned that have not dequeued yet
+        self._threads = 0
+        self.abandoned = 0
+        self.abandoned_paths: list[tuple[str, Path]] = []
+        self._warmed = False
+
+    # -- pool ---------------------------------------------------------------
+    @property
+    def threads(self) -> int:
+        """Live worker threads (idle, busy and abandoned-but-still-blocked)."""
+        return self._threads
+
+    @property
+    def idle(self) -> int:
+        return len(self._idle)
+
+    def warm_up(self) -> None:
+        """Pre-spawn ``warm`` parked workers (once); called when a robot is added."""
+        with self._lock:
+            if self._warmed:
+                return
+            self._warmed = True
+            n = self._warm
+        for _ in range(n):
+            park = _thread.allocate_lock()
+            park.acquire()
+            with self._lock:
+                self._idle.append(park)
+            self._spawn(park, parked=True)
+
+    def _spawn(self, park: _thread.LockType, *, parked: bool) -> None:
+        with self._lock:
+            self._threads += 1
+        t = threading.Thread(target=self._worker, args=(park, parked),
+                             name="beambots-disarm-worker", daemon=True)
+        t.start()
+
+    def _signal_one(self) -> None:
+        """Wake an idle worker or spawn one; the caller has counted it in _pending."""
+        with self._lock:
+            park = self._idle.pop() if self._idle else None
+        if park is not None:
+            park.release()
+        else:
+            park = _thread.allocate_lock()
+            park.acquire()
+            self._spawn(park, parked=False)
+
+    def _worker(self, park: _thread.LockType, parked: bool) -> None:
+        fresh = not parked
+        try:
+            while True:
+                if parked:
+                    park.acquire()  # parked until _signal_one releases it
+                    fresh = True
+                    parked = False
+                with self._lock:
+                    if fresh:
+                        self._pending -= 1
+                        fresh = False
+                    call = self._queue.popleft() if self._queue else None
+                    chain = call is not None and bool(self._queue) and self._pending == 0
+                    if chain:
+                        self._pending += 1
+                    if call is None:
+                        if len(self._idle) >= self._max_idle:
+                            return
+                        self._idle.append(park)
+                        parked = True
+                        continue
+                if chain:
+                    # Before running our call: someone else takes the next one, so a
+                    # hanging callback never delays the start of another.
+                    self._signal_one()
+                if not call.execute():
+                    return  # abandoned once: never reused
+        finally:
+            with self._lock:
+                self._threads -= 1
+
+    # -- runs ---------------------------------------------------------------
+    def run(self, robot: str, entries: Sequence[Entry], timeout: float) -> DisarmReport:
+        """Run every entry's ``disarm(opts)`` concurrently, each within ``timeout``.
+
+        Returns within ``timeout`` plus a few ms whatever the callbacks do. Runs on the
+        caller's thread (it only waits); callbacks run on executor workers.
+
+        Returns:
+            The :class:`DisarmReport`; failures are in ``report.failures``.
+        """
+        clock = self._clock
+        started = clock()
+        entries = tuple(entries)
+        if not entries:
+            return DisarmReport(robot, timeout, (), 0.0)
+        run = _Run(robot, entries, started + timeout, started, clock)
+        calls = [_Call(run, i) for i in range(len(entries))]
+        with self._lock:
+            self._queue.extend(calls)
+            signal = self._pending == 0
+            if signal:
+                self._pending += 1
+        if signal:
+            self._signal_one()
+        abandoned: list[Path] = []
+        with run.cond:
+            while run.remaining:
+                now = clock()
+                if now >= run.deadline:
+                    break
+                run.cond.wait(min(run.deadline - now, self._poll))
+            run.finalized = True
+            end = clock()
+            if run.remaining:
+                for i, r in enumerate(run.results):
+                    if r is None:
+                        path = entries[i].path
+                        run.results[i] = CallbackResult(
+                            path, False, TIMEOUT, f"did not return within {timeout:g} s",
+                            end - started)
+                        abandoned.append(path)
+        if abandoned:
+            with self._lock:
+                self.abandoned += len(abandoned)
+                self.abandoned_paths.extend((robot, p) for p in abandoned)
+            for p in abandoned:
+                _log.critical("disarm callback %s of robot %r did not return within %g s; its "
+                              "thread is abandoned and the hardware may not be safe",
+                              "/".join(p), robot, timeout)
+        results = tuple(run.results)  # type: ignore[arg-type]
+        return DisarmReport(robot, timeout, results, end - started, tuple(abandoned))
