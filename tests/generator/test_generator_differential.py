@@ -1,0 +1,110 @@
+"""Differential tests: the table-driven machine against two independent oracles.
+
+Random event traces go through ``SafetyMachine``, the generated python-statemachine
+``SafetyOracle`` and a python-statemachine class loaded from the generated SCXML; after
+every event all three must agree on the state and on accept/reject.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from hypothesis import find, given, settings
+from hypothesis import strategies as st
+from statemachine.io import load as load_statechart
+
+from beambots._generated.safety_machine import Event, SafetyMachine, SafetyState
+from beambots._generated.safety_oracle import SafetyOracle, TransitionNotAllowed
+from beambots_generator import DEFAULT_OUT, render_all
+
+# Deterministic and quick on a loaded machine: no example database, no deadline.
+DIFFERENTIAL = settings(derandomize=True, database=None, deadline=None, max_examples=300)
+
+traces = st.lists(st.sampled_from(list(Event)), max_size=30)
+starts = st.sampled_from(list(SafetyState))
+
+
+@functools.cache
+def scxml_class():
+    return load_statechart(DEFAULT_OUT / "safety.scxml")
+
+
+def oracle_fire(oracle: SafetyOracle, event: Event) -> bool:
+    """Send ``event``; True when accepted, False when python-statemachine refused it."""
+    try:
+        oracle.send(event.value)
+    except TransitionNotAllowed:
+        return False
+    return True
+
+
+def scxml_fire(chart, event: Event) -> bool:
+    # A StateChart loaded from SCXML ignores an event without a transition (SCXML
+    # semantics), so "accepted" is "the event has a transition from here".
+    accepted = event.value in {e.id for e in chart.allowed_events}
+    chart.send(event.value)
+    return accepted
+
+
+def divergence(machine, oracle, trace) -> int | None:
+    """Index of the first event on which ``machine`` and ``oracle`` disagree, or None."""
+    if oracle.current_state_value != machine.state:
+        return -1
+    for i, event in enumerate(trace):
+        accepted = machine.fire(event.value).reject is None
+        if oracle_fire(oracle, event) != accepted or oracle.current_state_value != machine.state:
+            return i
+    return None
+
+
+@DIFFERENTIAL
+@given(start=starts, trace=traces)
+def test_machine_and_oracle_agree_on_every_event(start, trace):
+    oracle = SafetyOracle(start_value=start.value)
+    assert divergence(SafetyMachine(start), oracle, trace) is None
+
+
+def test_the_harness_catches_a_machine_that_drifts_from_the_oracle(mutate, run_source):
+    # A machine rendered from a mutated spec (error --arm--> armed) must be caught, and
+    # the shrunk counterexample must end in the one offending pair.
+    mutated = mutate(('arm = { reject = "in_error" }', 'arm = { to = "armed" }'))
+    module = run_source(render_all(mutated)["safety_machine.py"], "drifted")
+    start, trace = find(
+        st.tuples(starts, traces),
+        lambda case: divergence(module.SafetyMachine(case[0].value),
+                                SafetyOracle(start_value=case[0].value), case[1]) is not None,
+        settings=settings(derandomize=True, database=None, max_examples=2000),
+    )
+    real = SafetyMachine(start)
+    for event in trace[:-1]:
+        real.fire(event)
+    assert (real.state, trace[-1]) == (SafetyState.ERROR, Event.ARM), (start, trace)
+    assert len(trace) <= 2  # shrunk: at most one event to reach error, then arm
+
+
+@DIFFERENTIAL
+@given(start=starts, trace=traces)
+def test_machine_and_scxml_statechart_agree_on_every_event(start, trace):
+    machine = SafetyMachine(start)
+    chart = scxml_class()(start_value=start.value)
+    assert list(chart.configuration_values) == [machine.state.value]
+    for event in trace:
+        accepted = machine.fire(event).reject is None
+        assert scxml_fire(chart, event) == accepted, (machine.state, event)
+        assert list(chart.configuration_values) == [machine.state.value], event
+
+
+def test_oracles_start_where_the_spec_says(spec):
+    assert SafetyOracle().current_state_value == spec.initial
+    assert list(scxml_class()().configuration_values) == [spec.initial]
+    assert SafetyMachine().state == spec.initial
+
+
+def test_every_pair_agrees_with_the_oracle(spec):
+    # The exhaustive companion of the random traces: each pair from each state.
+    for state in spec.state_names:
+        for event in Event:
+            machine = SafetyMachine(state)
+            oracle = SafetyOracle(start_value=state)
+            assert oracle_fire(oracle, event) == (machine.fire(event).reject is None)
+            assert oracle.current_state_value == machine.state
