@@ -129,7 +129,8 @@ def test_generated_module_imports_only_the_stdlib():
     code = textwrap.dedent(f"""
         import importlib.util, sys
         before = set(sys.modules)
-        spec = importlib.util.spec_from_file_location("m", {str(DEFAULT_OUT / "safety_machine.py")!r})
+        path = {str(DEFAULT_OUT / "safety_machine.py")!r}
+        spec = importlib.util.spec_from_file_location("m", path)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
         module.SafetyMachine().fire("arm")
