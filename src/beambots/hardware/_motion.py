@@ -1,0 +1,101 @@
+"""Per-actuator safety: the reference's fourth layer ("Individual process state").
+
+Every motion method of our actuators goes through :func:`guard_target` before a
+byte reaches the bus: it refuses unless the robot is armed, and refuses targets
+outside the joint's declared position limits (never silently clamps, unless the
+robot builder set ``clamp=True`` on the actuator).
+
+The armed check races with a disarm that starts right after it. Drivers close
+that race with *write, then re-check* (see :func:`still_armed`): the safety
+controller flips the state to ``disarming`` before any disarm callback starts,
+so if the state is still ``armed`` after our write returned, the write is on the
+wire before any callback's "torque off"; if it is not, the driver makes its own
+channel safe at once.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from ..errors import BeambotsError
+
+__all__ = ["MotionRefused", "guard_target", "is_armed", "still_armed"]
+
+
+class MotionRefused(BeambotsError):
+    """An actuator refused a motion command.
+
+    Attributes:
+        code: ``"not_armed"``, ``"out_of_limits"`` or ``"invalid_target"``.
+        joint: name of the joint the actuator drives (None for a free actuator).
+        limit: ``"lower"`` or ``"upper"`` for ``out_of_limits``, else None.
+        bound: the limit's value for ``out_of_limits``, else None.
+        value: the refused target.
+    """
+
+    def __init__(self, code: str, message: str, *, joint: str | None = None,
+                 limit: str | None = None, bound: float | None = None,
+                 value: object = None) -> None:
+        self.code = code
+        self.joint = joint
+        self.limit = limit
+        self.bound = bound
+        self.value = value
+        super().__init__(message)
+
+
+def is_armed(robot: Any) -> bool:
+    """Whether ``robot.safety`` reports armed (a property, or a method on older readers)."""
+    armed = robot.safety.is_armed
+    # The reader seam (ComponentContext.safety) documents ``.is_armed``; accept a
+    # bound method as well so a reader that exposes it as a call cannot turn a
+    # truthy method object into "armed".
+    if callable(armed):
+        armed = armed()
+    return armed is True
+
+
+def still_armed(ctx: Any) -> bool:
+    """Re-check after a write (the *write, then re-check* rule in the module docstring)."""
+    return is_armed(ctx.robot)
+
+
+def guard_target(ctx: Any, value: object, *, clamp: bool = False) -> float:
+    """Check a motion target for the actuator started with ``ctx``.
+
+    Args:
+        ctx: the actuator's ComponentContext (``ctx.robot.safety``, ``ctx.joint``).
+        value: the target position in SI units (rad or m).
+        clamp: clamp to the joint's limits instead of refusing.
+
+    Returns:
+        The target to send (``value`` itself, or the clamped bound).
+
+    Raises:
+        MotionRefused: the robot is not armed (``not_armed``), the target is not a
+            finite number (``invalid_target``) or is outside the joint's limits
+            (``out_of_limits``); the message names the joint, the limit and the value.
+    """
+    joint = ctx.joint.name if ctx.joint is not None else None
+    who = f"joint {joint!r}" if joint else f"actuator {'/'.join(ctx.path)}"
+    if not is_armed(ctx.robot):
+        state = getattr(ctx.robot.safety, "state", "unknown")
+        raise MotionRefused("not_armed", f"{who}: motion to {value!r} refused: robot "
+                            f"{getattr(ctx.robot, 'name', '?')!r} is not armed (state {state})",
+                            joint=joint, value=value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise MotionRefused("invalid_target", f"{who}: target {value!r} is not a finite number",
+                            joint=joint, value=value)
+    target = float(value)
+    limits = ctx.joint.limits if ctx.joint is not None else None
+    which = limits.violation(target) if limits is not None else None
+    if which is None:
+        return target
+    bound = float(getattr(limits, which))
+    if clamp:
+        return bound
+    side = "below the lower" if which == "lower" else "above the upper"
+    raise MotionRefused("out_of_limits", f"{who}: target {target} is {side} limit {bound} "
+                        f"(set clamp=True on the actuator to clamp instead)",
+                        joint=joint, limit=which, bound=bound, value=target)

@@ -1,0 +1,186 @@
+"""Feetech SCS/STS serial bus servos on pyserial: packets, bus controller, servo actuator.
+
+Packet layout (Feetech "SCS/STS communication protocol"; the same shape as
+Dynamixel Protocol 1.0)::
+
+    FF FF | ID | LEN | INST | PARAM ... | CHECKSUM
+
+``LEN`` = number of params + 2 (INST and CHECKSUM). ``CHECKSUM = ~(ID + LEN + INST
++ params) & 0xFF``. A status packet puts the servo's error byte where INST goes
+(bit 0 voltage, 1 angle, 2 overheat, 3 over-current, 5 overload). No byte stuffing.
+
+Registers are the STS control table (STS3215 and friends): torque enable at 40
+(0x28), goal position at 42 (0x2A), present position at 56 (0x38). STS words are
+little-endian; SCS servos (``series="scs"``) are big-endian.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from ..errors import Failed
+from ..robot._components import ComponentContext
+from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
+                         Status, disarm_bus)
+
+__all__ = [
+    "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE",
+    "ADDR_MODEL_NUMBER", "ADDR_TORQUE_ENABLE", "ADDR_GOAL_POSITION", "ADDR_PRESENT_POSITION",
+    "ERROR_NAMES", "checksum", "instruction_packet", "status_packet", "ping_packet", "read_packet",
+    "write_packet", "sync_write_packet", "parse_packet", "packet_reader", "to_status", "PROTOCOL",
+    "FeetechBus", "Servo",
+]
+
+HEADER = b"\xff\xff"
+BROADCAST_ID = 0xFE          # 254: every servo acts, none replies
+MAX_ID = 0xFD                # 253: highest unicast id
+
+INST_PING = 0x01             # Ping
+INST_READ = 0x02             # Read: addr(1) len(1)
+INST_WRITE = 0x03            # Write: addr(1) data...
+INST_SYNC_WRITE = 0x83       # Sync Write: addr(1) len(1) then (id, data) per servo
+
+ADDR_MODEL_NUMBER = 3        # 2 bytes (0x03), read-only
+ADDR_TORQUE_ENABLE = 40      # 1 byte (0x28): 0 off, 1 on
+ADDR_GOAL_POSITION = 42      # 2 bytes (0x2A)
+ADDR_PRESENT_POSITION = 56   # 2 bytes (0x38), read-only
+
+ERROR_NAMES = {0x01: "voltage", 0x02: "angle", 0x04: "overheat", 0x08: "over-current", 0x20: "overload"}
+
+
+def checksum(body: bytes) -> int:
+    """Feetech checksum of ID..last param: ``~sum & 0xFF``."""
+    return ~sum(body) & 0xFF
+
+
+def instruction_packet(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
+    """Frame one packet: FF FF, id, length, instruction, params, checksum."""
+    if not 0 <= servo_id <= 0xFE:
+        raise ValueError(f"feetech id {servo_id!r} must be 0..254")
+    if len(params) > 250:
+        raise ValueError(f"feetech packet: {len(params)} params do not fit one packet (max 250)")
+    body = bytes([servo_id, len(params) + 2, instruction]) + bytes(params)
+    return HEADER + body + bytes([checksum(body)])
+
+
+def status_packet(servo_id: int, error: int, params: bytes = b"") -> bytes:
+    """Frame a status packet (what a servo sends back): the error byte sits in INST's place."""
+    return instruction_packet(servo_id, error, params)
+
+
+def ping_packet(servo_id: int) -> bytes:
+    """Ping: the servo answers with an empty status packet."""
+    return instruction_packet(servo_id, INST_PING)
+
+
+def read_packet(servo_id: int, address: int, length: int) -> bytes:
+    """Read ``length`` bytes from ``address``."""
+    return instruction_packet(servo_id, INST_READ, bytes([address, length]))
+
+
+def write_packet(servo_id: int, address: int, data: bytes) -> bytes:
+    """Write ``data`` at ``address``."""
+    return instruction_packet(servo_id, INST_WRITE, bytes([address]) + bytes(data))
+
+
+def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> bytes:
+    """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
+    params = bytearray([address, length])
+    for servo_id, data in items.items():
+        if len(data) != length:
+            raise ValueError(f"sync write: id {servo_id} data {bytes(data)!r} is not {length} byte(s)")
+        params.append(servo_id)
+        params += data
+    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, bytes(params))
+
+
+def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:
+    """Take one packet off the front of ``buf``; None if incomplete (see dynamixel.parse_packet)."""
+    while True:
+        start = buf.find(HEADER)
+        if start < 0:
+            keep = 1 if buf.endswith(b"\xff") else 0
+            del buf[:len(buf) - keep]
+            return None
+        del buf[:start]
+        if len(buf) < 4:
+            return None
+        if buf[2] == 0xFF:
+            # FF FF FF: the header starts one byte later.
+            del buf[:1]
+            continue
+        length = buf[3]
+        if length < 2:
+            del buf[:2]
+            return CorruptPacket(f"feetech packet length {length} is too short")
+        total = 4 + length
+        if len(buf) < total:
+            return None
+        pkt = bytes(buf[:total])
+        want, got = pkt[-1], checksum(pkt[2:-1])
+        if want != got:
+            del buf[:2]
+            return CorruptPacket(f"feetech packet from id {pkt[2]}: checksum 0x{want:02x} != computed 0x{got:02x}")
+        del buf[:total]
+        return Packet(pkt[2], pkt[4], pkt[5:-1])
+
+
+def packet_reader() -> PacketReader:
+    """A streaming reader of Feetech packets (instructions or status)."""
+    return PacketReader(parse_packet)
+
+
+def to_status(packet: Packet) -> Status:
+    """A decoded packet read as a status packet (its INST byte is the error byte)."""
+    return Status(packet.id, packet.instruction, packet.params)
+
+
+PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, torque_address=ADDR_TORQUE_ENABLE,
+                    default_baudrate=1_000_000, ping=ping_packet, read=read_packet, write=write_packet,
+                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status)
+
+
+class FeetechBus(SerialServoBus):
+    """Robot-level Controller owning one Feetech SCS/STS bus.
+
+    ``Controller("leg_bus", FeetechBus, port="/dev/ttyACM0", ids=[1, 2])``; options as
+    :class:`beambots.hardware._serialbus.SerialServoBus`, plus ``series``: ``"sts"``
+    (default, little-endian words) or ``"scs"`` (big-endian words).
+    """
+
+    protocol: ClassVar[Protocol] = PROTOCOL
+    goal_address: ClassVar[int] = ADDR_GOAL_POSITION
+    _OPTIONS: ClassVar[frozenset[str]] = SerialServoBus._OPTIONS | {"series"}
+
+    def start(self, ctx: ComponentContext) -> None:
+        series = ctx.options.get("series", "sts")
+        if series not in ("sts", "scs"):
+            raise ValueError(f"FeetechBus {'/'.join(ctx.path)}: series {series!r} must be 'sts' or 'scs'")
+        self.byteorder = "little" if series == "sts" else "big"
+        super().start(ctx)
+
+    def encode_position(self, ticks: int) -> bytes:
+        if not 0 <= ticks <= 0x7FFF:
+            raise ValueError(f"feetech bus {self.port}: goal {ticks} ticks is outside 0..32767")
+        return int(ticks).to_bytes(2, self.byteorder)  # type: ignore[arg-type]
+
+    @staticmethod
+    def disarm(opts: Mapping[str, Any]) -> Failed | None:
+        """Torque off (register 40 = 0) for every id in one sync write on a fresh port, then confirm.
+
+        Args:
+            opts: ``{"port": path or pyserial URL, "baudrate": int, "ids": [int, ...],
+                "reply_timeout": seconds (optional)}``.
+
+        Returns:
+            None when every id read back torque off; ``Failed`` naming the port and ids
+            otherwise. Runs on an executor thread or in the guardian process.
+        """
+        return disarm_bus(PROTOCOL, opts)
+
+
+class Servo(BusServo):
+    """A Feetech servo driven through its :class:`FeetechBus` (goal position writes)."""
+
+    bus_type: ClassVar[type] = FeetechBus
