@@ -99,7 +99,7 @@ class ChildSpec:
             reported as ``ChildTerminated(abandoned=True)``. ``None`` waits as long as it
             takes, which is what OTP recommends for supervisor children (their own
             children's timeouts already bound them).
-        extra: read-only mapping handed to the worker as ``ctx.extra``.
+        extra: mapping handed to the worker as ``ctx.extra`` (a read-only, shallow copy).
         context_class: :class:`WorkerContext` or a subclass, instantiated per worker start.
 
     Raises:
