@@ -489,15 +489,16 @@ class Supervisor:
         # start() (if still waiting) may return or raise now: children are down, and a
         # parent starting us must not wait for our monitors.
         self._started.set()
+        if notify is not None:
+            notify(info)   # only a queue put onto the parent: never slow
+        for handle in monitors:
+            self._call_monitor(handle, info)
+        # Logged after the parent and monitors were told (latency of escalation).
         if info.normal:
             log.info("supervisor %r stopped (%s)", self.name, info.reason)
         else:
             log.error("supervisor %r failed: %s (child %r)", self.name, info.reason,
                       info.child, exc_info=info.exc)
-        if notify is not None:
-            notify(info)   # only a queue put onto the parent: never slow
-        for handle in monitors:
-            self._call_monitor(handle, info)
         self._emit(SupervisorStopped(self.name, info.reason, info.normal, info.exc,
                                      self._restart_count))
 
@@ -545,17 +546,30 @@ class Supervisor:
             slot.current = None
         self._emit(ChildExited(self.name, slot.spec.id, notice.reason, notice.normal,
                                notice.exc))
+        restart = slot.spec.restart
+        escalating = False
+        try:
+            if restart == "temporary":
+                self._remove(slot)
+            elif restart == "permanent" or not notice.normal:
+                self._restart(slot, notice.reason, notice.exc)
+        except _Escalate:
+            # Not logged here: the crash is logged with the supervisor's failure, after
+            # its monitors were told, so formatting a traceback never delays escalation
+            # to the safety controller.
+            escalating = True
+            raise
+        finally:
+            if not escalating:
+                self._log_exit(slot, notice)
+
+    def _log_exit(self, slot: _Slot, notice: _Exited) -> None:
         if notice.normal:
             log.info("supervisor %r: child %r exited (%s)", self.name, slot.spec.id,
                      notice.reason)
         else:
             log.warning("supervisor %r: child %r crashed (%s)", self.name, slot.spec.id,
                         notice.reason, exc_info=notice.exc)
-        restart = slot.spec.restart
-        if restart == "temporary":
-            self._remove(slot)
-        elif restart == "permanent" or not notice.normal:
-            self._restart(slot, notice.reason, notice.exc)
 
     def _on_retry(self, notice: _Retry) -> None:
         slot = notice.slot
@@ -674,13 +688,19 @@ class Supervisor:
                 f"supervisor {self.name!r}: factory of child {spec.id!r} returned "
                 f"{child!r}, which is neither a Supervisor nor a worker with start(ctx)"))
         inc.kind, inc.child = "worker", child
-        inc.ctx = spec.context_class(child_id=spec.id, supervisor=self,
-                                     stopping=threading.Event(), incarnation=inc.number,
-                                     extra=spec.extra)
-        inc.thread = threading.Thread(
-            target=self._run_worker, args=(inc,), daemon=True,
-            name=f"{_census.THREAD_PREFIX}{self.name}/{spec.id}")
-        inc.thread.start()
+        try:
+            # A context subclass (robot layer) that raises, or no thread to be had, is a
+            # failed start of this child, not a failure of the supervisor.
+            inc.ctx = spec.context_class(child_id=spec.id, supervisor=self,
+                                         stopping=threading.Event(),
+                                         incarnation=inc.number, extra=spec.extra)
+            thread = threading.Thread(
+                target=self._run_worker, args=(inc,), daemon=True,
+                name=f"{_census.THREAD_PREFIX}{self.name}/{spec.id}")
+            thread.start()
+        except Exception as exc:
+            return self._after_start(False, exc)
+        inc.thread = thread
         ok, exc = self._await_start(inc)
         if ok:
             with self._lock:
