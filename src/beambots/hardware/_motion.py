@@ -46,14 +46,8 @@ class MotionRefused(BeambotsError):
 
 
 def is_armed(robot: Any) -> bool:
-    """Whether ``robot.safety`` reports armed (a property, or a method on older readers)."""
-    armed = robot.safety.is_armed
-    # The reader seam (ComponentContext.safety) documents ``.is_armed``; accept a
-    # bound method as well so a reader that exposes it as a call cannot turn a
-    # truthy method object into "armed".
-    if callable(armed):
-        armed = armed()
-    return armed is True
+    """Whether ``robot.safety.is_armed`` (the ComponentContext.safety seam) is True."""
+    return robot.safety.is_armed is True
 
 
 def still_armed(ctx: Any) -> bool:
