@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 
 import pytest
 
@@ -77,3 +78,14 @@ def test_error_and_abandoned_threads_log_critical(ctl: SafetyController, caplog)
     ctl.escalate("r", reason="command failed")
     crit = [r for r in caplog.records if r.levelno == logging.CRITICAL]
     assert crit and crit[0].name == "beambots.safety" and "may not be safe" in crit[0].getMessage()
+    caplog.clear()
+    ctl.force_disarm("r", operator="op")
+    release = threading.Event()
+    ctl.register("r", ("servo",), lambda opts: release.wait())
+    ctl.arm("r")
+    with pytest.raises(DisarmFailed):
+        ctl.disarm("r", timeout=0.05)
+    release.set()
+    abandoned = [r for r in caplog.records if r.levelno == logging.CRITICAL
+                 and r.name == "beambots.safety.executor"]
+    assert abandoned and "servo" in abandoned[0].getMessage()

@@ -79,6 +79,7 @@ def test_hung_callback_times_out_while_still_blocked(ctl: SafetyController) -> N
     ctl.register("r", ("base", "j1", "servo"), hung)
     ctl.register("r", ("base", "ok"), lambda o: None)
     ctl.arm("r")
+    abandoned_before = ctl.executor.abandoned
     with pytest.raises(DisarmFailed) as info:
         ctl.disarm("r", timeout=0.2)
     # The call returned while the callback is still blocked on an Event we hold.
@@ -86,7 +87,7 @@ def test_hung_callback_times_out_while_still_blocked(ctl: SafetyController) -> N
     assert info.value.failures == [(("base", "j1", "servo"), "timeout",
                                     "did not return within 0.2 s")]
     assert ctl.state("r") is SafetyState.ERROR
-    assert ctl.executor.abandoned == 1
+    assert ctl.executor.abandoned == abandoned_before + 1
     assert ctl.abandoned_callbacks() == [("r", ("base", "j1", "servo"))]
     hung.release.set()
 

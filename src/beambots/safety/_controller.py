@@ -82,6 +82,17 @@ class _Robot:
         self.last_report: DisarmReport | None = None
 
 
+_SHARED: list[ThreadExecutor] = []
+_SHARED_LOCK = threading.Lock()
+
+
+def _shared_executor() -> ThreadExecutor:
+    with _SHARED_LOCK:
+        if not _SHARED:
+            _SHARED.append(ThreadExecutor())
+        return _SHARED[0]
+
+
 def _check_cause(cause: str) -> str:
     if cause not in CAUSES:
         raise ValueError(f"unknown cause {cause!r}; expected one of {sorted(CAUSES)}")
@@ -102,20 +113,26 @@ class SafetyController:
         install_shutdown_hooks: when True, the first :meth:`add_robot` enrols this
             controller in the process-wide atexit and SIGTERM/SIGINT hooks
             (:mod:`beambots.safety._shutdown`).
-        executor: the default :class:`Runner` for robots added without one.
+        executor: the default :class:`Runner` for robots added without one; by default
+            one process-wide :class:`ThreadExecutor` shared by every controller on the
+            real monotonic clock (so test suites building many controllers do not
+            multiply warm worker threads), or a private one on an injected clock.
 
     Attributes:
         executor: the in-process executor (its ``abandoned`` / ``abandoned_paths``
-            count hung callbacks).
+            count hung callbacks, of every robot that uses it).
     """
 
     def __init__(self, *, clock: Callable[[], float] = time.monotonic,
                  install_shutdown_hooks: bool = True, executor: Runner | None = None) -> None:
         self.clock = clock
-        self.executor = executor if executor is not None else ThreadExecutor(clock=clock)
+        if executor is None:
+            executor = _shared_executor() if clock is time.monotonic else ThreadExecutor(clock=clock)
+        self.executor = executor
         self._install_hooks = install_shutdown_hooks
         self._records: dict[str, _Robot] = {}
         self._lock = threading.Lock()  # guards add/remove only, never a state change
+        self._abandoned: list[tuple[str, tuple[str, ...]]] = []
 
     # -- robots -------------------------------------------------------------
     def add_robot(self, name: str, *, pubsub: PubSub | None = None, disarm_timeout: float = 5.0,
@@ -223,8 +240,9 @@ class SafetyController:
         return self._rec(robot).last_report
 
     def abandoned_callbacks(self) -> list[tuple[str, tuple[str, ...]]]:
-        """``(robot, path)`` of every callback whose thread the executor abandoned."""
-        return list(getattr(self.executor, "abandoned_paths", ()))
+        """``(robot, path)`` of every callback of THIS controller's robots whose thread
+        the executor abandoned (a hung callback), oldest first."""
+        return list(self._abandoned)
 
     def arm_blockers(self, robot: Any) -> list[str]:
         """Every reason an arm would be refused now.
@@ -558,6 +576,7 @@ class SafetyController:
     def _run(self, rec: _Robot, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
         report = rec.runner.run(rec.name, entries, timeout)
         rec.last_report = report
+        self._abandoned.extend((rec.name, p) for p in report.abandoned)
         self._journal(rec, "disarm_run", ok=report.ok, seconds=report.seconds, timeout=timeout,
                       results=[(r.path, r.ok, r.kind, r.detail, r.seconds) for r in report.results])
         if report.ok:
