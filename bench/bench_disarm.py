@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import logging
 import statistics
 import threading
 import time
@@ -165,6 +166,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     args = ap.parse_args()
+    # Benchmark 3 hangs callbacks on purpose; its CRITICAL "abandoned" lines are expected
+    # and would interleave with the figures.
+    logging.getLogger("beambots").setLevel(logging.CRITICAL + 1)
     repeat = 15 if args.quick else 60
     ctl = safety.SafetyController(install_shutdown_hooks=False)
     bench_fanout(ctl, repeat)
