@@ -1,0 +1,173 @@
+"""Commands: what a robot can be asked to do, and the built-in Arm / Disarm.
+
+``Command("home_and_arm", handler=HomeAndArm, arm=True, allowed_states=["disarmed"])``.
+A handler subclasses :class:`CommandHandler` and implements ``run(goal, ctx)``.
+Inside it ``ctx.safety.arm()`` / ``ctx.safety.disarm()`` flip the safety state
+directly, bypassing routing (reference: "Bridging Arm/Disarm to User Commands").
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from ..errors import DefinitionError
+from ._components import check_name
+
+
+class CommandHandler:
+    """Base class of command handlers.
+
+    Class attributes:
+        arm / disarm: the handler *is* arming / disarming; a command using it is
+            flagged implicitly (the built-in :class:`Arm` and :class:`Disarm`).
+        cancel_on_disarm: when the safety state leaves ``armed`` a running command is
+            cancelled (``ctx.cancelled`` is set); set False to opt out.
+
+    Handlers are created per execution: ``handler_cls(**params)`` where ``params`` come
+    from the parameterised form ``Command(..., handler=(MyHandler, {"speed": 2}))``.
+    """
+
+    arm: ClassVar[bool] = False
+    disarm: ClassVar[bool] = False
+    cancel_on_disarm: ClassVar[bool] = True
+
+    def __init__(self, **params: Any) -> None:
+        self.params = params
+
+    def run(self, goal: Mapping[str, Any], ctx: CommandContext) -> Any:
+        """Do the work; runs on the command's own thread.
+
+        Args:
+            goal: the keyword arguments given to ``robot.execute(name, **goal)``.
+            ctx: the command context (``ctx.safety``, ``ctx.robot``, ``ctx.cancelled``).
+
+        Returns:
+            A value (the handle's result) or :class:`Result` to also move the
+            operational state. Raise to fail the command.
+        """
+        raise NotImplementedError(f"{type(self).__name__}.run(goal, ctx) is not implemented")
+
+
+class Arm(CommandHandler):
+    """Built-in: arm the robot (flags its command as the arm command)."""
+
+    arm = True
+
+    def run(self, goal: Mapping[str, Any], ctx: CommandContext) -> None:
+        ctx.safety.arm()
+
+
+class Disarm(CommandHandler):
+    """Built-in: disarm the robot (flags its command as the disarm command)."""
+
+    disarm = True
+    cancel_on_disarm = False  # it is the disarm: cancelling it would defeat it
+
+    def run(self, goal: Mapping[str, Any], ctx: CommandContext) -> None:
+        ctx.safety.disarm(timeout=goal.get("timeout"))
+
+
+@dataclass(frozen=True)
+class Result:
+    """A handler's return value that also moves the operational state."""
+
+    value: Any = None
+    next_state: str | None = None
+
+
+@dataclass(frozen=True)
+class State:
+    """A custom operational state (beside ``idle`` and ``executing``)."""
+
+    name: str
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        check_name(self.name, "state")
+
+
+BUILTIN_STATES = ("disarmed", "idle", "executing", "disarming", "error")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A command of a robot.
+
+    Args:
+        name: the command's name; ``robot.<name>(**goal)`` is generated for it.
+        handler: a :class:`CommandHandler` subclass, or ``(subclass, params)``.
+        allowed_states: operational states the command is admitted in (default ``["idle"]``).
+        arm / disarm: flag the command as THE arm / disarm command of the robot.
+        timeout: seconds a routed arm/disarm waits for it (None: the caller's wait).
+        category: commands of one category share its concurrency limit (default 1).
+        next_state: operational state after success (default: the state it started in,
+            or ``idle`` after an arm command).
+    """
+
+    name: str
+    handler: Any = None
+    allowed_states: Sequence[str] = ("idle",)
+    arm: bool = False
+    disarm: bool = False
+    timeout: float | None = None
+    category: str = "default"
+    next_state: str | None = None
+    params: Mapping[str, Any] = field(default_factory=dict, init=False)
+    handler_cls: type = field(default=CommandHandler, init=False)
+
+    def __post_init__(self) -> None:
+        check_name(self.name, "command")
+        where = f"command {self.name!r}"
+        h = self.handler
+        params: Mapping[str, Any] = {}
+        if isinstance(h, tuple):
+            if len(h) != 2 or not isinstance(h[1], Mapping):
+                raise DefinitionError(f"{where}: a parameterised handler is (HandlerClass, {{params}}), got {h!r}")
+            h, params = h
+        if not (isinstance(h, type) and issubclass(h, CommandHandler)) or h is CommandHandler:
+            raise DefinitionError(f"{where}: handler {h!r} must be a subclass of beambots.CommandHandler "
+                                  "(rule: handlers are CommandHandler subclasses)")
+        if isinstance(self.allowed_states, str) or not all(isinstance(s, str) for s in self.allowed_states):
+            raise DefinitionError(f"{where}: allowed_states must be a list of state names, got {self.allowed_states!r}")
+        if not self.allowed_states:
+            raise DefinitionError(f"{where}: allowed_states is empty, so the command could never run")
+        if self.timeout is not None and not (isinstance(self.timeout, (int, float)) and self.timeout > 0):
+            raise DefinitionError(f"{where}: timeout must be a positive number of seconds, got {self.timeout!r}")
+        check_name(self.category, "category")
+        object.__setattr__(self, "allowed_states", tuple(self.allowed_states))
+        object.__setattr__(self, "handler_cls", h)
+        object.__setattr__(self, "params", dict(params))
+
+    @property
+    def is_arm(self) -> bool:
+        """Flagged explicitly (``arm=True``) or implicitly (the handler is arming)."""
+        return self.arm or self.handler_cls.arm
+
+    @property
+    def is_disarm(self) -> bool:
+        return self.disarm or self.handler_cls.disarm
+
+    def make_handler(self) -> CommandHandler:
+        return self.handler_cls(**self.params)
+
+
+class CommandContext:
+    """What a handler's ``run(goal, ctx)`` gets.
+
+    Attributes:
+        robot: the running robot.
+        command: the :class:`Command` being run.
+        cancelled: set when the command is cancelled (by ``handle.cancel()`` or because
+            the robot left ``armed``); long handlers should check it.
+        safety: direct flips — ``ctx.safety.arm()`` / ``ctx.safety.disarm(timeout=None)``
+            — that bypass routing, plus the read-only ``state``.
+    """
+
+    def __init__(self, robot: Any, command: Command, cancelled: threading.Event, safety: Any) -> None:
+        self.robot = robot
+        self.command = command
+        self.cancelled = cancelled
+        self.safety = safety

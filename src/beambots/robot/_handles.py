@@ -1,0 +1,62 @@
+"""Command handles: the caller's view of a running command."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+
+class CommandHandle:
+    """A running (or finished) command.
+
+    ``result(timeout)`` returns the handler's value or raises its exception;
+    ``done()``; ``cancel()`` asks the handler to stop (sets ``ctx.cancelled``).
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.cancelled = threading.Event()
+        self._done = threading.Event()
+        self._value: Any = None
+        self._exc: BaseException | None = None
+        self.flipped = False  # the handler flipped the safety state (routing failure semantics)
+
+    def _finish(self, value: Any = None, exc: BaseException | None = None) -> None:
+        self._value, self._exc = value, exc
+        self._done.set()
+
+    def done(self) -> bool:
+        """True once the handler has returned or raised."""
+        return self._done.is_set()
+
+    def cancel(self) -> bool:
+        """Ask the command to stop; returns False if it had already finished."""
+        if self._done.is_set():
+            return False
+        self.cancelled.set()
+        return True
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._done.wait(timeout)
+
+    def result(self, timeout: float | None = None) -> Any:
+        """The handler's return value.
+
+        Raises:
+            TimeoutError: the command did not finish within ``timeout`` seconds (it keeps running).
+            Exception: whatever the handler raised.
+        """
+        if not self._done.wait(timeout):
+            raise TimeoutError(f"command {self.name!r} did not finish within {timeout} s")
+        if self._exc is not None:
+            raise self._exc
+        return self._value
+
+    def exception(self, timeout: float | None = None) -> BaseException | None:
+        if not self._done.wait(timeout):
+            raise TimeoutError(f"command {self.name!r} did not finish within {timeout} s")
+        return self._exc
+
+    def __repr__(self) -> str:
+        state = "done" if self.done() else ("cancelling" if self.cancelled.is_set() else "running")
+        return f"<CommandHandle {self.name} {state}>"

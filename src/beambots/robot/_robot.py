@@ -1,0 +1,681 @@
+"""The ``Robot`` class: definition checked at class creation, runtime at ``start()``.
+
+A running robot is a supervision tree that mirrors its definition::
+
+    robot:<name>                    root (restarts the topology within its budget)
+    └── topology                    Settings.topology_max_restarts / _seconds, rest_for_one
+        ├── controllers             robot-level bus owners (start first: actuators use them)
+        ├── sensors                 robot-level sensors
+        └── link:<root>             one supervisor per link and joint, one_for_one,
+            └── joint:<j1> ...      so an elbow fault never restarts the shoulder
+
+The safety controller is told when the topology supervisor stops for any reason but
+the robot stopping (``topology_down``: every callback runs, the robot goes to
+``error``), and when the root fails (``robot_down``: the same, then the robot is
+forgotten). Commands run on their own threads, owned and joined by the robot.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from .. import safety as _safety
+from .._generated.safety_machine import step as _machine_step
+from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
+from ..pubsub import PubSub
+from ..supervision import ChildSpec, Supervisor
+from ._commands import Command, CommandContext, Result
+from ._components import ComponentContext
+from ._definition import ComponentEntry, RobotDefinition
+from ._handles import CommandHandle
+from ._topology import JointDef, Link
+
+log = logging.getLogger("beambots.robot")
+
+AUDIT_SECONDS = 1.0  # a component with a disarm must register within this (issue 4)
+
+
+class RegistrationAudit:
+    """Payload on ``("safety", "audit")``: a component with ``disarm`` did not register."""
+
+    def __init__(self, path: tuple[str, ...], component: str, seconds: float) -> None:
+        self.path = path
+        self.component = component
+        self.seconds = seconds
+
+    def __repr__(self) -> str:
+        return f"RegistrationAudit(path={self.path!r}, component={self.component!r})"
+
+
+class _ComponentWorker:
+    """Adapts a component to the supervision layer's worker protocol."""
+
+    def __init__(self, robot: Robot, entry: ComponentEntry) -> None:
+        self.robot = robot
+        self.entry = entry
+        self.instance: Any = None
+        self.cctx: ComponentContext | None = None
+
+    def start(self, wctx: Any) -> None:
+        """Runs on the supervisor's start path; a raise is a crash."""
+        d = self.entry.definition
+        self.instance = d.impl()
+        self.cctx = ComponentContext(options=d.options, path=self.entry.path, robot=self.robot,
+                                     stopping=wctx.stopping, component=self.instance, joint=self.entry.joint)
+        self.robot._component_started(self.entry, self.instance)
+        self.instance.start(self.cctx)
+
+    def run(self, wctx: Any) -> None:
+        """Runs on the component's own thread until it returns, raises or is stopped."""
+        run = getattr(self.instance, "run", None)
+        if run is None:
+            wctx.stopping.wait()
+            return
+        run(self.cctx)
+        if not wctx.stopping.is_set():
+            # A component whose run() returned has finished its job; it stays
+            # "up" (its disarm registration is kept) until the robot stops.
+            wctx.stopping.wait()
+
+    def stop(self, wctx: Any) -> None:
+        stop = getattr(self.instance, "stop", None)
+        if stop is not None and self.cctx is not None:
+            stop(self.cctx)
+
+
+class _DirectSafety:
+    """``ctx.safety`` inside a command handler: flips the state directly (no routing)."""
+
+    def __init__(self, robot: Robot, handle: CommandHandle) -> None:
+        self._robot = robot
+        self._handle = handle
+
+    @property
+    def state(self) -> _safety.SafetyState:
+        return self._robot.safety_controller.state(self._robot.name)
+
+    def arm(self) -> None:
+        self._robot.safety_controller.flip_arm(self._robot.name, cause="command")
+        self._handle.flipped = True
+
+    def disarm(self, timeout: float | None = None) -> None:
+        try:
+            self._robot.safety_controller.flip_disarm(self._robot.name, timeout=timeout, cause="command")
+        except DisarmFailed:
+            self._handle.flipped = True  # it did flip: to disarming, then to error
+            raise
+        self._handle.flipped = True
+
+
+class RobotSafety:
+    """``robot.safety``: read the robot's safety state; arm/disarm through routing."""
+
+    def __init__(self, robot: Robot) -> None:
+        self._robot = robot
+
+    @property
+    def state(self) -> _safety.SafetyState:
+        return self._robot.safety_controller.state(self._robot.name)
+
+    @property
+    def is_armed(self) -> bool:
+        return self._robot.safety_controller.is_armed(self._robot.name)
+
+    def arm(self) -> None:
+        _safety.arm(self._robot)
+
+    def disarm(self, timeout: float | None = None) -> None:
+        _safety.disarm(self._robot, timeout=timeout)
+
+
+def _command_method(command: Command):
+    def method(self: Robot, **goal: Any) -> CommandHandle:
+        return self.execute(command.name, **goal)
+
+    method.__name__ = command.name
+    method.__doc__ = f"Run command {command.name!r} (``robot.execute({command.name!r}, **goal)``)."
+    return method
+
+
+class Robot:
+    """Base class of robot definitions.
+
+    Subclass it with class attributes ``topology`` (a :class:`Link`), ``controllers``
+    and ``sensors`` (robot-level components), ``commands``, ``states``, ``settings``,
+    ``prearm_checks`` (callables ``check(robot)`` returning None/True when fine or a
+    reason string), ``initial_state`` and ``category_limits``. The definition is
+    checked when the class is created (:class:`~beambots.errors.DefinitionError`).
+    ``MyRobot.start()`` runs it.
+    """
+
+    definition: ClassVar[RobotDefinition]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.definition = RobotDefinition.from_class(cls, reserved=_RESERVED)
+        for c in cls.definition.commands:
+            setattr(cls, c.name, _command_method(c))
+
+    def __init__(self) -> None:
+        raise TypeError(f"{type(self).__name__} is started with {type(self).__name__}.start(), not instantiated")
+
+    # ----------------------------------------------------------------- lifecycle
+    @classmethod
+    def start(cls, safety_controller: _safety.SafetyController | None = None, *,
+              name: str | None = None) -> Robot:
+        """Start the robot: register it with the safety controller and start its tree.
+
+        Args:
+            safety_controller: the controller to register with (default: the process-wide one).
+            name: the robot's name (default: the definition's, e.g. ``my_robot``).
+
+        Raises:
+            DefinitionError: called on ``Robot`` itself.
+            SafetyError: a robot of that name is already running on the controller.
+            Exception: a component failed to start beyond its supervisor's budget.
+        """
+        if cls is Robot:
+            raise DefinitionError("Robot.start(): subclass Robot to define a robot")
+        robot = object.__new__(cls)
+        robot._setup(safety_controller or _safety.default_controller(), name or cls.definition.name)
+        try:
+            robot._boot()
+        except BaseException:
+            robot._teardown(disarm=True)
+            raise
+        return robot
+
+    def _setup(self, controller: _safety.SafetyController, name: str) -> None:
+        d = type(self).definition
+        self.name = name
+        self.safety_controller = controller
+        self.settings = d.settings
+        self.pubsub = PubSub()
+        self.safety = RobotSafety(self)
+        self._lock = threading.RLock()
+        self._op = d.initial_state
+        self._running: dict[int, tuple[CommandHandle, Command]] = {}
+        self._cmd_threads: set[threading.Thread] = set()
+        self._instances: dict[tuple[str, ...], Any] = {}
+        self._registered: set[tuple[str, ...]] = set()
+        self._stopping = threading.Event()
+        self._stopped = False
+        self._gone = False
+        self._audit_cond = threading.Condition()
+        self._audit_due: dict[tuple[str, ...], tuple[float, str]] = {}
+        self._root: Supervisor | None = None
+        self._topology: tuple[Supervisor, threading.Event] | None = None
+        self._guardian: Any = None
+        runner = None
+        validator = None
+        journal = None
+        initial_state = None
+        initial_cause = None
+        if d.settings.journal:
+            from ..journal import Journal
+
+            journal = Journal(d.settings.journal)
+            initial_state, initial_cause = journal.startup_state(name)
+        if d.settings.guardian:
+            from ..guardian import GuardianClient
+
+            self._guardian = GuardianClient.spawn(robot=name, journal_path=d.settings.journal,
+                                                  window=d.settings.guardian_window)
+            runner = self._guardian.runner
+            validator = self._guardian.validate_registration
+            if journal is not None:
+                # The guardian writes the journal while it runs (issue 7).
+                journal.close()
+                journal = self._guardian.journal_proxy
+        self._journal = journal
+        controller.add_robot(
+            name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self,
+            runner=runner, journal=journal, registration_validator=validator,
+            **({"initial_state": initial_state, "initial_cause": initial_cause} if initial_state else {}))
+        if self._guardian is not None:
+            self._guardian.attach(controller, name)
+        self._audit_thread = threading.Thread(target=self._audit_loop, name=f"beambots-audit:{name}", daemon=True)
+        self._audit_thread.start()
+
+    def _boot(self) -> None:
+        s = self.settings
+        self._root = Supervisor(
+            f"robot:{self.name}",
+            [ChildSpec("topology", self._make_topology, restart="permanent", shutdown_timeout=None)],
+            strategy="one_for_one", max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
+            on_event=self._on_supervisor_event)
+        self._root.monitor(self._on_root_stopped)
+        self._root.start()
+
+    def _make_topology(self) -> Supervisor:
+        """Root's factory for the topology supervisor (runs on the root's thread).
+
+        A topology that failed is restarted only after the controller has run every
+        disarm callback and parked the robot in error: the monitor runs after the
+        root is told, so the factory waits for it rather than let restarted
+        components race the disarm.
+        """
+        prev = self._topology
+        if prev is not None and not prev[1].wait(self.settings.disarm_timeout * 2 + 5.0):
+            log.critical("robot %s: topology_down handling still running after %.1f s; restarting the "
+                         "topology anyway", self.name, self.settings.disarm_timeout * 2 + 5.0)
+        d = type(self).definition
+        s = self.settings
+        children: list[ChildSpec] = []
+        ctrls = [e for e in d.components if e.path[0] == "controller"]
+        sens = [e for e in d.components if e.path[0] == "sensor"]
+        if ctrls:
+            children.append(ChildSpec("controllers", lambda: self._group("controllers", ctrls),
+                                      restart="permanent", shutdown_timeout=None))
+        if sens:
+            children.append(ChildSpec("sensors", lambda: self._group("sensors", sens),
+                                      restart="permanent", shutdown_timeout=None))
+        if d.topology is not None:
+            children.append(ChildSpec(f"link:{d.topology.name}",
+                                      lambda: self._node_supervisor(d.topology, ()), restart="permanent",
+                                      shutdown_timeout=None))
+        sup = Supervisor("topology", children, strategy="rest_for_one", max_restarts=s.topology_max_restarts,
+                         max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
+        handled = threading.Event()
+        self._topology = (sup, handled)
+        sup.monitor(lambda info: self._on_topology_stopped(info, handled))
+        return sup
+
+    def _worker_spec(self, entry: ComponentEntry) -> ChildSpec:
+        return ChildSpec(entry.path[-1], lambda: _ComponentWorker(self, entry), restart="permanent",
+                         shutdown_timeout=self.settings.component_shutdown_timeout)
+
+    def _group(self, name: str, entries: list[ComponentEntry]) -> Supervisor:
+        s = self.settings
+        return Supervisor(name, [self._worker_spec(e) for e in entries], strategy="one_for_one",
+                          max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
+                          on_event=self._on_supervisor_event)
+
+    def _node_supervisor(self, node: Link | JointDef, prefix: tuple[str, ...]) -> Supervisor:
+        s = self.settings
+        d = type(self).definition
+        path = prefix + (node.name,)
+        by_path = {e.path: e for e in d.components}
+        children: list[ChildSpec] = []
+        for child in node.children:
+            cpath = path + (child.name,)
+            if isinstance(child, (Link, JointDef)):
+                kind = "link" if isinstance(child, Link) else "joint"
+                children.append(ChildSpec(f"{kind}:{child.name}",
+                                          (lambda c=child: self._node_supervisor(c, path)), restart="permanent",
+                                          shutdown_timeout=None))
+            else:
+                children.append(self._worker_spec(by_path[cpath]))
+        kind = "link" if isinstance(node, Link) else "joint"
+        return Supervisor(f"{kind}:{'/'.join(path)}", children, strategy="one_for_one",
+                          max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
+                          on_event=self._on_supervisor_event)
+
+    # ------------------------------------------------------------ supervision hooks
+    def _on_topology_stopped(self, info: Any, handled: threading.Event) -> None:
+        """Monitor callback (runs on the stopping topology supervisor's thread)."""
+        try:
+            if self._stopping.is_set() or info.normal:
+                return  # the robot itself is stopping: not a failure (DESIGN.md)
+            log.critical("robot %s: topology supervisor stopped (%s); running every disarm callback",
+                         self.name, info.reason)
+            try:
+                self.safety_controller.topology_down(self.name, info.reason)
+            except SafetyError as exc:  # robot already forgotten
+                log.error("robot %s: topology_down not applied: %s", self.name, exc)
+        finally:
+            handled.set()
+
+    def _on_root_stopped(self, info: Any) -> None:
+        if self._stopping.is_set() or info.normal:
+            return
+        log.critical("robot %s: root supervisor failed (%s); disarming and forgetting the robot",
+                     self.name, info.reason)
+        self._gone = True
+        self._stopping.set()
+        try:
+            self.safety_controller.robot_down(self.name, info.reason)
+        except SafetyError as exc:
+            log.error("robot %s: robot_down not applied: %s", self.name, exc)
+
+    def _on_supervisor_event(self, event: Any) -> None:
+        self.pubsub.publish(("supervisor", type(event).__name__), event)
+
+    # -------------------------------------------------------------- components
+    def _component_started(self, entry: ComponentEntry, instance: Any) -> None:
+        self._instances[entry.path] = instance
+        if _static_disarm(type(instance)) is not None:
+            with self._audit_cond:
+                self._registered.discard(entry.path)
+                self._audit_due[entry.path] = (time.monotonic() + AUDIT_SECONDS, type(instance).__qualname__)
+                self._audit_cond.notify()
+
+    def _register_component_disarm(self, cctx: ComponentContext, opts: Mapping[str, Any] | None) -> None:
+        cls = type(cctx.component)
+        disarm = _static_disarm(cls)
+        if disarm is None:
+            raise RegistrationError(f"component {'/'.join(cctx.path)} ({cls.__qualname__}) has no "
+                                    "@staticmethod disarm(opts) to register", robot=self.name)
+        self.safety_controller.register(self.name, cctx.path, disarm, opts)
+        with self._audit_cond:
+            self._registered.add(cctx.path)
+            self._audit_due.pop(cctx.path, None)
+
+    def _audit_loop(self) -> None:
+        """The registration audit (its own thread, joined on stop)."""
+        with self._audit_cond:
+            while not self._stopped:
+                now = time.monotonic()
+                for path, (due, comp) in list(self._audit_due.items()):
+                    if due <= now:
+                        del self._audit_due[path]
+                        log.warning("robot %s: component %s (%s) implements disarm but did not register it "
+                                    "within %.1f s of starting: the controller cannot make its hardware safe",
+                                    self.name, "/".join(path), comp, AUDIT_SECONDS)
+                        self.pubsub.publish(("safety", "audit"), RegistrationAudit(path, comp, AUDIT_SECONDS))
+                wait = min((due for due, _ in self._audit_due.values()), default=now + 3600) - now
+                self._audit_cond.wait(max(wait, 0.001))
+
+    def _report_error(self, path: tuple[str, ...], error: object) -> None:
+        self.safety_controller.report_error(self.name, path, error)
+
+    def controller(self, name: str) -> Any:
+        """The running robot-level controller component called ``name``.
+
+        Raises:
+            LookupError: no such controller, or it is not running right now.
+        """
+        inst = self._instances.get(("controller", name))
+        if inst is None:
+            raise LookupError(f"robot {self.name}: no running controller {name!r} "
+                              f"(defined: {[c.name for c in type(self).definition.controllers]})")
+        return inst
+
+    def component(self, path: tuple[str, ...]) -> Any:
+        """The running component instance at ``path`` (LookupError if none)."""
+        inst = self._instances.get(tuple(path))
+        if inst is None:
+            raise LookupError(f"robot {self.name}: no running component at {'/'.join(path)}")
+        return inst
+
+    def emergency_disarm(self, *, cause: str = "estop", reason: object = None,
+                         timeout: float | None = None) -> None:
+        """Disarm now, directly (no command routing): for e-stops and watchdogs.
+
+        Does nothing when the robot is not armed. Runs on the caller's thread.
+        """
+        if self.safety_controller.state(self.name) != _safety.SafetyState.ARMED:
+            return
+        log.warning("robot %s: emergency disarm (%s) %s", self.name, cause, reason or "")
+        try:
+            self.safety_controller.flip_disarm(self.name, timeout=timeout, cause=cause)
+        except SafetyError as exc:
+            if exc.code not in ("already_disarmed", "already_disarming", "already_in_error"):
+                raise
+
+    # ---------------------------------------------------------------- commands
+    @property
+    def operational_state(self) -> str:
+        """``disarmed`` | ``idle`` | ``executing`` | custom | ``disarming`` | ``error``."""
+        if self._gone:
+            return "error"
+        s = self.safety_controller.state(self.name)
+        if s == _safety.SafetyState.DISARMING:
+            return "disarming"
+        if s == _safety.SafetyState.ERROR:
+            return "error"
+        if self._running:
+            return "executing"
+        if s == _safety.SafetyState.DISARMED:
+            return "disarmed"
+        return self._op
+
+    def execute(self, name: str, **goal: Any) -> CommandHandle:
+        """Run command ``name`` with ``goal`` on its own thread.
+
+        Returns:
+            A :class:`CommandHandle` (``result(timeout)``, ``done()``, ``cancel()``).
+
+        Raises:
+            CommandRejected: at once, with code ``unknown_command``, ``disarming`` (the
+                robot is disarming), ``safety_error`` (the robot is in error),
+                ``not_allowed`` (wrong operational state) or ``busy`` (the command's
+                category is at its concurrency limit).
+        """
+        d = type(self).definition
+        try:
+            cmd = d.command(name)
+        except KeyError:
+            raise CommandRejected("unknown_command", f"robot {self.name}: unknown command {name!r} "
+                                  f"(commands: {', '.join(d.command_names) or 'none'})", command=name) from None
+        with self._lock:
+            if self._stopping.is_set():
+                raise CommandRejected("not_allowed", f"robot {self.name}: stopping; command {name!r} refused",
+                                      command=name)
+            s = self.safety_controller.state(self.name)
+            # disarming admits no command: invariant no_command_while_disarming
+            if s == _safety.SafetyState.DISARMING:
+                raise CommandRejected("disarming", f"robot {self.name} is disarming; command {name!r} refused",
+                                      command=name)
+            if s == _safety.SafetyState.ERROR:
+                raise CommandRejected("safety_error", f"robot {self.name} is in error (force_disarm to "
+                                      f"acknowledge); command {name!r} refused", command=name)
+            op = "executing" if self._running else ("disarmed" if s == _safety.SafetyState.DISARMED else self._op)
+            if op not in cmd.allowed_states:
+                raise CommandRejected("not_allowed", f"robot {self.name}: command {name!r} is not allowed in "
+                                      f"state {op!r} (allowed: {', '.join(cmd.allowed_states)})", command=name)
+            limit = d.category_limits.get(cmd.category, 1)
+            busy = sum(1 for _, c in self._running.values() if c.category == cmd.category)
+            if busy >= limit:
+                raise CommandRejected("busy", f"robot {self.name}: command {name!r} refused: category "
+                                      f"{cmd.category!r} already runs {busy} of {limit}", command=name)
+            handle = CommandHandle(name)
+            started_from = self._op if op == "executing" else op
+            self._running[id(handle)] = (handle, cmd)
+            t = threading.Thread(target=self._run_command, args=(cmd, handle, goal, started_from),
+                                 name=f"beambots-cmd:{self.name}:{name}", daemon=True)
+            self._cmd_threads.add(t)
+        t.start()
+        return handle
+
+    def _run_command(self, cmd: Command, handle: CommandHandle, goal: dict[str, Any], started_from: str) -> None:
+        """Body of a command thread."""
+        value: Any = None
+        exc: BaseException | None = None
+        try:
+            handler = cmd.make_handler()
+            value = handler.run(goal, CommandContext(self, cmd, handle.cancelled, _DirectSafety(self, handle)))
+        except BaseException as e:  # the handle carries it to the caller
+            exc = e
+        d = type(self).definition
+        with self._lock:
+            self._running.pop(id(handle), None)
+            self._cmd_threads.discard(threading.current_thread())
+            nxt = None
+            if exc is None and isinstance(value, Result):
+                nxt, value = value.next_state, value.value
+                if nxt is not None and nxt != "idle" and nxt not in d.custom_state_names:
+                    exc = DefinitionError(f"command {cmd.name!r} returned Result(next_state={nxt!r}), which "
+                                          "is not idle or a custom state")
+                    nxt = None
+            if self.safety_controller_state_is_armed():
+                if exc is None and nxt is None:
+                    nxt = cmd.next_state
+                if nxt is not None:
+                    self._op = nxt
+                elif started_from == "disarmed":
+                    self._op = d.initial_state  # after a routed arm: the robot's initial state
+        if exc is not None:
+            log.info("robot %s: command %s failed: %r", self.name, cmd.name, exc)
+        handle._finish(value, exc)
+
+    def safety_controller_state_is_armed(self) -> bool:
+        try:
+            return self.safety_controller.is_armed(self.name)
+        except SafetyError:
+            return False
+
+    # ----------------------------------------------------------------- router
+    # The safety controller calls these (DESIGN.md: routing of arm/disarm through
+    # the flagged commands; reference "Failure semantics").
+    @property
+    def has_arm_command(self) -> bool:
+        return type(self).definition.arm_command is not None
+
+    @property
+    def has_disarm_command(self) -> bool:
+        return type(self).definition.disarm_command is not None
+
+    def prearm_blockers(self) -> list[str]:
+        """Every failing pre-arm check's reason (all of them, not the first)."""
+        reasons: list[str] = []
+        for check in type(self).definition.prearm_checks:
+            label = getattr(check, "__name__", repr(check))
+            try:
+                r = check(self)
+            except Exception as exc:  # a broken check blocks arming; never passes silently
+                reasons.append(f"{label}: raised {type(exc).__name__}: {exc}")
+                continue
+            if r is None or r is True:
+                continue
+            reasons.append(f"{label}: {'failed' if r is False else r}")
+        return reasons
+
+    def route_arm(self, timeout: float | None) -> None:
+        self._route(type(self).definition.arm_command, timeout, "arm_command_failed")
+
+    def route_disarm(self, timeout: float | None) -> None:
+        self._route(type(self).definition.disarm_command, timeout, "disarm_command_failed")
+
+    def _route(self, cmd: Command | None, timeout: float | None, before_flip: str) -> None:
+        assert cmd is not None
+        ctl = self.safety_controller
+        # The machine answers first: a request it rejects never runs a command
+        # (``safety.arm`` on an armed robot is ``already_armed``, not a routing failure).
+        event = "arm" if before_flip == "arm_command_failed" else "disarm"
+        reject = _machine_step(ctl.state(self.name), event).reject
+        if reject is not None:
+            raise SafetyError(reject, f"robot {self.name}: {event} refused in state "
+                              f"{ctl.state(self.name)}: {reject}", robot=self.name)
+        if event == "arm":
+            # Pre-arm checks refuse before the arm command runs, with every reason at once.
+            blockers = self.prearm_blockers()
+            if blockers:
+                raise SafetyError("prearm_failed", f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
+                                  robot=self.name, reason=blockers)
+        goal = {"timeout": timeout} if before_flip == "disarm_command_failed" and timeout is not None else {}
+        try:
+            handle = self.execute(cmd.name, **goal)
+        except CommandRejected as exc:
+            ctl.fire_routing(self.name, before_flip, cause="command", reason=exc)
+            raise SafetyError(before_flip, f"robot {self.name}: {cmd.name!r} command refused before the flip: "
+                              f"{exc}", robot=self.name, reason=exc) from exc
+        wait = cmd.timeout if cmd.timeout is not None else None
+        if wait is None and timeout is not None:
+            wait = timeout + 1.0
+        try:
+            handle.result(wait)
+        except BaseException as exc:
+            if isinstance(exc, TimeoutError):
+                handle.cancel()
+            if not handle.flipped:
+                ctl.fire_routing(self.name, before_flip, cause="command", reason=exc)
+                raise SafetyError(before_flip, f"robot {self.name}: {cmd.name!r} command failed before the "
+                                  f"flip: {exc!r}", robot=self.name, reason=exc) from exc
+            ctl.fire_routing(self.name, "command_failed_after_flip", cause="command", reason=exc)
+            raise
+        if not handle.flipped:
+            reason = f"{cmd.name!r} command returned without flipping the safety state"
+            ctl.fire_routing(self.name, before_flip, cause="command", reason=reason)
+            raise SafetyError(before_flip, f"robot {self.name}: {reason}", robot=self.name, reason=reason)
+
+    def cancel_commands(self, reason: object = None) -> None:
+        """Action ``cancel_commands``: the robot is leaving ``armed``.
+
+        Runs under the controller's write lock for this robot; only sets events.
+        """
+        with self._lock:
+            self._op = type(self).definition.initial_state
+            for handle, cmd in list(self._running.values()):
+                if cmd.handler_cls.cancel_on_disarm:
+                    handle.cancel()
+
+    # ----------------------------------------------------------------- pub/sub
+    def subscribe(self, prefix: tuple[str, ...] = (), maxsize: int = 1024) -> Any:
+        """Subscribe to this robot's messages under ``prefix`` (``("state_machine",)``...)."""
+        return self.pubsub.subscribe(tuple(prefix), maxsize=maxsize)
+
+    # -------------------------------------------------------------------- stop
+    def stop(self, timeout: float | None = None) -> None:
+        """Stop the robot: disarm it if armed (best effort), stop its tree, forget it.
+
+        Idempotent. Commands still running are cancelled and joined.
+        """
+        if self._stopped:
+            return
+        self._stopping.set()
+        self._teardown(disarm=not self._gone, timeout=timeout)
+
+    def _teardown(self, *, disarm: bool, timeout: float | None = None) -> None:
+        self._stopping.set()
+        ctl = self.safety_controller
+        if disarm:
+            try:
+                ctl.stop_robot(self.name, cause="shutdown")
+            except SafetyError as exc:
+                log.error("robot %s: disarm on stop: %s", self.name, exc)
+        with self._lock:
+            for handle, _ in self._running.values():
+                handle.cancel()
+            threads = list(self._cmd_threads)
+        deadline = time.monotonic() + (timeout if timeout is not None else self.settings.component_shutdown_timeout)
+        for t in threads:
+            t.join(max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                log.error("robot %s: command thread %s did not return on stop; abandoned", self.name, t.name)
+        if self._root is not None:
+            self._root.stop(timeout if timeout is not None else self.settings.component_shutdown_timeout * 4)
+        with self._audit_cond:
+            self._stopped = True
+            self._audit_cond.notify_all()
+        self._audit_thread.join(5.0)
+        if self._guardian is not None:
+            self._guardian.clean_stop(self.name)
+        try:
+            ctl.remove_robot(self.name)
+        except SafetyError:
+            pass  # already forgotten (robot_down)
+        if self._journal is not None and self._guardian is None:
+            self._journal.close()
+        if self._guardian is not None:
+            self._guardian.close()
+        self.pubsub.close()
+
+    def __enter__(self) -> Robot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {getattr(self, 'name', '?')}>"
+
+
+def _static_disarm(cls: type) -> Any:
+    try:
+        attr = inspect.getattr_static(cls, "disarm")
+    except AttributeError:
+        return None
+    if isinstance(attr, staticmethod):
+        return getattr(cls, "disarm")
+    return None
+
+
+_RESERVED = frozenset(n for n in dir(Robot) if not n.startswith("__")) | frozenset(
+    {"name", "settings", "pubsub", "safety", "safety_controller", "definition", "topology", "commands",
+     "states", "controllers", "sensors", "prearm_checks", "initial_state", "category_limits"})

@@ -1,0 +1,48 @@
+"""Robot settings."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ..errors import DefinitionError
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Per-robot settings.
+
+    Args:
+        topology_max_restarts: restarts the topology supervisor tolerates within
+            ``topology_max_seconds`` before it stops and the robot is force-disarmed
+            into ``error`` (reference: "Hardware Error Reporting and Escalation").
+        topology_max_seconds: the sliding window for that budget.
+        disarm_timeout: per-callback disarm timeout in seconds.
+        guardian: run disarm callbacks in the guardian process, which also disarms
+            when this interpreter crashes, hangs or is starved.
+        guardian_window: seconds without a heartbeat before the guardian acts.
+        journal: path of the safety journal (SQLite); None for none.
+        component_shutdown_timeout: seconds a component gets to return on stop.
+    """
+
+    topology_max_restarts: int = 3
+    topology_max_seconds: float = 5.0
+    disarm_timeout: float = 5.0
+    guardian: bool = False
+    guardian_window: float = 0.5
+    journal: str | None = None
+    component_shutdown_timeout: float = 2.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.topology_max_restarts, bool) or not isinstance(self.topology_max_restarts, int) \
+                or self.topology_max_restarts < 0:
+            raise DefinitionError(f"Settings: topology_max_restarts must be a whole number >= 0, "
+                                  f"got {self.topology_max_restarts!r}")
+        for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
+        if not isinstance(self.guardian, bool):
+            raise DefinitionError(f"Settings: guardian must be True or False, got {self.guardian!r}")
+        if self.journal is not None and not isinstance(self.journal, str):
+            raise DefinitionError(f"Settings: journal must be a path string or None, got {self.journal!r}")
