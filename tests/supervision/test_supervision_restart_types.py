@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from sup_helpers import Boom, Journal, Workers, stop_all
+from sup_helpers import Boom, Journal, ManualClock, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     EXCEPTION,
@@ -84,3 +84,45 @@ def test_a_worker_whose_factory_returns_garbage_fails_with_a_clear_error():
     assert isinstance(err.value.__cause__, TypeError)
     assert "neither a Supervisor nor a worker" in str(err.value.__cause__)
     assert err.value.child == "junk"
+
+
+class FailsStartsAfterFirst:
+    """Runs, crashes, then fails ``failing`` restarts in start() before working again."""
+
+    def __init__(self, journal: Journal, failing: int) -> None:
+        self.journal, self.failing = journal, failing
+
+    def start(self, ctx):
+        self.journal.append(("start", ctx.incarnation))
+        if 1 <= ctx.incarnation <= self.failing:
+            raise Boom(f"restart {ctx.incarnation} failed")
+
+    def run(self, ctx):
+        if ctx.incarnation == 0:
+            raise Boom("first run crashes")
+        ctx.stopping.wait()
+
+
+@pytest.mark.parametrize(("max_restarts", "survives"), [(3, True), (2, False)])
+def test_a_failed_restart_is_retried_and_each_attempt_counts(max_restarts, survives):
+    # OTP try_again_restart: a restart whose start fails is tried again, and every
+    # attempt goes through add_restart.
+    journal, events = Journal(), Journal()
+    monitor = Monitor()
+    sup = Supervisor("sup", [ChildSpec("flaky", lambda: FailsStartsAfterFirst(journal, 2))],
+                     max_restarts=max_restarts, clock=ManualClock(), on_event=events.append)
+    sup.monitor(monitor)
+    sup.start()
+    if survives:
+        journal.wait_for(lambda r: ("start", 3) in r, "the third restart")
+        events.wait_type(ChildRestarted, 3)
+        assert sup.restart_count == 3 and sup.is_alive
+        stop_all(sup)
+        assert monitor.infos[0].normal
+    else:
+        info = monitor.wait()
+        assert sup.join(10.0)
+        assert (info.normal, str(info.exc)) == (False, "restart 2 failed")
+        assert journal.snapshot() == [("start", 0), ("start", 1), ("start", 2)]
+    reasons = [e.reason for e in events.of_type(ChildExited)]
+    assert reasons == ["exception", "start_failed", "start_failed"]

@@ -183,3 +183,31 @@ def test_bad_children_are_refused_by_name():
         ChildSpec("a", None)
     with pytest.raises(ValueError, match="non-empty str"):
         ChildSpec("", object)
+
+
+def test_a_monitor_stopping_the_whole_tree_from_a_failed_subtree_does_not_deadlock():
+    # What a safety controller may do when the topology supervisor fails: stop the
+    # robot's root from the monitor, which runs on the topology supervisor's thread.
+    workers, results = Workers(), []
+    root_holder: list[Supervisor] = []
+
+    def topology():
+        sup = Supervisor("topology", [workers.spec("servo")], max_restarts=0)
+        sup.monitor(lambda info: results.append((info.normal,
+                                                 root_holder[0].stop(timeout=WAIT))))
+        return sup
+
+    root = Supervisor("root", [workers.spec("pubsub"),
+                               ChildSpec("topology", topology, shutdown_timeout=None)],
+                      max_restarts=5)
+    root_holder.append(root)
+    monitor = Monitor()
+    root.monitor(monitor)
+    root.start()
+    workers.crash("servo")
+    assert monitor.wait().normal         # root was stopped, not failed
+    assert root.join(WAIT)
+    # stop() from inside the tree only requested the stop (False: not yet finished);
+    # the restarted topology's monitor reports the stop too, also without waiting.
+    assert results[0] == (False, False)
+    assert all(stopped is False for _, stopped in results)

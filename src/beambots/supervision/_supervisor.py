@@ -332,8 +332,6 @@ class Supervisor:
             called), False if the timeout expired first or the wait was skipped.
         """
         self._request_stop()
-        if self._in_own_tree():
-            return self._thread is None or not self._thread.is_alive()
         return self.join(timeout)
 
     def join(self, timeout: float | None = None) -> bool:
@@ -343,14 +341,15 @@ class Supervisor:
             timeout: seconds to wait, None for as long as it takes.
 
         Returns:
-            True if the thread has finished (or never existed), False on timeout or
-            when called from the supervisor's own thread.
+            True if the thread has finished (or never existed); False on timeout, or at
+            once when called from this supervisor's own tree (its thread, a worker, or
+            a descendant's monitor), where waiting would wait on the calling thread.
         """
         thread = self._thread
         if thread is None:
             return True
-        if thread is threading.current_thread():
-            return False
+        if self._in_own_tree():
+            return not thread.is_alive()
         thread.join(timeout)
         return not thread.is_alive()
 
