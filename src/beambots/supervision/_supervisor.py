@@ -199,10 +199,11 @@ class Supervisor:
         max_seconds: the sliding window, in seconds of ``clock``.
         clock: monotonic clock for the window only (tests pass a manual clock); real
             waits (shutdown timeouts) always use ``time.monotonic``.
-        on_event: optional hook given every :mod:`event <beambots.supervision>` of this
-            supervisor (not of its child supervisors, which have their own hook). Runs on
-            the supervisor's own thread, synchronously: keep it short (publish and
-            return); an exception from it is logged and ignored.
+        on_event: optional hook given every event of this supervisor
+            (``ChildStarted``, ``ChildExited``, ``ChildRestarted``, ``ChildTerminated``,
+            ``SupervisorStopped``), not those of its child supervisors, which have their
+            own hook. Runs on the supervisor's own thread, synchronously, so keep it short
+            (publish and return); an exception from it is logged and ignored.
 
     Raises:
         ValueError: a bad name, strategy, budget, window or duplicate child id.
@@ -727,9 +728,9 @@ class Supervisor:
                     f"child {inc.slot.spec.id!r} did not finish start(ctx) within "
                     f"{inc.slot.spec.shutdown_timeout} s of being asked to stop")
             if notice is _STOP:
-                # Stop while a worker is starting: ask it to stop and give it its
-                # shutdown_timeout to return from start, as for any termination.
-                self._stop_requested = True
+                # Stop while a worker is starting (_request_stop already raised the flag):
+                # ask it to stop and give it its shutdown_timeout to return from start,
+                # as for any termination.
                 inc.ctx.stopping.set()
                 if inc.slot.spec.shutdown_timeout is not None:
                     deadline = time.monotonic() + inc.slot.spec.shutdown_timeout
