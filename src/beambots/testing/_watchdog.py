@@ -35,6 +35,8 @@ class SimulatedWatchdog(PtyDevice):
     """
 
     def __init__(self, window: float = 0.5, *, clock: Callable[[], float] | None = None) -> None:
+        if clock is not None and not hasattr(clock, "on_advance"):
+            raise TypeError("SimulatedWatchdog: a custom clock must offer on_advance (use ManualClock)")
         super().__init__("watchdog")
         self.window = float(window)
         self.clock: Callable[[], float] = clock or time.monotonic
@@ -48,10 +50,7 @@ class SimulatedWatchdog(PtyDevice):
         if clock is None:
             self._checker = threading.Thread(target=self._check_loop, name="watchdog-sim-check", daemon=True)
         else:
-            on_advance = getattr(clock, "on_advance", None)
-            if on_advance is None:
-                raise TypeError("SimulatedWatchdog: a custom clock must offer on_advance (use ManualClock)")
-            on_advance(lambda now: self.check())
+            clock.on_advance(lambda now: self.check())  # type: ignore[attr-defined]
 
     def start(self) -> SimulatedWatchdog:
         super().start()

@@ -1,0 +1,107 @@
+"""EStop: the byte protocol on the pty simulator, and the real pyserial modem-line path."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import serial
+from hardware_helpers import start_component
+
+from beambots.hardware.estop import ByteReader, EStop
+from beambots.testing import ManualClock, SimulatedEStop, patch_modem_lines
+
+
+def run_in_thread(component, ctx):
+    t = threading.Thread(target=component.run, args=(ctx,))
+    t.start()
+    return t
+
+
+def test_pressing_the_simulated_button_disarms_with_cause_estop(robot):
+    with SimulatedEStop(period=0.02) as box:
+        es = EStop()
+        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="bytes", window=5.0)
+        robot.safety.state = "armed"
+        t = run_in_thread(es, ctx)
+        try:
+            box.press()
+            assert robot.emergency.wait(timeout=10)
+        finally:
+            ctx.stopping.set()
+            t.join()
+        cause, reason = robot.emergencies[0]
+        assert cause == "estop" and box.port in reason and "opened" in reason
+        assert robot.registrations == {}   # an input: nothing of its own to disarm
+
+
+def test_a_silent_box_counts_as_open(robot):
+    with SimulatedEStop(period=0.02) as box:
+        es = EStop()
+        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="bytes", window=0.2)
+        robot.safety.state = "armed"
+        t = run_in_thread(es, ctx)
+        try:
+            box.go_silent()
+            assert robot.emergency.wait(timeout=10)
+        finally:
+            ctx.stopping.set()
+            t.join()
+
+
+def test_byte_reader_window_with_manual_clock():
+    ser = serial.serial_for_url("loop://", timeout=0)
+    clock = ManualClock()
+    r = ByteReader(ser, window=0.5, clock=clock)
+    assert not r.closed()                 # open until the box first says closed
+    ser.write(b"C")
+    assert r.closed()
+    clock.advance(0.5)
+    assert r.closed()                     # at the window: still fresh
+    clock.advance(0.01)
+    assert not r.closed()                 # stale: open
+    ser.write(b"CO")
+    assert not r.closed()                 # the latest report wins
+    ser.close()
+
+
+def test_modem_line_cts_on_a_pty_through_pyserials_getter(robot):
+    """The real adapter path: pyserial's ``cts`` property, lines emulated at its ioctl layer."""
+    with SimulatedEStop() as box, patch_modem_lines(box.port) as lines:
+        lines.set(box.port, cts=True)
+        es = EStop()
+        start_component(robot, es, ("sensor", "estop"), port=box.port, line="cts")
+        assert lines.get(box.port, "rts")     # the contact loop's source is driven high
+        robot.safety.state = "armed"
+        assert es.poll_once() and robot.emergencies == []
+        lines.set(box.port, cts=False)        # contact opens
+        assert not es.poll_once()
+        assert robot.emergencies[0][0] == "estop" and "cts" in robot.emergencies[0][1]
+        assert not es.poll_once() and es.trips == 1   # disarmed already: no second disarm
+        es._ser.close()
+
+
+def test_modem_line_loop_url_wiring(robot):
+    # pyserial's loop:// wires RTS to CTS: dropping RTS is the contact opening.
+    es = EStop()
+    start_component(robot, es, ("sensor", "estop"), port="loop://", line="cts")
+    robot.safety.state = "armed"
+    assert es.poll_once()
+    es._ser.rts = False
+    assert not es.poll_once() and robot.emergencies[0][0] == "estop"
+    es._ser.close()
+
+
+def test_unreadable_line_counts_as_open(robot):
+    # On a bare pty the modem ioctls fail (ENOTTY): fail-safe, the robot disarms.
+    with SimulatedEStop() as box:
+        es = EStop()
+        start_component(robot, es, ("sensor", "estop"), port=box.port, line="dsr", drive=None)
+        robot.safety.state = "armed"
+        assert not es.poll_once() and robot.emergencies
+        es._ser.close()
+
+
+def test_bad_line_is_rejected(robot):
+    with pytest.raises(ValueError, match="line 'ri' must be one of cts, dsr, cd, bytes"):
+        start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="ri")
