@@ -1,0 +1,510 @@
+"""The proof obligations of DESIGN.md "Proof obligations", each a z3 query.
+
+Every obligation is an :class:`Obligation` in :data:`OBLIGATIONS` (file order is run
+order). Calling one with a ``Spec`` returns an :class:`ObligationResult`;
+:func:`check_all` builds the encoding once and runs them all.
+
+State roles come from state kinds, not names: ``safe`` (disarmed), ``operational``
+(armed), ``transient`` (disarming), ``fault`` (error). Events are taken by name.
+
+Most obligations are *local*: a property of single table cells that must hold for
+every state, reachable or not. Their counterexample is first found with the start
+state free, then re-found as the shortest path from the initial state (BMC), so the
+trace printed starts at the initial state and ends with the violating step.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import z3
+
+from beambots.errors import SpecError
+from beambots.spec import Spec
+
+from ._encoding import NO_OUTCOME, RUN_CALLBACKS, EdgePath, Encoding, MissingVocabulary, format_trace
+from ._temporal import bmc_armed_after_error, check_induction
+
+DEFAULT_DEPTH = 12
+
+Verdict = tuple[bool, list[str], str]
+"""(holds, trace, message) as returned by an obligation's query."""
+
+Decode = Callable[[z3.ModelRef], tuple[list[str], str]]
+Build = Callable[[z3.ExprRef], tuple[z3.BoolRef, Decode]]
+
+
+@dataclass(frozen=True)
+class ObligationResult:
+    """Result of one obligation on one spec.
+
+    Attributes:
+        name: the obligation's name (an ``[invariants]`` name when the spec names it).
+        holds: True when z3 proved it.
+        seconds: wall time of the query.
+        trace: counterexample as alternating state and event names, starting at the
+            initial state and ending with the violating step; empty when it holds or
+            when no trace can exist (an unreachable state).
+        message: one line: what was proved, or what the counterexample shows.
+        named: the spec's ``[invariants]`` names this obligation.
+    """
+
+    name: str
+    holds: bool
+    seconds: float
+    trace: list[str] = field(default_factory=list)
+    message: str = ""
+    named: bool = False
+
+    @property
+    def trace_text(self) -> str:
+        """The trace as ``disarmed -arm-> armed -disarm-> ...``."""
+        return format_trace(self.trace)
+
+
+@dataclass(frozen=True)
+class Obligation:
+    """A named proof obligation.
+
+    Attributes:
+        name: the name a spec's ``[invariants]`` table uses for it.
+        doc: what it means, in one line.
+        query: ``query(encoding, depth) -> (holds, trace, message)``.
+    """
+
+    name: str
+    doc: str
+    query: Callable[[Encoding, int], Verdict]
+
+    def __call__(self, spec: Spec, *, depth: int = DEFAULT_DEPTH) -> ObligationResult:
+        """Check this obligation alone on ``spec``."""
+        return self.run(Encoding(spec), depth=depth)
+
+    def run(self, enc: Encoding, *, depth: int = DEFAULT_DEPTH, named: bool = False) -> ObligationResult:
+        """Check this obligation on an existing encoding."""
+        t0 = time.perf_counter()
+        try:
+            holds, trace, message = self.query(enc, depth)
+        except MissingVocabulary as exc:
+            holds, trace, message = False, [], f"cannot be checked: {exc}"
+        return ObligationResult(self.name, holds, time.perf_counter() - t0, trace, message, named)
+
+
+OBLIGATIONS: dict[str, Obligation] = {}
+
+
+def _obligation(name: str, doc: str) -> Callable[[Callable[[Encoding, int], Verdict]], Obligation]:
+    def register(fn: Callable[[Encoding, int], Verdict]) -> Obligation:
+        if name in OBLIGATIONS:
+            raise RuntimeError(f"obligation {name!r} registered twice")
+        ob = Obligation(name, doc, fn)
+        OBLIGATIONS[name] = ob
+        return ob
+    return register
+
+
+# -- generic query shapes -------------------------------------------------------------
+
+def _local(enc: Encoding, depth: int, build: Build, proved: str) -> Verdict:
+    """A cell property: violated iff ``build(start)`` is satisfiable for some start state."""
+    start = enc.state_var("start")
+    cons, decode = build(start)
+    model = enc.solve(cons)
+    if model is None:
+        return True, [], proved
+    tail, why = decode(model)
+    start_name = enc.state_name(model, start)
+
+    # Shortest path from the initial state to *some* violating start (the bound
+    # |states| - 1 reaches every reachable state, so the search is exact).
+    path = EdgePath(enc, enc.initial, tag="w")
+    for k in range(max(depth, len(enc.spec.states) - 1) + 1):
+        if k:
+            path.extend()
+        cons_k, decode_k = build(path.end)
+        m = enc.solve(path.constraints, cons_k)
+        if m is not None:
+            tail_k, why_k = decode_k(m)
+            return False, path.decode(m) + tail_k, why_k
+    return False, [start_name] + tail, f"{why} ({start_name!r} is unreachable from {enc.spec.initial!r})"
+
+
+def _pair_rule(enc: Encoding, events: Sequence[str], where: Callable[[z3.ExprRef], z3.BoolRef],
+               ok: Callable[[z3.ExprRef, z3.ExprRef], z3.BoolRef], expect: str) -> Build:
+    """Build for: in every state satisfying ``where``, each listed event's outcome satisfies ``ok``.
+
+    A missing outcome counts as a violation too (the runtime could not act on it).
+    """
+    values = [enc.ev(e) for e in events]
+
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        e, c = enc.event_var("e"), enc.claim_var("c")
+        has = enc.claim_for(c, start, e)
+        cons = z3.And(enc.any_of(e == v for v in values), where(start),
+                      z3.Or(enc.no_claim(start, e), z3.And(has, z3.Not(ok(c, start)))))
+
+        def decode(m: z3.ModelRef) -> tuple[list[str], str]:
+            s, ev = enc.state_name(m, start), enc.event_name(m, e)
+            if enc.holds_in(m, z3.And(has, z3.Not(ok(c, start)))):
+                claim = enc.claim_of(m, c)
+                return [ev, claim.token], f"({s}, {ev}) {claim.describe()}; expected {expect}"
+            return [ev, NO_OUTCOME], f"({s}, {ev}) has no outcome; expected {expect}"
+        return cons, decode
+    return build
+
+
+def _step_rule(enc: Encoding, bad: Callable[[z3.ExprRef, z3.ExprRef], z3.BoolRef],
+               explain: Callable[[str, Encoding, object], str]) -> Build:
+    """Build for: no claim ``c`` from ``start`` satisfies ``bad(c, start)``."""
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        c = enc.claim_var("c")
+        cons = z3.And(enc.src(c) == start, bad(c, start))
+
+        def decode(m: z3.ModelRef) -> tuple[list[str], str]:
+            claim = enc.claim_of(m, c)
+            return [claim.event, claim.token], explain(enc.state_name(m, start), enc, claim)
+        return cons, decode
+    return build
+
+
+def _state_rule(enc: Encoding, bad: Callable[[z3.ExprRef], z3.BoolRef], tail: list[str],
+                explain: Callable[[str], str]) -> Build:
+    """Build for a property of states themselves (e.g. which admit commands)."""
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        return bad(start), lambda m: (list(tail), explain(enc.state_name(m, start)))
+    return build
+
+
+def _names(names: Sequence[str]) -> str:
+    return ", ".join(names) if names else "(none)"
+
+
+# -- the obligations -------------------------------------------------------------------
+
+@_obligation("totality", "every (state, event) pair has at least one outcome")
+def _totality(enc: Encoding, depth: int) -> Verdict:
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        e = enc.event_var("e")
+
+        def decode(m: z3.ModelRef) -> tuple[list[str], str]:
+            s, ev = enc.state_name(m, start), enc.event_name(m, e)
+            return [ev, NO_OUTCOME], f"({s}, {ev}) has no outcome: neither a transition nor a rejection"
+        return enc.no_claim(start, e), decode
+    return _local(enc, depth, build, "every (state, event) pair has an outcome")
+
+
+@_obligation("determinism", "no (state, event) pair has more than one outcome")
+def _determinism(enc: Encoding, depth: int) -> Verdict:
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        c1, c2 = enc.claim_var("c1"), enc.claim_var("c2")
+        cons = z3.And(c1 != c2, enc.src(c1) == start, enc.src(c2) == start, enc.evt(c1) == enc.evt(c2))
+
+        def decode(m: z3.ModelRef) -> tuple[list[str], str]:
+            a, b = enc.claim_of(m, c1), enc.claim_of(m, c2)
+            return [a.event, f"{a.token} | {b.token}"], (
+                f"({a.source}, {a.event}) has two outcomes: it {a.describe()} and it {b.describe()}")
+        return cons, decode
+    return _local(enc, depth, build, "no pair has two outcomes")
+
+
+@_obligation("no_arm_from_error", "arm is rejected in every error state")
+def _no_arm_from_error(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    build = _pair_rule(enc, ["arm"], enc.is_error, lambda c, s: z3.Not(enc.moves(c)),
+                       "a rejection: a robot in error cannot be armed")
+    return _local(enc, depth, build, "arm is rejected in " + _names(enc.names_of_kind("fault")))
+
+
+@_obligation("armed_after_error_needs_force_disarm",
+             "on any trace, an armed state after an error state needs a force_disarm in between")
+def _armed_after_error(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    enc.require_kind("operational")
+    found = bmc_armed_after_error(enc, depth)
+    induction = check_induction(enc)
+    if found is not None:
+        trace, why = found
+        return False, trace, why + ("" if induction.holds else f"; and {induction.message}")
+    if not induction.holds:
+        return False, induction.counterexample, (
+            f"no counterexample within {depth} steps, but not proved unbounded: {induction.message}")
+    return True, [], f"no counterexample within {depth} steps (BMC); {induction.message}"
+
+
+@_obligation("failed_callbacks_end_in_error",
+             "a failed, raised or timed-out callback always ends in error, never disarmed")
+def _failed_callbacks(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    cf = enc.ev("callbacks_failed")
+
+    def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
+        c = enc.claim_var("c")
+        missing = z3.And(enc.is_transient(start), enc.no_claim(start, cf))
+        bad_outcome = z3.And(enc.is_transient(start), enc.claim_for(c, start, cf),
+                             z3.Not(z3.And(enc.moves(c), enc.is_error(enc.nxt(c)))))
+        # A non-transient target of run_callbacks is committed after the callbacks
+        # ran, whatever they did (spec header): only error is right when they fail.
+        bad_direct = z3.And(enc.src(c) == start, enc.moves(c), enc.has_action(c, RUN_CALLBACKS),
+                            z3.Not(enc.is_transient(enc.nxt(c))), z3.Not(enc.is_error(enc.nxt(c))))
+
+        def decode(m: z3.ModelRef) -> tuple[list[str], str]:
+            s = enc.state_name(m, start)
+            if enc.holds_in(m, missing):
+                return ["callbacks_failed", NO_OUTCOME], f"callbacks_failed has no outcome in {s!r}"
+            claim = enc.claim_of(m, c)
+            if enc.holds_in(m, bad_outcome):
+                return ["callbacks_failed", claim.token], (
+                    f"callbacks failed while {s!r} but ({s}, callbacks_failed) {claim.describe()}; "
+                    f"it must go to error")
+            return [claim.event, claim.token], (
+                f"({s}, {claim.event}) runs the disarm callbacks and lands in {claim.target!r} "
+                f"whatever they did; a failure must end in error")
+        return z3.Or(missing, bad_outcome, bad_direct), decode
+    return _local(enc, depth, build, "every callback failure ends in "
+                  + _names(enc.names_of_kind("fault")))
+
+
+@_obligation("no_command_while_disarming", "a disarming (transient) state admits no command")
+def _no_command_while_disarming(enc: Encoding, depth: int) -> Verdict:
+    build = _state_rule(enc, lambda s: z3.And(enc.is_transient(s), enc.admits(s)), ["command", "admitted"],
+                        lambda s: f"transient state {s!r} admits commands (admits_commands = true)")
+    return _local(enc, depth, build, "no transient state admits commands")
+
+
+@_obligation("no_arm_while_disarming", "arm is rejected in every disarming (transient) state")
+def _no_arm_while_disarming(enc: Encoding, depth: int) -> Verdict:
+    build = _pair_rule(enc, ["arm"], enc.is_transient, lambda c, s: z3.Not(enc.moves(c)),
+                       "a rejection: an arm cannot overtake a disarm in progress")
+    return _local(enc, depth, build, "arm is rejected in " + _names(enc.names_of_kind("transient")))
+
+
+@_obligation("no_command_in_error", "an error state admits no command")
+def _no_command_in_error(enc: Encoding, depth: int) -> Verdict:
+    build = _state_rule(enc, lambda s: z3.And(enc.is_error(s), enc.admits(s)), ["command", "admitted"],
+                        lambda s: f"error state {s!r} admits commands (admits_commands = true)")
+    return _local(enc, depth, build, "no error state admits commands")
+
+
+@_obligation("force_disarm_only_from_error", "force_disarm is rejected outside error")
+def _force_disarm_only_from_error(enc: Encoding, depth: int) -> Verdict:
+    build = _pair_rule(enc, ["force_disarm"], lambda s: z3.Not(enc.is_error(s)),
+                       lambda c, s: z3.Not(enc.moves(c)),
+                       "a rejection: force_disarm acknowledges an error, it is not a shortcut")
+    return _local(enc, depth, build, "force_disarm is rejected in every non-error state")
+
+
+@_obligation("force_disarm_lands_disarmed", "force_disarm in error is accepted and lands in disarmed")
+def _force_disarm_lands_disarmed(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    enc.require_kind("safe")
+    build = _pair_rule(enc, ["force_disarm"], enc.is_error,
+                       lambda c, s: z3.And(enc.moves(c), enc.is_safe(enc.nxt(c))),
+                       "a transition to " + _names(enc.names_of_kind("safe")))
+    return _local(enc, depth, build, "force_disarm takes every error state to "
+                  + _names(enc.names_of_kind("safe")))
+
+
+@_obligation("topology_down_ends_in_error",
+             "topology_down from any state runs the callbacks and ends in error")
+def _topology_down(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    build = _pair_rule(enc, ["topology_down"], lambda s: enc.true(),
+                       lambda c, s: z3.And(enc.moves(c), enc.is_error(enc.nxt(c)),
+                                           enc.has_action(c, RUN_CALLBACKS)),
+                       "a transition to error with run_callbacks")
+    return _local(enc, depth, build, "topology_down runs the callbacks and ends in error from every state")
+
+
+@_obligation("only_arm_enters_armed", "only the arm event moves a non-armed state into armed")
+def _only_arm_enters_armed(enc: Encoding, depth: int) -> Verdict:
+    arm = enc.ev_or_none("arm")
+
+    def bad(c: z3.ExprRef, s: z3.ExprRef) -> z3.BoolRef:
+        not_arm = enc.true() if arm is None else enc.evt(c) != arm
+        return z3.And(enc.moves(c), enc.is_armed(enc.nxt(c)), z3.Not(enc.is_armed(s)), not_arm)
+
+    build = _step_rule(enc, bad, lambda s, e, cl: (
+        f"({s}, {cl.event}) moves {s!r} into armed state {cl.target!r}; only arm may"))
+    return _local(enc, depth, build, "only arm enters " + _names(enc.names_of_kind("operational")))
+
+
+@_obligation("routing_arm_failure_unchanged",
+             "arm_command_failed leaves the state unchanged (rejection or self-loop)")
+def _routing_arm(enc: Encoding, depth: int) -> Verdict:
+    build = _pair_rule(enc, ["arm_command_failed"], lambda s: enc.true(),
+                       lambda c, s: z3.Or(z3.Not(enc.moves(c)), enc.nxt(c) == s),
+                       "the state unchanged (a rejection or a self-loop)")
+    return _local(enc, depth, build, "a failed arm command never changes the state")
+
+
+@_obligation("routing_disarm_failure_escalates",
+             "disarm_command_failed in an armed or disarming state goes to error")
+def _routing_disarm(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+    build = _pair_rule(enc, ["disarm_command_failed"],
+                       lambda s: z3.Or(enc.is_armed(s), enc.is_transient(s)),
+                       lambda c, s: z3.And(enc.moves(c), enc.is_error(enc.nxt(c))),
+                       "a transition to error: hardware is in doubt")
+    return _local(enc, depth, build, "a failed disarm command escalates to error from armed and disarming")
+
+
+@_obligation("routing_failure_after_flip_preserves",
+             "command_failed_after_flip keeps whatever state the command left")
+def _routing_after_flip(enc: Encoding, depth: int) -> Verdict:
+    build = _pair_rule(enc, ["command_failed_after_flip"], lambda s: enc.true(),
+                       lambda c, s: z3.Or(z3.Not(enc.moves(c)), enc.nxt(c) == s),
+                       "the state preserved (a self-loop or a rejection)")
+    return _local(enc, depth, build, "a command failing after its flip preserves the state")
+
+
+def _reach_length(enc: Encoding) -> int:
+    # A shortest path visits each state at most once, so |states| - 1 steps reach
+    # everything reachable: the bounded query below is exact, not an approximation.
+    return max(len(enc.spec.states) - 1, 0)
+
+
+def _reach_paths(enc: Encoding, tag: str, starts: dict[str, z3.ExprRef]) -> dict[str, EdgePath]:
+    paths = {}
+    for name, start in starts.items():
+        path = EdgePath(enc, start, tag=f"{tag}.{name}", allow_stay=True)
+        for _ in range(_reach_length(enc)):
+            path.extend()
+        paths[name] = path
+    return paths
+
+
+@_obligation("all_states_reachable", "every declared state is reachable from the initial state")
+def _all_reachable(enc: Encoding, depth: int) -> Verdict:
+    # One unrolling per target, all in one query: the usual case costs one check.
+    paths = _reach_paths(enc, "reach", {name: enc.initial for name in enc.states})
+    goal = {name: paths[name].end == value for name, value in enc.states.items()}
+    if enc.solve([c for p in paths.values() for c in p.constraints], list(goal.values())) is not None:
+        return True, [], f"every state is reachable from {enc.spec.initial!r}"
+    reachable = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is not None]
+    unreachable = [n for n in enc.states if n not in reachable]
+    return False, [], (f"no trace from {enc.spec.initial!r} reaches {_names(unreachable)} "
+                       f"(reachable: {_names(reachable)})")
+
+
+@_obligation("disarmed_reachable_from_every_state", "from every state some trace leads to disarmed")
+def _disarmed_reachable(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("safe")
+    paths = _reach_paths(enc, "home", dict(enc.states))
+    goal = {name: enc.is_safe(p.end) for name, p in paths.items()}
+    if enc.solve([c for p in paths.values() for c in p.constraints], list(goal.values())) is not None:
+        return True, [], "every state can return to " + _names(enc.names_of_kind("safe"))
+    stuck = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is None]
+    target = enc.states[stuck[0]]
+    build = _state_rule(enc, lambda s: s == target, [],
+                        lambda s: f"no sequence of events leads from {s!r} to "
+                                  f"{_names(enc.names_of_kind('safe'))} (stuck: {_names(stuck)})")
+    return _local(enc, depth, build, "")
+
+
+# -- obligations the spec does not name (DESIGN.md table and runtime semantics) --------
+
+@_obligation("initial_is_safe", "the initial state is a safe state: a robot starts disarmed")
+def _initial_is_safe(enc: Encoding, depth: int) -> Verdict:
+    if enc.solve(z3.Not(enc.is_safe(enc.initial))) is not None:
+        kind = enc.spec.state(enc.spec.initial).kind
+        return False, [enc.spec.initial], f"initial state {enc.spec.initial!r} has kind {kind!r}, not 'safe'"
+    return True, [], f"the robot starts in safe state {enc.spec.initial!r}"
+
+
+@_obligation("escalate_ends_in_error",
+             "escalate from armed, disarming or error goes to error; wherever accepted it goes to error")
+def _escalate(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("fault")
+
+    def ok(c: z3.ExprRef, s: z3.ExprRef) -> z3.BoolRef:
+        return z3.And(z3.Or(z3.Not(enc.moves(c)), enc.is_error(enc.nxt(c))),
+                      z3.Implies(z3.Not(enc.is_safe(s)), enc.moves(c)))
+
+    build = _pair_rule(enc, ["escalate"], lambda s: enc.true(), ok,
+                       "a transition to error (a rejection only in a safe state)")
+    return _local(enc, depth, build, "escalate always ends in error")
+
+
+@_obligation("disarmed_only_after_callbacks_or_acknowledge",
+             "disarmed is entered only by callbacks_ok from disarming or force_disarm from error")
+def _disarmed_only_after(enc: Encoding, depth: int) -> Verdict:
+    ok_ev, fd = enc.ev_or_none("callbacks_ok"), enc.ev_or_none("force_disarm")
+
+    def allowed(c: z3.ExprRef, s: z3.ExprRef) -> z3.BoolRef:
+        ways = []
+        if ok_ev is not None:
+            ways.append(z3.And(enc.is_transient(s), enc.evt(c) == ok_ev))
+        if fd is not None:
+            ways.append(z3.And(enc.is_error(s), enc.evt(c) == fd))
+        return enc.any_of(ways)
+
+    def bad(c: z3.ExprRef, s: z3.ExprRef) -> z3.BoolRef:
+        return z3.And(enc.moves(c), enc.is_safe(enc.nxt(c)), z3.Not(enc.is_safe(s)), z3.Not(allowed(c, s)))
+
+    build = _step_rule(enc, bad, lambda s, e, cl: (
+        f"({s}, {cl.event}) reports the robot safe ({cl.target!r}) without a callbacks_ok "
+        f"outcome or an operator's force_disarm"))
+    return _local(enc, depth, build, "the robot is reported safe only after callbacks_ok or force_disarm")
+
+
+@_obligation("disarming_runs_callbacks", "every transition into disarming (transient) runs the callbacks")
+def _disarming_runs_callbacks(enc: Encoding, depth: int) -> Verdict:
+    def bad(c: z3.ExprRef, s: z3.ExprRef) -> z3.BoolRef:
+        return z3.And(enc.moves(c), enc.is_transient(enc.nxt(c)), z3.Not(enc.is_transient(s)),
+                      z3.Not(enc.has_action(c, RUN_CALLBACKS)))
+
+    build = _step_rule(enc, bad, lambda s, e, cl: (
+        f"({s}, {cl.event}) enters {cl.target!r} without run_callbacks: no outcome event would ever come"))
+    return _local(enc, depth, build, "entering a transient state always runs the callbacks")
+
+
+@_obligation("armed_stops_run_callbacks",
+             "disarm and every supervision event, in armed, are accepted, run the callbacks and leave armed")
+def _armed_stops(enc: Encoding, depth: int) -> Verdict:
+    enc.require_kind("operational")
+    events = ["disarm"] + enc.events_of_kind("supervision")
+    build = _pair_rule(enc, events, enc.is_armed,
+                       lambda c, s: z3.And(enc.moves(c), enc.has_action(c, RUN_CALLBACKS),
+                                           z3.Not(enc.is_armed(enc.nxt(c)))),
+                       "a transition out of armed with run_callbacks")
+    return _local(enc, depth, build, f"{', '.join(events)} disarm an armed robot through its callbacks")
+
+
+# -- running them ----------------------------------------------------------------------
+
+def named_obligations(spec: Spec) -> list[str]:
+    """The spec's ``[invariants]`` names, checked against :data:`OBLIGATIONS`.
+
+    Raises:
+        SpecError: the spec names an invariant no obligation checks.
+    """
+    names = [inv.name for inv in spec.invariants]
+    for name in names:
+        if name not in OBLIGATIONS:
+            raise SpecError(f"unknown invariant {name!r}: no proof obligation of that name "
+                            f"(known: {', '.join(OBLIGATIONS)})", path=spec.source,
+                            key=f"invariants.{name}")
+    return names
+
+
+def check_all(spec: Spec, *, depth: int = DEFAULT_DEPTH) -> list[ObligationResult]:
+    """Run every obligation on ``spec``, in :data:`OBLIGATIONS` order.
+
+    Obligations the spec's ``[invariants]`` does not name still run (``named`` False).
+
+    Args:
+        spec: the spec, from :func:`beambots.spec.load_spec` or built directly.
+        depth: BMC depth of the temporal obligation (at least 1; DESIGN.md asks >= 12).
+
+    Raises:
+        SpecError: the spec names an unknown invariant, or an outcome names an
+            undeclared state or event.
+        ValueError: ``depth`` is below 1.
+    """
+    if not isinstance(depth, int) or depth < 1:
+        raise ValueError(f"depth must be a positive integer, got {depth!r}")
+    named = set(named_obligations(spec))
+    enc = Encoding(spec)
+    return [ob.run(enc, depth=depth, named=ob.name in named) for ob in OBLIGATIONS.values()]
