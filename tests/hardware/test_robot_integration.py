@@ -1,0 +1,74 @@
+"""The drivers inside a real running Robot (runtime, supervision, executor) on the simulators."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from beambots import Actuator, Controller, Joint, Link, Robot, SafetyController, Sensor, safety
+from beambots.hardware import MotionRefused
+from beambots.hardware.dynamixel import DynamixelBus, Servo
+from beambots.hardware.estop import EStop
+from beambots.testing import SimulatedDynamixelBus, SimulatedEStop
+
+crashed = threading.Event()
+crash_now = threading.Event()
+
+
+class CrashingServo(Servo):
+    """A servo whose thread dies on request, after it has moved its servo."""
+
+    def run(self, ctx):
+        if crash_now.wait(timeout=30) and not crashed.is_set():
+            crashed.set()
+            raise RuntimeError("actuator thread killed")
+        ctx.stopping.wait()
+
+
+@pytest.fixture
+def controller():
+    ctl = SafetyController(install_shutdown_hooks=False)
+    yield ctl
+    ctl.shutdown()
+
+
+def test_dead_actuator_thread_still_disarmed_through_its_bus_controller(controller):
+    with SimulatedDynamixelBus(ids=[1, 2]) as sim:
+        class Arm(Robot):
+            controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1, 2], reply_timeout=5.0)]
+            topology = Link("base", Joint("j1", Actuator("servo", CrashingServo, bus="bus", id=1),
+                                          Link("l1"), limits={"lower": -1, "upper": 1}))
+        with Arm.start(safety_controller=controller) as robot:
+            servo = robot.component(("base", "j1", "servo"))
+            with pytest.raises(MotionRefused, match="not armed"):
+                servo.move_to(0.5)
+            safety.arm(robot)
+            servo.move_to(0.5)
+            assert sim.torque() == {1: True, 2: False}
+            crash_now.set()
+            assert crashed.wait(timeout=10)
+            safety.disarm(robot)
+            assert safety.state(robot) == "disarmed"
+            assert sim.torque() == {1: False, 2: False}
+
+
+def test_estop_press_disarms_a_running_robot(controller):
+    with SimulatedDynamixelBus(ids=[1]) as sim, SimulatedEStop(period=0.02) as box:
+        class Arm(Robot):
+            controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1], reply_timeout=5.0)]
+            sensors = [Sensor("estop", EStop, port=box.port, line="bytes", window=5.0)]
+            topology = Link("base", Joint("j1", Actuator("servo", Servo, bus="bus", id=1), Link("l1")))
+        with Arm.start(safety_controller=controller) as robot:
+            sub = robot.subscribe(("state_machine",))
+            safety.arm(robot)
+            robot.component(("base", "j1", "servo")).move_to(0.1)
+            box.press()
+            seen = []
+            while not seen or seen[-1].to_state != "disarmed":
+                msg = sub.get(timeout=10)
+                assert msg is not None, f"no transition to disarmed after the e-stop press: {seen}"
+                seen.append(msg.payload)
+            leaving = [t for t in seen if t.from_state == "armed"]
+            assert [(t.to_state, t.cause) for t in leaving] == [("disarming", "estop")]
+            assert sim.torque() == {1: False}
