@@ -319,13 +319,6 @@ class SerialServoBus(Controller):
         """Turn one servo's torque on or off."""
         self.write(servo_id, self.protocol.torque_address, b"\x01" if on else b"\x00")
 
-    def torque_off_all(self) -> None:
-        """Torque off every servo of the bus in one sync write (no status, broadcast)."""
-        with self._lock:
-            self._ser.write(self.protocol.sync_write(self.protocol.torque_address, 1,
-                                                     {i: b"\x00" for i in self.ids}))
-            self._ser.flush()
-
     def encode_position(self, ticks: int) -> bytes:  # pragma: no cover - overridden
         raise NotImplementedError
 
