@@ -471,7 +471,9 @@ class Robot:
                                       f"state {op!r} (allowed: {', '.join(cmd.allowed_states)})", command=name)
             limit = d.category_limits.get(cmd.category, 1)
             busy = sum(1 for _, c in self._running.values() if c.category == cmd.category)
-            if busy >= limit:
+            # The flagged arm/disarm commands are the safety path: a concurrency limit
+            # must never stand between a running motion and its disarm.
+            if busy >= limit and not (cmd.is_arm or cmd.is_disarm):
                 raise CommandRejected("busy", f"robot {self.name}: command {name!r} refused: category "
                                       f"{cmd.category!r} already runs {busy} of {limit}", command=name)
             handle = CommandHandle(name)
