@@ -1,0 +1,178 @@
+"""spec-diff on pairs of spec files: what changed, what the proofs say, the exit status."""
+
+from __future__ import annotations
+
+import re
+
+from beambots.spec import loads_spec
+from beambots.specdiff import diff_specs, render_mermaid
+
+from specdiff_helpers import SPEC, edit
+
+PARKED_STATE = '''[states.parked]
+kind = "safe"
+admits_commands = false
+doc = "Parked for maintenance."
+
+'''
+PARKED_ROWS = '''[on.parked]
+arm = { reject = "parked" }
+disarm = { reject = "already_disarmed" }
+force_disarm = { reject = "not_in_error" }
+callbacks_ok = { reject = "no_disarm_in_progress" }
+callbacks_failed = { reject = "no_disarm_in_progress" }
+topology_down = { to = "error", actions = ["run_callbacks"] }
+robot_down = { to = "error", actions = ["run_callbacks"] }
+controller_shutdown = { to = "disarmed" }
+arm_command_failed = { reject = "arm_command_failed" }
+disarm_command_failed = { reject = "already_disarmed" }
+command_failed_after_flip = { to = "parked" }
+escalate = { reject = "already_disarmed" }
+
+'''
+
+
+def with_parked(text: str) -> str:
+    text = edit(text, "[events.arm]", PARKED_STATE + "[events.arm]")
+    text = edit(text, "# Named invariants", PARKED_ROWS + "# Named invariants")
+    return edit(text, 'controller_shutdown = { reject = "already_disarmed" }', 'controller_shutdown = { to = "parked" }')
+
+
+def test_identical_specs_say_no_semantic_change(run):
+    r = run(SPEC, SPEC)
+    assert r.status == 0, r.err
+    assert "**no semantic change**" in r.out
+    assert "### Changes" not in r.out
+    assert re.search(r"\d+ obligations hold on both sides", r.out)
+
+
+def test_comments_whitespace_and_order_are_not_semantic(run, spec_text, write):
+    text = "# a new leading comment\n\n" + spec_text
+    text = edit(text, 'arm = { to = "armed" }', 'arm   =   {to="armed"}     # spaced out')
+    # Swapping two state tables reorders the file but not the machine.
+    armed = text[text.index("[states.armed]"):text.index("[states.disarming]")]
+    text = edit(text, armed, "")
+    text = edit(text, "[states.error]", armed + "[states.error]")
+    r = run(SPEC, write("reformatted.toml", text))
+    assert r.status == 0, r.err
+    assert "**no semantic change**" in r.out
+    assert "### Changes" not in r.out
+
+
+def test_doc_only_edit_is_listed_but_not_semantic(run, spec_text, write):
+    text = edit(spec_text, 'doc = "Routing escalates the robot to error."',
+                'doc = "Routing escalates the robot to the error state."')
+    r = run(SPEC, write("doc.toml", text))
+    assert r.status == 0
+    assert "**no semantic change (1 documentation edit)**" in r.out
+    assert "`events.escalate.doc`" in r.out
+
+
+def test_added_state_lists_the_state_and_its_row(run, spec_text, write):
+    r = run(SPEC, write("parked.toml", with_parked(spec_text)))
+    assert r.status == 0, r.out
+    # 1 state + its 12 pairs + the disarmed pair that now reaches it
+    assert "**14 changes, all obligations still hold**" in r.out
+    assert "| state added | `states.parked` | — | `safe, admits no command` |" in r.out
+    assert "| rejection added | `on.parked.arm` | — | `reject parked` |" in r.out
+    assert "| transition added | `on.parked.controller_shutdown` | — | `→ disarmed` |" in r.out
+    assert ("| rejection became a transition | `on.disarmed.controller_shutdown` | `reject already_disarmed` "
+            "| `→ parked` |") in r.out
+    # the diagram: the new edges are marked and the new state styled
+    assert "    disarmed --> parked : + controller_shutdown" in r.out
+    assert "    parked --> disarmed : + controller_shutdown" in r.out
+    assert "    class parked added" in r.out
+
+
+def test_retargeted_transition(run, spec_text, write):
+    text = edit(spec_text,
+                'controller_shutdown = { to = "disarming", actions = ["cancel_commands", "run_callbacks"] }',
+                'controller_shutdown = { to = "error", actions = ["cancel_commands", "run_callbacks"] }')
+    r = run(SPEC, write("retarget.toml", text))
+    assert r.status == 0
+    assert "**1 change, all obligations still hold**" in r.out
+    assert ("| transition retargeted | `on.armed.controller_shutdown` | "
+            "`→ disarming [cancel_commands, run_callbacks]` | `→ error [cancel_commands, run_callbacks]` |") in r.out
+    assert "    armed --> error : ~ controller_shutdown / cancel_commands, run_callbacks" in r.out
+    assert "- was: controller_shutdown → disarming [cancel_commands, run_callbacks] (now → error" in r.out
+    assert "    class armed changed" in r.out
+
+
+def test_rejection_code_change(run, spec_text, write):
+    text = edit(spec_text, 'disarm = { reject = "already_in_error" }', 'disarm = { reject = "in_error" }')
+    r = run(SPEC, write("code.toml", text), "--format", "json")
+    assert r.status == 0
+    data = r.json()
+    assert data["changes"] == [{"kind": "rejection_code_changed", "key": "on.error.disarm",
+                                "old": "reject already_in_error", "new": "reject in_error",
+                                "state": "error", "event": "disarm", "semantic": True}]
+    assert data["summary"]["headline"] == "1 change, all obligations still hold"
+    assert data["regressed"] == []
+
+
+def test_arm_from_error_regresses_and_names_the_obligation_with_a_trace(run, spec_text, write):
+    text = edit(spec_text, 'arm = { reject = "in_error" }', 'arm = { to = "armed" }')
+    r = run(SPEC, write("arm_from_error.toml", text))
+    assert r.status == 1
+    headline = re.search(r"^\*\*(.*)\*\*$", r.out, re.M).group(1)
+    assert headline.startswith("⚠ 2 obligations regressed: ")
+    assert "no_arm_from_error" in headline and "armed_after_error_needs_force_disarm" in headline
+    assert "### ⚠ `no_arm_from_error` regressed" in r.out
+    # the counterexample: reach error, then arm succeeds
+    assert re.search(r"^disarmed -\w+-> error -arm-> armed$", r.out, re.M), r.out
+    assert "| `no_arm_from_error` | ✅ holds | ❌ fails | **⚠ regressed**" in r.out
+    assert "    error --> armed : + arm" in r.out
+
+
+def test_fixing_the_regression_is_an_improvement_not_a_failure(run, spec_text, write):
+    bad = write("bad.toml", edit(spec_text, 'arm = { reject = "in_error" }', 'arm = { to = "armed" }'))
+    r = run(bad, SPEC, "--format", "json")
+    assert r.status == 0
+    data = r.json()
+    assert data["regressed"] == []
+    statuses = {o["name"]: o["status"] for o in data["obligations"]}
+    assert statuses["no_arm_from_error"] == "improved"
+    assert data["summary"]["headline"] == "1 change; 2 obligations now hold"
+
+
+def test_json_output_has_the_documented_keys(run, spec_text, write):
+    text = edit(spec_text, 'arm = { reject = "in_error" }', 'arm = { to = "armed" }')
+    data = run(SPEC, write("j.toml", text), "--format", "json").json()
+    assert set(data) == {"format", "old", "new", "changes", "obligations", "regressed", "mutation", "summary"}
+    assert data["format"] == "beambots-spec-diff/1"
+    assert data["old"]["kind"] == "spec" and data["old"]["origin"] == "file"
+    assert len(data["old"]["sha256"]) == 64
+    assert data["changes"][0]["kind"] == "rejection_to_transition"
+    assert set(data["summary"]) >= {"headline", "semantic_changes", "regressed", "exit_status", "proofs_checked"}
+    assert data["summary"]["exit_status"] == 1
+    assert "no_arm_from_error" in data["regressed"]
+    ob = next(o for o in data["obligations"] if o["name"] == "no_arm_from_error")
+    assert ob["old"]["holds"] is True and ob["new"]["holds"] is False
+    assert ob["new"]["trace"][-2:] == ["arm", "armed"]
+    assert ob["new"]["trace_text"].endswith("-arm-> armed")
+    assert data["mutation"] is None
+
+
+def test_removed_event_and_invariant_and_admission_change():
+    old = loads_spec(SPEC.read_bytes(), source="old")
+    text = SPEC.read_text()
+    text = edit(text, 'no_command_in_error = "A robot in error admits no command until acknowledged."\n', "")
+    text = edit(text, '[states.error]\nkind = "fault"\nadmits_commands = false',
+                '[states.error]\nkind = "fault"\nadmits_commands = true')
+    new = loads_spec(text, source="new")
+    kinds = {(c.kind, c.key) for c in diff_specs(old, new)}
+    assert ("invariant_removed", "invariants.no_command_in_error") in kinds
+    assert ("admission_changed", "states.error.admits_commands") in kinds
+
+
+def test_mermaid_lists_a_removed_transition_in_a_note():
+    old = loads_spec(SPEC.read_bytes(), source="old")
+    new = loads_spec(edit(SPEC.read_text(), 'callbacks_ok = { to = "disarmed" }',
+                          'callbacks_ok = { reject = "not_now" }'), source="new")
+    changes = diff_specs(old, new)
+    assert [c.kind for c in changes] == ["transition_to_rejection"]
+    mmd = render_mermaid(new, changes)
+    assert mmd.splitlines()[1] == "stateDiagram-v2"
+    assert "disarming --> disarmed" not in mmd
+    assert "        - was: callbacks_ok → disarmed (now reject not_now)" in mmd
+    assert "    class disarming changed" in mmd
