@@ -186,9 +186,10 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
     with pytest.raises(Exception):
         # A component that can never start exhausts the tree while the robot starts.
         start(R)
-    # the joint, link, topology and root supervisors each allow `budget` restarts of
-    # their child, so the crashes multiply level by level (OTP semantics):
-    assert SW.starts["c"] == (budget + 1) ** 4
+    # the joint, link and topology supervisors each allow `budget` restarts of their
+    # child and the root restarts the topology root_max_restarts (3) times, so the
+    # crashes multiply level by level (OTP semantics):
+    assert SW.starts["c"] == (budget + 1) ** 3 * (3 + 1)
 
 
 def test_callbacks_of_dead_components_still_run(start, controller):

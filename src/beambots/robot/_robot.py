@@ -247,7 +247,7 @@ class Robot:
         self._root = Supervisor(
             f"robot:{self.name}",
             [ChildSpec("topology", self._make_topology, restart="permanent", shutdown_timeout=None)],
-            strategy="one_for_one", max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
+            strategy="one_for_one", max_restarts=s.root_max_restarts, max_seconds=s.root_max_seconds,
             on_event=self._on_supervisor_event)
         self._root.monitor(self._on_root_stopped)
         self._root.start()

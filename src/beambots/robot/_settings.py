@@ -23,6 +23,10 @@ class Settings:
         guardian_window: seconds without a heartbeat before the guardian acts.
         journal: path of the safety journal (SQLite); None for none.
         component_shutdown_timeout: seconds a component gets to return on stop.
+        root_max_restarts: how often the robot's root restarts a failed topology
+            within ``root_max_seconds``; past that the root fails, the robot is
+            disarmed into error and forgotten (``robot_down``).
+        root_max_seconds: the sliding window for the root's budget.
     """
 
     topology_max_restarts: int = 3
@@ -32,13 +36,16 @@ class Settings:
     guardian_window: float = 0.5
     journal: str | None = None
     component_shutdown_timeout: float = 2.0
+    root_max_restarts: int = 3
+    root_max_seconds: float = 5.0
 
     def __post_init__(self) -> None:
-        if isinstance(self.topology_max_restarts, bool) or not isinstance(self.topology_max_restarts, int) \
-                or self.topology_max_restarts < 0:
-            raise DefinitionError(f"Settings: topology_max_restarts must be a whole number >= 0, "
-                                  f"got {self.topology_max_restarts!r}")
-        for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout"):
+        for name in ("topology_max_restarts", "root_max_restarts"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise DefinitionError(f"Settings: {name} must be a whole number >= 0, got {v!r}")
+        for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
+                     "root_max_seconds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
