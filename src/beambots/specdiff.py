@@ -134,9 +134,12 @@ def load_side(arg: str, *, cwd: str | Path | None = None) -> Side:
 
 
 def _load_file(path: Path, label: str) -> Spec:
-    spec = load_spec(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise SpecDiffError(f"cannot read the file: {exc.strerror}", path=label) from exc
     # Errors and output name the side as the user typed it, not an absolute path.
-    return dataclasses.replace(spec, source=label)
+    return loads_spec(data, source=label)
 
 
 def _looks_like_module(arg: str) -> bool:
