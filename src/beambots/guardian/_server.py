@@ -1,0 +1,621 @@
+"""The guardian process: runs disarm callbacks off the robot's GIL and watches the robot.
+
+Issue 7. One guardian serves one robot (spawned by it, ``--once``) or many (run on its
+own, ``beambots guardian``, under systemd say). Per robot it keeps a *session*: the
+registered callbacks (imported here, by reference), the robot's safety state as the
+robot reports it (synchronously, before each transition is published), and the time
+of the last heartbeat.
+
+Watch rule: when the robot's control connection closes (the process died, or sent a
+line we refused) or no heartbeat arrived for longer than the session's window, while
+the robot is ``armed`` or ``disarming``, the guardian runs EVERY registered callback
+itself, each on its own executor thread with the robot's timeout, then journals the
+robot as ``disarmed`` (cause ``guardian``) when every callback succeeded and the
+robot process is gone, else as ``error`` (cause ``guardian``). A watchdog heartbeat
+driven by the robot (``beambots.hardware.watchdog``) is a registered component whose
+disarm callback drops the enable line, so running every callback also stops it and
+the external watchdog cuts power (docs/guardian.md "Watchdog").
+
+Threads (all owned by :class:`Guardian`, joined by :meth:`Guardian.stop`): the accept
+loop (the caller of :meth:`Guardian.serve`), one reader per connection, one watch
+thread, one thread per heartbeat-loss action, and the executor's workers.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import select
+import selectors
+import signal
+import socket
+import stat
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from beambots.safety._executor import EXCEPTION, CallbackResult, DisarmReport, Entry, ThreadExecutor
+
+from . import _protocol as P
+from ._callbacks import resolve
+
+__all__ = ["Guardian", "default_socket_path"]
+
+log = logging.getLogger("beambots.guardian")
+
+LIVE = ("armed", "disarming")
+HELLO_SECONDS = 5.0  # a connection must introduce itself within this
+POLL = 1.0  # socket timeout of reader threads: how often they notice stop()
+GONE_WAIT = 0.5  # after a channel closed: how long to wait for the process to finish exiting
+
+
+def default_socket_path() -> str:
+    """``$BEAMBOTS_GUARDIAN_SOCKET``, else ``$XDG_RUNTIME_DIR/beambots/guardian.sock``,
+    else ``/tmp/beambots-<uid>/guardian.sock``."""
+    env = os.environ.get("BEAMBOTS_GUARDIAN_SOCKET")
+    if env:
+        return env
+    base = os.environ.get("XDG_RUNTIME_DIR")
+    d = os.path.join(base, "beambots") if base else f"/tmp/beambots-{os.getuid()}"
+    return os.path.join(d, "guardian.sock")
+
+
+class _Process:
+    """The robot process, watched through a pidfd (no PID-reuse race) or /proc."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.fd: int | None = None
+        try:
+            self.fd = os.pidfd_open(pid)
+        except (AttributeError, OSError):
+            self.fd = None
+
+    def gone(self, wait: float = 0.0) -> bool:
+        """True once the process has exited (a zombie counts as exited)."""
+        if self.fd is not None:
+            r, _, _ = select.select([self.fd], [], [], wait)
+            return bool(r)
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                with open(f"/proc/{self.pid}/stat", "rb") as f:
+                    state = f.read().rsplit(b")", 1)[1].split()[0]
+                if state in (b"Z", b"X"):
+                    return True
+            except (OSError, IndexError):
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)  # only without pidfd (Linux < 5.3): no event to wait on
+
+    def close(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+class _Session:
+    """One robot's connection state. Fields guarded by ``lock`` unless noted."""
+
+    def __init__(self, robot: str, token: str, control: socket.socket, process: _Process, uid: int,
+                 window: float, timeout: float) -> None:
+        self.robot = robot
+        self.token = token
+        self.control = control
+        self.process = process
+        self.uid = uid
+        self.window = window
+        self.timeout = timeout
+        self.lock = threading.Lock()
+        self.send_lock = threading.Lock()
+        self.entries: dict[tuple[str, ...], Entry] = {}
+        self.state: str | None = None
+        self.last_beat = time.monotonic()  # written by the reader only; a float store is atomic
+        self.acting = False
+        self.idle = threading.Event()  # set while no action runs (guarded with `lock`)
+        self.idle.set()
+        self.closed = False
+        self.runners: set[socket.socket] = set()
+
+
+class Guardian:
+    """The guardian server.
+
+    Args:
+        socket_path: where to listen. Its directory must be owned by us and not writable
+            by group or others (else a local user could swap the socket); 0700 is what
+            :meth:`GuardianClient.spawn` creates and what docs/guardian.md recommends.
+        journal_path: the safety journal to write, or None.
+        window: heartbeat window for robots whose hello does not give one.
+        once: serve a single robot session, then exit (the spawned mode).
+        allowed_uid: the only uid allowed to connect (default: our own effective uid),
+            checked with ``SO_PEERCRED``.
+        accept_timeout: in ``once`` mode, exit if no robot connected within this.
+    """
+
+    def __init__(self, socket_path: str, *, journal_path: str | None = None, window: float = 0.5,
+                 once: bool = False, allowed_uid: int | None = None, accept_timeout: float = 60.0) -> None:
+        self.socket_path = os.path.abspath(socket_path)
+        self.journal_path = journal_path
+        self.window = window
+        self.once = once
+        self.allowed_uid = os.geteuid() if allowed_uid is None else allowed_uid
+        self.accept_timeout = accept_timeout
+        self.executor = ThreadExecutor(warm=16)
+        self.journal: Any = None
+        self._sessions: dict[str, _Session] = {}
+        self._cond = threading.Condition()  # guards _sessions; wakes the watch thread
+        self._stopping = threading.Event()
+        self._stopped = False
+        self._threads: set[threading.Thread] = set()
+        self._threads_lock = threading.Lock()
+        self._listener: socket.socket | None = None
+        self._wake_r, self._wake_w = os.pipe()
+        self._served = 0
+
+    # --------------------------------------------------------------- lifecycle
+    def bind(self) -> None:
+        """Check the runtime directory, bind and listen; open the journal; warm the executor.
+
+        Raises:
+            PermissionError: the directory is not ours or is writable by others.
+            FileExistsError: another guardian is listening on the socket.
+        """
+        d = os.path.dirname(self.socket_path)
+        st = os.stat(d)
+        if st.st_uid != os.geteuid() or st.st_mode & 0o022:
+            raise PermissionError(f"guardian: runtime directory {d} must be owned by uid {os.geteuid()} and not "
+                                  f"writable by group/others (mode {stat.filemode(st.st_mode)}, owner {st.st_uid}); "
+                                  "use a 0700 directory")
+        if st.st_mode & 0o077:
+            log.warning("guardian: runtime directory %s is accessible to other users (%s); only the peer uid "
+                        "check keeps them out: prefer mode 0700", d, stat.filemode(st.st_mode))
+        if os.path.exists(self.socket_path):
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(self.socket_path)
+            except OSError:
+                os.unlink(self.socket_path)  # stale socket of a dead guardian
+            else:
+                raise FileExistsError(f"guardian: another guardian is listening on {self.socket_path}")
+            finally:
+                probe.close()
+        lst = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        old = os.umask(0o177)
+        try:
+            lst.bind(self.socket_path)
+        finally:
+            os.umask(old)
+        lst.listen(16)
+        lst.setblocking(False)
+        self._listener = lst
+        if self.journal_path:
+            from beambots.journal import Journal
+
+            self.journal = Journal(self.journal_path)
+        self.executor.warm_up()
+        self._spawn(self._watch, "beambots-guardian-watch")
+        log.info("guardian %d listening on %s (journal %s)", os.getpid(), self.socket_path, self.journal_path)
+
+    def serve(self) -> None:
+        """Accept connections until :meth:`stop` (or, with ``once``, until the session ended)."""
+        assert self._listener is not None, "bind() first"
+        sel = selectors.DefaultSelector()
+        sel.register(self._listener, selectors.EVENT_READ)
+        sel.register(self._wake_r, selectors.EVENT_READ)
+        started = time.monotonic()
+        try:
+            while not self._stopping.is_set():
+                timeout = None
+                if self.once and self._served == 0:
+                    timeout = max(0.0, started + self.accept_timeout - time.monotonic())
+                    if timeout == 0.0:
+                        log.error("guardian: no robot connected within %.0f s; exiting", self.accept_timeout)
+                        break
+                for key, _ in sel.select(timeout):
+                    if key.fileobj is self._listener:
+                        self._accept()
+        finally:
+            sel.close()
+            self.stop()
+
+    def stop(self) -> None:
+        """Stop serving: act for every robot still live (fail safe), close, join threads."""
+        with self._cond:
+            if self._stopped:
+                return
+            self._stopped = True
+        self.stop_async()
+        with self._cond:
+            sessions = list(self._sessions.values())
+            self._cond.notify_all()
+        for s in sessions:
+            # The guardian is going away while the robot is live: nobody would watch it.
+            self._act(s, "guardian_stopping")
+            self._close_session_sockets(s)
+        if self._listener is not None:
+            self._listener.close()
+            try:
+                os.unlink(self.socket_path)
+            except FileNotFoundError:
+                pass
+        me = threading.current_thread()
+        with self._threads_lock:
+            threads = [t for t in self._threads if t is not me]
+        for t in threads:
+            t.join(POLL * 3)
+        if self.journal is not None:
+            self.journal.close()
+
+    def _spawn(self, target: Any, name: str, *args: Any) -> threading.Thread:
+        def body() -> None:
+            try:
+                target(*args)
+            finally:
+                with self._threads_lock:
+                    self._threads.discard(threading.current_thread())
+
+        t = threading.Thread(target=body, name=name, daemon=True)
+        with self._threads_lock:
+            self._threads.add(t)
+        t.start()
+        return t
+
+    # ------------------------------------------------------------- connections
+    def _accept(self) -> None:
+        assert self._listener is not None
+        try:
+            conn, _ = self._listener.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        conn.setblocking(True)
+        try:
+            pid, uid, _gid = P.peer_credentials(conn)
+        except OSError as exc:
+            log.warning("guardian: refused a connection: cannot read its credentials: %s", exc)
+            conn.close()
+            return
+        if uid != self.allowed_uid:
+            # SO_PEERCRED is recorded by the kernel at connect(): it cannot be forged.
+            log.warning("guardian: refused connection from pid %d uid %d: only uid %d may connect",
+                        pid, uid, self.allowed_uid)
+            conn.close()
+            return
+        self._spawn(self._connection, f"beambots-guardian-conn:{pid}", conn, pid, uid)
+
+    def _refuse(self, conn: socket.socket, pid: int, why: str) -> None:
+        log.warning("guardian: refused message from pid %d, dropping its connection: %s", pid, why)
+        try:
+            conn.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        conn.close()
+
+    def _connection(self, conn: socket.socket, pid: int, uid: int) -> None:
+        """Reader thread of one connection: hello, then the role's loop."""
+        conn.settimeout(HELLO_SECONDS)
+        reader = P.LineReader(conn)
+        try:
+            line = reader.read_line()
+            if line is None:
+                conn.close()
+                return
+            hello = P.decode(line, {"hello"})
+            if hello["v"] != P.VERSION:
+                raise P.ProtocolError(f"hello: protocol version {hello['v']}, this guardian speaks {P.VERSION}")
+        except (P.ProtocolError, OSError) as exc:
+            self._refuse(conn, pid, f"bad hello: {exc}")
+            return
+        conn.settimeout(POLL)
+        if hello["role"] == "control":
+            self._control(conn, reader, hello, pid, uid)
+        else:
+            self._runner(conn, reader, hello, pid, uid)
+
+    def _send(self, s: _Session, conn: socket.socket, msg: dict[str, Any]) -> bool:
+        try:
+            data = P.encode(msg)
+            with s.send_lock:
+                conn.sendall(data)
+            return True
+        except OSError as exc:
+            log.warning("guardian: robot %r: cannot send %s: %s", s.robot, msg.get("type"), exc)
+            return False
+
+    # ----------------------------------------------------------------- control
+    def _control(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int) -> None:
+        robot = hello["robot"]
+        if "session" in hello:
+            self._refuse(conn, pid, "hello: a control connection carries no session token")
+            return
+        with self._cond:
+            if robot in self._sessions or (self.once and self._served):
+                busy = True
+            else:
+                busy = False
+                self._served += 1
+                s = _Session(robot, secrets.token_hex(16), conn, _Process(pid), uid,
+                             float(hello.get("window", self.window)), float(hello.get("timeout", 5.0)))
+                self._sessions[robot] = s
+        if busy:
+            self._refuse(conn, pid, f"hello: robot {robot!r} already has a session with this guardian")
+            return
+        log.info("guardian: robot %r (pid %d) connected, window %.3f s, timeout %.3f s", robot, pid, s.window,
+                 s.timeout)
+        reason = "channel_closed"
+        if self._send(s, conn, {"type": "welcome", "v": P.VERSION, "session": s.token, "pid": os.getpid()}):
+            try:
+                while not self._stopping.is_set():
+                    try:
+                        line = reader.read_line()
+                    except TimeoutError:
+                        continue
+                    if line is None:
+                        break
+                    self._on_control(s, P.decode(line, P.TO_GUARDIAN["control"]))
+            except P.ProtocolError as exc:
+                reason = f"dropped: {exc}"
+                log.warning("guardian: robot %r: refused message from pid %d, dropping its connection: %s",
+                            robot, pid, exc)
+            except OSError as exc:
+                reason = f"channel_error: {exc}"
+        with s.lock:
+            s.closed = True
+        if not self._stopping.is_set():
+            self._act(s, reason)
+        self._close_session_sockets(s)
+        s.idle.wait()  # a heartbeat-loss action may still be using the pidfd
+        s.process.close()
+        with self._cond:
+            if self._sessions.get(robot) is s:
+                del self._sessions[robot]
+        log.info("guardian: robot %r session ended (%s)", robot, reason)
+        if self.once:
+            self.stop_async()
+
+    def stop_async(self) -> None:
+        """Ask the accept loop to stop (safe from any thread, including readers)."""
+        self._stopping.set()
+        os.write(self._wake_w, b"x")
+
+    def _on_control(self, s: _Session, msg: dict[str, Any]) -> None:
+        t = msg["type"]
+        if t == "heartbeat":
+            s.last_beat = time.monotonic()
+        elif t in ("state", "transition"):
+            state = msg["state"] if t == "state" else msg["to_state"]
+            with s.lock:
+                s.state = state
+            if t == "transition":
+                self._journal("transition", s.robot, from_state=msg["from_state"], to_state=state,
+                              event=msg["event"], cause=msg["cause"])
+            if state in LIVE:
+                with self._cond:
+                    self._cond.notify_all()  # the watch computes a new deadline
+        elif t == "record":
+            self._journal(msg["kind"], s.robot, **msg["fields"])
+            if msg["kind"] == "deregistration" and P._path(msg["fields"].get("path")) is None:
+                with s.lock:
+                    s.entries.pop(tuple(msg["fields"]["path"]), None)
+        elif t == "unregister":
+            with s.lock:
+                s.entries.pop(tuple(msg["path"]), None)
+        elif t == "clean_stop":
+            self._journal("clean_stop", s.robot, pid=s.process.pid, state=s.state)
+
+    def _close_session_sockets(self, s: _Session) -> None:
+        with s.lock:
+            socks = [s.control, *s.runners]
+            s.runners.clear()
+        for c in socks:
+            try:
+                c.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            c.close()
+
+    # ------------------------------------------------------------------ runner
+    def _runner(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int) -> None:
+        with self._cond:
+            s = self._sessions.get(hello["robot"])
+        if s is None or hello.get("session") != s.token or uid != s.uid:
+            self._refuse(conn, pid, f"hello: runner for robot {hello['robot']!r} without a valid session token")
+            return
+        with s.lock:
+            if s.closed:
+                conn.close()
+                return
+            s.runners.add(conn)
+        if not self._send(s, conn, {"type": "welcome", "v": P.VERSION, "session": s.token, "pid": os.getpid()}):
+            return
+        try:
+            while not self._stopping.is_set():
+                try:
+                    line = reader.read_line()
+                except TimeoutError:
+                    continue
+                if line is None:
+                    break
+                msg = P.decode(line, P.TO_GUARDIAN["runner"])
+                reply = self._register(s, msg) if msg["type"] == "register" else self._disarm_request(s, msg)
+                if not self._send(s, conn, reply):
+                    break
+        except P.ProtocolError as exc:
+            log.warning("guardian: robot %r: refused runner message from pid %d, dropping the connection: %s",
+                        s.robot, pid, exc)
+        except OSError:
+            pass
+        with s.lock:
+            s.runners.discard(conn)
+        try:
+            conn.close()
+        except OSError:
+            pass
+
+    def _register(self, s: _Session, msg: dict[str, Any]) -> dict[str, Any]:
+        path = tuple(msg["path"])
+        try:
+            fn = resolve(msg["callback"])
+        except LookupError as exc:
+            log.error("guardian: robot %r: refused registration of %s: %s", s.robot, "/".join(path), exc)
+            return {"type": "refused", "id": msg["id"], "reason": f"the guardian cannot use it: {exc}"}
+        with s.lock:
+            s.entries[path] = Entry(path, fn, msg["opts"])
+        return {"type": "registered", "id": msg["id"]}
+
+    def _disarm_request(self, s: _Session, msg: dict[str, Any]) -> dict[str, Any]:
+        """A disarm the robot's controller asked for: run it, answer with the report."""
+        entries: list[Entry] = []
+        unresolved: dict[int, CallbackResult] = {}
+        for i, e in enumerate(msg["entries"]):
+            path = tuple(e["path"])
+            try:
+                entries.append(Entry(path, resolve(e["callback"]), e["opts"]))
+            except LookupError as exc:
+                unresolved[i] = CallbackResult(path, False, EXCEPTION, f"guardian: {exc}", 0.0)
+        report = self.executor.run(s.robot, entries, float(msg["timeout"]))
+        ran = iter(report.results)
+        results = [unresolved[i] if i in unresolved else next(ran) for i in range(len(msg["entries"]))]
+        return {"type": "result", "id": msg["id"], "seconds": report.seconds,
+                "results": [_result_json(r) for r in results]}
+
+    # ------------------------------------------------------------------- watch
+    def _watch(self) -> None:
+        """The watch thread: acts for every live robot whose heartbeat is older than its window."""
+        while not self._stopping.is_set():
+            due: list[_Session] = []
+            with self._cond:
+                now = time.monotonic()
+                nxt: float | None = None
+                for s in self._sessions.values():
+                    if s.state not in LIVE or s.acting or s.closed:
+                        continue
+                    deadline = s.last_beat + s.window
+                    if now > deadline:
+                        due.append(s)
+                    else:
+                        nxt = deadline if nxt is None else min(nxt, deadline)
+                if not due:
+                    # Woken early by a transition into a live state or by stop().
+                    self._cond.wait(None if nxt is None else nxt - now + 0.001)
+                    continue
+            for s in due:
+                with s.lock:
+                    if s.acting:
+                        continue
+                    s.acting = True  # claimed here so the next pass does not spawn another
+                    s.idle.clear()
+                self._spawn(self._act, f"beambots-guardian-act:{s.robot}", s, "heartbeat_lost", True)
+
+    def _act(self, s: _Session, reason: str, claimed: bool = False) -> DisarmReport | None:
+        """The robot is lost while live: run every callback, journal the outcome, notify."""
+        with s.lock:
+            if not claimed:
+                if s.acting:
+                    return None
+                s.acting = True
+                s.idle.clear()
+            src = s.state
+            if src not in LIVE:
+                s.acting = False
+                s.idle.set()
+                return None
+            entries = list(s.entries.values())
+        log.critical("guardian: robot %r lost while %s (%s): running its %d disarm callbacks", s.robot, src,
+                     reason, len(entries))
+        try:
+            report = self.executor.run(s.robot, entries, s.timeout)
+            gone = s.process.gone(GONE_WAIT if reason != "heartbeat_lost" else 0.0)
+            target = "disarmed" if report.ok and gone else "error"
+            if report.ok:
+                log.critical("guardian: robot %r: every callback succeeded in %.4f s; robot %s -> %s", s.robot,
+                             report.seconds, "gone" if gone else "still running", target)
+            else:
+                log.critical("guardian: robot %r: disarm callbacks failed: %s", s.robot, "; ".join(
+                    f"{'/'.join(p)}: {k} ({d})" for p, k, d in report.failures))
+            self._journal("guardian", s.robot, event="robot_lost", reason=reason, state=src,
+                          pid=s.process.pid, process_gone=gone)
+            self._journal("disarm_run", s.robot, runner="guardian", trigger=reason, ok=report.ok,
+                          seconds=report.seconds, timeout=s.timeout,
+                          results=[(r.path, r.ok, r.kind, r.detail, r.seconds) for r in report.results])
+            self._journal("transition", s.robot, from_state=src, to_state=target, event="guardian", cause="guardian")
+            with s.lock:
+                s.state = target
+                closed = s.closed
+            if not closed:
+                # The robot is alive but was stopped or starved: tell it, so its own
+                # controller goes to error too when (if) it runs again.
+                self._send(s, s.control, {"type": "guardian_disarm", "state": target, "reason": reason,
+                                          "failures": [{"path": list(p), "kind": k, "detail": d}
+                                                       for p, k, d in report.failures]})
+            return report
+        finally:
+            with s.lock:
+                s.acting = False
+                s.idle.set()
+
+    def _journal(self, kind: str, robot: str, **fields: Any) -> None:
+        if self.journal is None:
+            return
+        try:
+            self.journal.record(kind, robot, **fields)
+        except Exception:
+            log.error("guardian: journal failed to record %s for robot %r", kind, robot, exc_info=True)
+
+
+def _result_json(r: CallbackResult) -> dict[str, Any]:
+    return {"path": list(r.path), "ok": r.ok, "kind": r.kind, "detail": r.detail[:60000], "seconds": r.seconds}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``beambots guardian [--socket PATH] [--journal PATH] [--window S] [--once]``.
+
+    Runs the guardian in the foreground until SIGTERM/SIGINT (or, with ``--once``,
+    until its one robot session ended). Prints ``ready <pid>`` on stdout once it
+    listens, then detaches stdout (so a dead robot's pipe cannot kill it).
+
+    Returns:
+        The exit code: 0, or 2 when it cannot start (the reason is logged).
+    """
+    import argparse
+
+    p = argparse.ArgumentParser(prog="beambots guardian",
+                                description="Run disarm callbacks off the robot's GIL; disarm a lost robot.")
+    p.add_argument("--socket", default=None, help="Unix socket to listen on (default: %s)" % default_socket_path())
+    p.add_argument("--journal", default=None, help="safety journal to write (SQLite)")
+    p.add_argument("--window", type=float, default=0.5, help="default heartbeat window in seconds")
+    p.add_argument("--once", action="store_true", help="serve one robot session, then exit (spawned mode)")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format=f"beambots-guardian[{os.getpid()}] %(levelname)s %(message)s")
+    if not 0 < args.window <= 3600:
+        log.error("guardian: --window must be in (0, 3600] seconds, got %s", args.window)
+        return 2
+    path = args.socket or default_socket_path()
+    if args.socket is None:
+        os.makedirs(os.path.dirname(path), mode=0o700, exist_ok=True)
+    g = Guardian(path, journal_path=args.journal, window=args.window, once=args.once)
+    try:
+        g.bind()
+    except (OSError, ValueError) as exc:
+        log.error("guardian: cannot start: %s", exc)
+        return 2
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.warning("guardian: signal %d: stopping", signum)
+        g.stop_async()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    sys.stdout.write(f"ready {os.getpid()}\n")
+    sys.stdout.flush()
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+    g.serve()
+    return 0
