@@ -87,8 +87,9 @@ def test_transient_crash_is_restarted_and_robot_stays_armed(start):
     assert [e.path for e in r.safety_controller.registrations(r)] == [("base", "j", "flaky")]
 
 
-def _crashing(name, crash_runs):
-    """A component class whose run() raises for its first ``crash_runs`` starts."""
+def _crashing(name, crash_runs, gate=None):
+    """A component class whose run() raises for its first ``crash_runs`` starts
+    (waiting for ``gate`` first, when given, so the test can arm before the fault)."""
 
     class Crashing(Actuator):
         def start(self, ctx):
@@ -99,6 +100,8 @@ def _crashing(name, crash_runs):
                 SW.started.notify_all()
 
         def run(self, ctx):
+            if gate is not None:
+                gate.wait(30)
             if self.n <= crash_runs:
                 raise RuntimeError(f"{name}: fault #{self.n}")
             ctx.stopping.wait()
@@ -142,7 +145,8 @@ def test_exhausting_a_subtree_leaves_siblings_running(start):
 
 
 def test_exhausting_the_topology_budget_force_disarms_into_error(start):
-    Bad = _crashing("bad", crash_runs=10_000)
+    go = threading.Event()
+    Bad = _crashing("bad", crash_runs=10_000, gate=go)
 
     class R(Robot):
         settings = Settings(topology_max_restarts=2, topology_max_seconds=60.0)
@@ -153,6 +157,7 @@ def test_exhausting_the_topology_budget_force_disarms_into_error(start):
     sub = r.subscribe(("state_machine",))
     safety.arm(r)
     assert sub.get(timeout=5).payload.to_state == "armed"
+    go.set()
     msg = sub.get(timeout=30)
     assert msg is not None, "topology budget never ran out"
     assert (msg.payload.from_state, msg.payload.to_state, msg.payload.cause) == ("armed", "error", "topology_failure")
@@ -193,7 +198,8 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
 
 
 def test_callbacks_of_dead_components_still_run(start, controller):
-    Dead = _crashing("dead", crash_runs=10_000)
+    go = threading.Event()
+    Dead = _crashing("dead", crash_runs=10_000, gate=go)
 
     class R(Robot):
         settings = Settings(topology_max_restarts=0, topology_max_seconds=60.0)
@@ -203,6 +209,7 @@ def test_callbacks_of_dead_components_still_run(start, controller):
     r = start(R)
     sub = r.subscribe(("state_machine",))
     safety.arm(r)
+    go.set()
     while True:
         m = sub.get(timeout=30)
         assert m is not None
