@@ -9,6 +9,7 @@ obligation and :func:`check_all`), ``mutants`` (the mutation catalogue),
 
 from ._encoding import NO_OUTCOME as NO_OUTCOME
 from ._encoding import Claim as Claim
+from ._encoding import EdgePath as EdgePath
 from ._encoding import Encoding as Encoding
 from ._encoding import Path as Path
 from ._encoding import format_trace as format_trace
@@ -30,7 +31,7 @@ from .mutants import Mutant as Mutant
 from .mutants import MutantNotApplicable as MutantNotApplicable
 
 __all__ = [
-    "NO_OUTCOME", "Claim", "Encoding", "Path", "format_trace",
+    "NO_OUTCOME", "Claim", "EdgePath", "Encoding", "Path", "format_trace",
     "MutantRow", "MutationReport", "mutation_score",
     "DEFAULT_DEPTH", "OBLIGATIONS", "Obligation", "ObligationResult", "check_all", "named_obligations",
     "format_report", "INVARIANT", "InductionReport", "check_induction",

@@ -236,6 +236,12 @@ class Encoding:
         arr = (z3.Ast * len(fs))(*[f.as_ast() for f in fs])
         return z3.BoolRef(z3.Z3_mk_or(self.ctx.ref(), len(fs), arr), self.ctx)
 
+    def _and(self, fs: list[z3.BoolRef]) -> z3.BoolRef:
+        if len(fs) == 1:
+            return fs[0]
+        arr = (z3.Ast * len(fs))(*[f.as_ast() for f in fs])
+        return z3.BoolRef(z3.Z3_mk_and(self.ctx.ref(), len(fs), arr), self.ctx)
+
     def _claim(self, c: z3.ExprRef) -> Claim | None:
         """The claim a z3 value stands for, or None when ``c`` is symbolic."""
         return self._by_id.get(c.get_id())
@@ -309,7 +315,7 @@ class Encoding:
 
     def claim_for(self, c: z3.ExprRef, s: z3.ExprRef, e: z3.ExprRef) -> z3.BoolRef:
         """``c`` is a claim about the pair ``(s, e)``."""
-        return z3.And(self._eq(self.src(c), s), self._eq(self.evt(c), e))
+        return self._and([self._eq(self.src(c), s), self._eq(self.evt(c), e)])
 
     def no_claim(self, s: z3.ExprRef, e: z3.ExprRef) -> z3.BoolRef:
         """The spec says nothing about ``(s, e)`` (ground: one conjunct per claim)."""
@@ -319,14 +325,14 @@ class Encoding:
         return self._cache[key]
 
     def _no_claim(self, s: z3.ExprRef, e: z3.ExprRef) -> z3.BoolRef:
-        return z3.Not(self._or([z3.And(self._eq(self.states[k.source], s), self._eq(self.events[k.event], e))
+        return z3.Not(self._or([self._and([self._eq(self.states[k.source], s), self._eq(self.events[k.event], e)])
                                 for k in self.claims]))
 
     def step(self, s: z3.ExprRef, c: z3.ExprRef, s2: z3.ExprRef) -> z3.BoolRef:
         """The relation: claim ``c`` fires in ``s`` and leaves the machine in ``s2``."""
         key = ("step", s.get_id(), c.get_id(), s2.get_id())
         if key not in self._cache:
-            self._cache[key] = z3.And(self._eq(self.src(c), s), self._eq(self.nxt(c), s2))
+            self._cache[key] = self._and([self._eq(self.src(c), s), self._eq(self.nxt(c), s2)])
         return self._cache[key]
 
     # Variables are named, not fresh: every query gets its own solver, so the same
@@ -409,7 +415,7 @@ class Encoding:
                 lits = [self._eq(s, self.states[a]), self._eq(s2, self.states[b])]
                 if flag is not None:
                     lits.append(flag if seen else z3.Not(flag))
-                terms.append(z3.And(lits))
+                terms.append(self._and(lits))
             self._cache[key] = self._or(terms)
         return self._cache[key]
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from beambots.spec import Spec
 
-from ._obligations import DEFAULT_DEPTH, check_all
+from ._obligations import DEFAULT_DEPTH, ObligationResult, check_all
 from .mutants import MUTANTS, Mutant, MutantNotApplicable
 
 
@@ -22,10 +22,13 @@ class MutantRow:
     Attributes:
         mutant: the mutant's name.
         killed_by: names of the obligations that caught it (empty: it survived).
+        failures: the :class:`ObligationResult` of each obligation in ``killed_by``,
+            with its counterexample trace.
     """
 
     mutant: str
     killed_by: list[str]
+    failures: list[ObligationResult] = field(default_factory=list)
 
     @property
     def killed(self) -> bool:
@@ -77,7 +80,7 @@ def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS,
         except MutantNotApplicable as exc:
             skipped.append((mutant.name, str(exc)))
             continue
-        results = check_all(mutated, depth=depth)
-        rows.append(MutantRow(mutant.name, [r.name for r in results if not r.holds and r.name in held]))
+        caught = [r for r in check_all(mutated, depth=depth) if not r.holds and r.name in held]
+        rows.append(MutantRow(mutant.name, [r.name for r in caught], caught))
     survivors = [r.mutant for r in rows if not r.killed]
     return MutationReport(len(rows) - len(survivors), len(rows), survivors, rows, failures, skipped)
