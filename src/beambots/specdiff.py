@@ -37,7 +37,7 @@ import re
 import subprocess
 import sys
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,7 +47,8 @@ from .spec import Outcome, Spec, load_spec, loads_spec
 __all__ = [
     "JSON_FORMAT", "SpecDiffError", "Side", "Change", "ObligationStatus", "ObligationDelta",
     "MutationSummary", "SpecDiff", "load_side", "diff_specs", "diff_robots", "compare_obligations",
-    "spec_diff", "render_markdown", "render_json", "render_mermaid", "add_parser", "main",
+    "spec_diff", "describe_outcome", "render_markdown", "render_json", "render_mermaid", "run", "add_parser",
+    "main",
 ]
 
 JSON_FORMAT = "beambots-spec-diff/1"
@@ -649,15 +650,17 @@ def _n(count: int, noun: str) -> str:
 
 
 def spec_diff(old_arg: str, new_arg: str, *, depth: int = DEFAULT_DEPTH, mutation: bool = False,
-              cwd: str | Path | None = None) -> SpecDiff:
+              mutants: Sequence[Any] | None = None, cwd: str | Path | None = None) -> SpecDiff:
     """Load both sides, diff them and check every obligation on both.
 
     Args:
         old_arg: the old side (file, ``REV:PATH`` or ``MODULE:CLASS``).
         new_arg: the new side, same forms.
         depth: bounded model-checking depth of the temporal obligations.
-        mutation: also compute the mutation score of both spec sides (slow: the whole
-            catalogue is proved once per mutant).
+        mutation: also compute the mutation score of both spec sides (slow: every obligation
+            is proved once per mutant).
+        mutants: the mutants to score with (default: ``beambots_proofs.MUTANTS``, the whole
+            catalogue).
         cwd: folder paths, git and imports start from (default: the current folder).
 
     Raises:
@@ -680,7 +683,12 @@ def spec_diff(old_arg: str, new_arg: str, *, depth: int = DEFAULT_DEPTH, mutatio
     if mutation and old.kind == "spec" and not note:
         import beambots_proofs
 
-        scores = tuple(_mutation(beambots_proofs.mutation_score(s.spec, depth=depth)) for s in (old, new))
+        catalogue = beambots_proofs.MUTANTS if mutants is None else mutants
+        old_score = _mutation(beambots_proofs.mutation_score(old.spec, mutants=catalogue, depth=depth))
+        same = _semantics(old.spec) == _semantics(new.spec)
+        new_score = old_score if same else _mutation(
+            beambots_proofs.mutation_score(new.spec, mutants=catalogue, depth=depth))
+        scores = (old_score, new_score)
     return SpecDiff(old, new, changes, obligations, note, scores, depth)
 
 

@@ -140,3 +140,10 @@ def test_python_dash_m_entry_point(spec_text, tmp_path):
                           capture_output=True, text=True, check=False, timeout=120)
     assert proc.returncode == 1, proc.stderr
     assert "no_arm_from_error" in json.loads(proc.stdout)["regressed"]
+
+
+def test_unknown_invariant_on_the_new_side_exits_2(run, spec_text, write):
+    bad = write("inv.toml", spec_text + 'arm_only_on_tuesdays = "Not an obligation anyone wrote."\n')
+    r = run(SPEC, bad)
+    assert r.status == 2
+    assert "invariants.arm_only_on_tuesdays" in r.err and "unknown invariant" in r.err

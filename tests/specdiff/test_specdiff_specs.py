@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 from beambots.spec import loads_spec
@@ -176,3 +177,21 @@ def test_mermaid_lists_a_removed_transition_in_a_note():
     assert "disarming --> disarmed" not in mmd
     assert "        - was: callbacks_ok → disarmed (now reject not_now)" in mmd
     assert "    class disarming changed" in mmd
+
+
+def test_mutation_scores_of_both_sides(spec_text, write):
+    import beambots_proofs
+
+    from beambots.specdiff import render_json, render_markdown, spec_diff
+
+    # Two catalogue mutants keep this fast; the CLI's --mutation scores the whole catalogue.
+    picked = [m for m in beambots_proofs.MUTANTS if m.name in ("arm_from_error", "error_admits_commands")]
+    assert len(picked) == 2
+    weaker = write("weaker.toml", edit(spec_text, 'no_arm_from_error = "A robot whose hardware may be unsafe '
+                                       'cannot be re-armed."\n', ""))
+    diff = spec_diff(str(SPEC), str(weaker), mutation=True, mutants=picked)
+    old, new = diff.mutation
+    assert (old.killed, old.total) == (2, 2)
+    assert (new.killed, new.total) == (2, 2)  # other obligations still catch arm_from_error
+    assert "Mutation score: old 2/2, new 2/2" in render_markdown(diff)
+    assert json.loads(render_json(diff))["mutation"]["new"] == {"killed": 2, "total": 2, "survivors": []}
