@@ -138,6 +138,9 @@ class Encoding:
         # an order of magnitude slower (case splits over every claim).
         self._by_name = {f"C:{c.index}": c for c in self.claims}
         self._by_id = {v.get_id(): c for c, v in zip(self.claims, self.claim_values)}
+        # Caches are keyed by z3 term ids. Every cached formula contains the terms of
+        # its key, so z3's reference counting keeps them alive and an id is never
+        # reused for another term while its entry exists.
         self._cache: dict[tuple[object, ...], z3.ExprRef] = {}
         self._eq_cache: dict[int, list[z3.BoolRef]] = {}
         self._edge_cache: dict[tuple[object, ...], list[tuple[str, str, bool]]] = {}
