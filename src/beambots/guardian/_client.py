@@ -417,6 +417,7 @@ class GuardianClient:
         if self._stop.is_set():
             return
         self._stop.set()
+        self.healthy = False  # from now on a disarm runs in-process, records go to the local journal
         if self._subscription is not None:
             self._subscription.close()
         self._beat.join(timeout)

@@ -1,0 +1,133 @@
+"""The guardian disarms a robot whose process died or stopped (issue 7 "Watch", "Restart").
+
+Real processes and real signals: ``robot_proc.py`` runs a safety controller whose
+runner is the guardian it spawned, registers callbacks, arms and blocks. The test
+kills or stops it and waits on the callbacks' FIFO, the simulated servo bus and the
+guardian's pidfd; then it restarts the robot and reads the state it starts in.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import pytest
+from conftest import read_journal
+from ghelpers import WAIT, RobotProc, wait_exit
+
+from beambots.testing import SimulatedDynamixelBus
+
+pytestmark = pytest.mark.slow
+
+
+def _guardian_records(path):
+    recs = read_journal(path)
+    transitions = [r for r in recs if r.kind == "transition"]
+    return recs, transitions
+
+
+def _restart_state(tmp_path, journal_path, fifo) -> str:
+    r = RobotProc(tmp_path, journal_path, fifo, "restart")
+    try:
+        line = r.result_line()
+        assert r.proc.wait(WAIT) == 0, r.log.read_text()
+    finally:
+        r.cleanup()
+    return line
+
+
+def test_kill9_of_armed_robot_guardian_turns_torque_off(tmp_path, journal_path, fifo):
+    with SimulatedDynamixelBus([1, 2]) as bus:
+        bus.set_torque(1, True)
+        bus.set_torque(2, True)
+        r = RobotProc(tmp_path, journal_path, fifo, "arm", port=bus.port)
+        try:
+            r.ready()
+            assert bus.torque() == {1: True, 2: True}
+            os.kill(r.proc.pid, signal.SIGKILL)
+            (line,) = fifo.lines(1)
+            assert line.split()[:2] == ["ran", "mark"]
+            assert int(line.split()[2]) == r.guardian_pid  # run by the guardian, not the dead robot
+            assert bus.wait_for(lambda: not any(s.torque_enabled for s in bus.servos.values()), WAIT)
+            assert wait_exit(r.guardian_pid), "the spawned guardian exits after its robot's session"
+        finally:
+            r.cleanup()
+    recs, transitions = _guardian_records(journal_path)
+    assert [(t.fields["from_state"], t.fields["to_state"], t.fields["cause"]) for t in transitions] == [
+        ("disarmed", "armed", "api"), ("armed", "disarmed", "guardian")]
+    (run,) = [x for x in recs if x.kind == "disarm_run"]
+    assert run.fields["runner"] == "guardian" and run.fields["trigger"] == "channel_closed" and run.fields["ok"]
+    assert sorted(tuple(res[0]) for res in run.fields["results"]) == [("base", "mark"), ("controller", "bus")]
+    (lost,) = [x for x in recs if x.kind == "guardian"]
+    assert lost.fields["process_gone"] is True and lost.fields["pid"] == r.proc.pid
+    assert _restart_state(tmp_path, journal_path, fifo) == "state disarmed guardian"
+
+
+def test_sigstop_heartbeat_loss_triggers_the_same(tmp_path, journal_path, fifo):
+    with SimulatedDynamixelBus([1, 2]) as bus:
+        bus.set_torque(1, True)
+        bus.set_torque(2, True)
+        r = RobotProc(tmp_path, journal_path, fifo, "arm", window=0.3, port=bus.port)
+        try:
+            r.ready()
+            os.kill(r.proc.pid, signal.SIGSTOP)
+            (line,) = fifo.lines(1)
+            assert int(line.split()[2]) == r.guardian_pid
+            assert bus.wait_for(lambda: not any(s.torque_enabled for s in bus.servos.values()), WAIT)
+            assert r.proc.poll() is None  # still there, only stopped
+            # Resumed, the robot reads the guardian's notice and goes to error itself.
+            r.proc.send_signal(signal.SIGCONT)
+            assert r.result_line() == "transition error guardian"
+            r.proc.kill()
+            r.proc.wait()
+            assert wait_exit(r.guardian_pid)
+        finally:
+            r.cleanup()
+    recs, transitions = _guardian_records(journal_path)
+    assert [(t.fields["to_state"], t.fields["cause"]) for t in transitions] == [
+        ("armed", "api"), ("error", "guardian"), ("error", "guardian")]  # the guardian's, then the robot's
+    assert transitions[1].fields["event"] == "guardian" and transitions[2].fields["event"] == "escalate"
+    (lost,) = [x for x in recs if x.kind == "guardian"]
+    assert lost.fields["reason"] == "heartbeat_lost" and lost.fields["process_gone"] is False
+    assert len([x for x in recs if x.kind == "disarm_run"]) == 1
+    # A stopped robot may still hold hardware when it resumes: error until acknowledged.
+    assert _restart_state(tmp_path, journal_path, fifo) == "state error guardian"
+
+
+def test_guardian_disarm_with_a_failing_callback_records_error(tmp_path, journal_path, fifo):
+    r = RobotProc(tmp_path, journal_path, fifo, "arm-fail")
+    try:
+        r.ready()
+        os.kill(r.proc.pid, signal.SIGKILL)
+        lines = fifo.lines(2)
+        assert sorted(x.split()[1] for x in lines) == ["fail", "mark"]
+        assert wait_exit(r.guardian_pid)
+    finally:
+        r.cleanup()
+    recs, transitions = _guardian_records(journal_path)
+    assert (transitions[-1].fields["to_state"], transitions[-1].fields["cause"]) == ("error", "guardian")
+    (run,) = [x for x in recs if x.kind == "disarm_run"]
+    assert not run.fields["ok"]
+    failed = [res for res in run.fields["results"] if not res[1]]
+    assert [(tuple(f[0]), f[2]) for f in failed] == [(("base", "fail"), "returned_error")]
+    assert "bus did not acknowledge" in failed[0][3]
+    assert _restart_state(tmp_path, journal_path, fifo) == "state error guardian"
+
+
+def test_clean_stop_then_restart_starts_disarmed(tmp_path, journal_path, fifo):
+    # First run: armed, then its stdin closes: the script returns without disarming,
+    # so the guardian sees an armed robot close its channel (not a clean stop).
+    r = RobotProc(tmp_path, journal_path, fifo, "arm")
+    try:
+        r.ready()
+        r.proc.stdin.close()
+        assert r.proc.wait(WAIT) == 0
+        fifo.lines(1)
+        assert wait_exit(r.guardian_pid)
+    finally:
+        r.cleanup()
+    assert _restart_state(tmp_path, journal_path, fifo) == "state disarmed guardian"
+    # The restart itself stopped cleanly: a clean_stop record after its own state.
+    recs = read_journal(journal_path)
+    assert recs[-1].kind == "clean_stop"
+    assert _restart_state(tmp_path, journal_path, fifo) == "state disarmed guardian"
