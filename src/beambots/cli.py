@@ -53,7 +53,9 @@ def _need(module: str, extra: str = "dev"):
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    if args.target and ":" in args.target and not Path(args.target).exists():
+    from .specdiff import looks_like_robot
+
+    if args.target and not Path(args.target).exists() and looks_like_robot(args.target):
         robot_proofs = _need("beambots_proofs.robot")
         return robot_proofs.main([args.target, *(["--spec", args.spec] if args.spec else [])])
     from .spec import load_spec
@@ -109,7 +111,8 @@ def cmd_diagram(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="beambots", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="beambots", description="beambots: the safety layer for Python robots. "
+                                "Exit codes: 0 ok, 1 a check failed or the safety system refused, 2 bad input.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     v = sub.add_parser("verify", help="prove the spec (or a robot definition), score mutants, check drift",
@@ -131,17 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("spec", nargs="?", help="spec file (default: spec/safety.toml)")
     d.set_defaults(func=cmd_diagram)
 
-    _add_later_commands(sub)
+    from . import specdiff
+
+    specdiff.add_parser(sub)
     return p
-
-
-def _add_later_commands(sub: argparse._SubParsersAction) -> None:
-    """Commands whose implementation lives in other modules (imported when run)."""
-    try:
-        from . import _cli_ops
-    except ImportError:
-        return
-    _cli_ops.add_commands(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -121,7 +121,7 @@ def load_side(arg: str, *, cwd: str | Path | None = None) -> Side:
     if ":" not in arg:
         raise SpecDiffError("no such file (nor REV:PATH, nor MODULE:CLASS)", path=arg)
     left, _, right = arg.partition(":")
-    if _looks_like_module(arg):
+    if looks_like_robot(arg):
         robot = _import_robot(left, right, here)
         if robot is not None:
             return robot
@@ -143,7 +143,12 @@ def _load_file(path: Path, label: str) -> Spec:
     return loads_spec(data, source=label)
 
 
-def _looks_like_module(arg: str) -> bool:
+def looks_like_robot(arg: str) -> bool:
+    """Whether ``arg`` has the form ``module:RobotClass`` (shared by ``verify`` and ``spec-diff``).
+
+    Both halves are dotted Python names, with no ``/`` and no ``.toml``; a path that
+    exists on disk is checked by the caller first and always wins.
+    """
     module, sep, cls = arg.partition(":")
     return bool(sep) and "/" not in arg and not arg.endswith(".toml") \
         and bool(_DOTTED.match(module)) and bool(_DOTTED.match(cls))

@@ -114,12 +114,12 @@ def test_a_spec_and_a_robot_cannot_be_compared(run, robots):
 
 def test_module_rule_needs_dotted_names():
     # '/' or '.toml' make it a REV:PATH, so these are never imported
-    from beambots.specdiff import _looks_like_module
+    from beambots.specdiff import looks_like_robot
 
-    assert _looks_like_module("pkg.robots:MyRobot")
-    assert not _looks_like_module("main:spec/safety.toml")
-    assert not _looks_like_module("HEAD~1:safety.toml")
-    assert not _looks_like_module("v1.2:Robot")
+    assert looks_like_robot("pkg.robots:MyRobot")
+    assert not looks_like_robot("main:spec/safety.toml")
+    assert not looks_like_robot("HEAD~1:safety.toml")
+    assert not looks_like_robot("v1.2:Robot")
 
 
 def test_load_side_returns_the_definition(robots):
