@@ -1,0 +1,358 @@
+"""Operator commands of the ``beambots`` CLI: ``status``, ``arm``, ``disarm``,
+``force-disarm``, ``journal``, ``guardian``.
+
+``status``/``arm``/``disarm``/``force-disarm`` reach running robot processes through
+their operator sockets (:mod:`beambots.operator`); ``journal`` and ``guardian``
+delegate to the ``main`` functions of :mod:`beambots.journal` and
+:mod:`beambots.guardian`. Exit codes: 0 done; 1 refused by the safety system (the
+``SafetyError`` code is printed) or the robot is not running; 2 usage or permission
+errors (the socket or folder is named).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import operator as op
+
+# Server codes that mean "your request or your access is wrong", not "the safety
+# system said no": exit 2. Every other error code is a refusal: exit 1.
+_USAGE_CODES = frozenset({"bad_request", "permission_denied", "ambiguous", "bad_response"})
+
+_EPILOG = ("Robots are found through the operator sockets in the runtime folder "
+           "($BEAMBOTS_RUNTIME_DIR, else $XDG_RUNTIME_DIR/beambots, else /tmp/beambots-<uid>). "
+           "Exit status: 0 done, 1 refused by the safety system or robot not running, "
+           "2 usage or permission error.")
+
+
+class _Fail(Exception):
+    """Stop a command: print ``message`` on stderr and exit with ``status``."""
+
+    def __init__(self, status: int, message: str) -> None:
+        self.status = status
+        self.message = message
+        super().__init__(message)
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """Add the operator sub-commands to the ``beambots`` parser."""
+    fmt = argparse.RawDescriptionHelpFormatter
+
+    s = sub.add_parser(
+        "status", help="show the safety state of every running robot",
+        description="Show each running robot: its safety state (disarmed, armed, disarming, error), its "
+        "operational state, why it got there (last arm / disarm causes, the last acknowledgement), the "
+        "guardian's health when it has one, and every reason an arm would be refused right now.",
+        epilog=_EPILOG, formatter_class=fmt)
+    s.add_argument("robot", nargs="?", metavar="ROBOT", help="only this robot (default: all)")
+    _common(s)
+    s.add_argument("--json", action="store_true", help="print JSON instead of text")
+    s.set_defaults(func=cmd_status)
+
+    a = sub.add_parser(
+        "arm", help="arm a running robot (through its arm command, pre-arm checks included)",
+        description="Arm ROBOT. This goes through the same path as robot.arm(): the robot's own arm command "
+        "and pre-arm checks run, so the safety system decides exactly as it would for the robot's code.",
+        epilog=_EPILOG, formatter_class=fmt)
+    a.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
+    _common(a)
+    a.set_defaults(func=cmd_arm)
+
+    d = sub.add_parser(
+        "disarm", help="disarm a running robot (every disarm callback runs)",
+        description="Disarm ROBOT: every registered disarm callback runs at once. If a callback fails the "
+        "robot goes to error and the failures are listed; acknowledge with `beambots force-disarm` after "
+        "checking the hardware.", epilog=_EPILOG, formatter_class=fmt)
+    d.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
+    _common(d)
+    d.set_defaults(func=cmd_disarm)
+
+    f = sub.add_parser(
+        "force-disarm", help="acknowledge a robot in error (after checking the hardware)",
+        description="Acknowledge that ROBOT, which is in error because a disarm failed or its hardware "
+        "supervision gave up, has been checked: it returns to disarmed and may be armed again. The safety "
+        "system could not confirm the hardware is safe, so look at the robot first. Your name and reason "
+        "are recorded (in the journal when the robot keeps one).", epilog=_EPILOG, formatter_class=fmt)
+    f.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
+    f.add_argument("--reason", required=True, metavar="TEXT",
+                   help="why it is safe to acknowledge (recorded), e.g. 'servo 3 unplugged, power cut'")
+    f.add_argument("--operator", metavar="NAME", help="who acknowledges (default: your user name)")
+    f.add_argument("--yes", action="store_true",
+                   help="do not ask for confirmation (required when stdin is not a terminal)")
+    _common(f)
+    f.set_defaults(func=cmd_force_disarm)
+
+    j = sub.add_parser(
+        "journal", help="print the safety journal (transitions, disarms, acknowledgements)",
+        description="Print the records of a safety journal, oldest first. Without --journal or "
+        "$BEAMBOTS_JOURNAL, the journal of the running robots is used when they share exactly one.",
+        formatter_class=fmt)
+    j.add_argument("--journal", metavar="PATH", help="journal file (default: $BEAMBOTS_JOURNAL, else the "
+                   "running robots' journal)")
+    j.add_argument("--robot", metavar="NAME", help="only this robot's records")
+    j.add_argument("--since", metavar="WHEN", help="only records since an ISO 8601 time or this many seconds ago")
+    j.add_argument("--json", action="store_true", help="one JSON object per line")
+    j.set_defaults(func=cmd_journal)
+
+    g = sub.add_parser(
+        "guardian", help="run the guardian process in the foreground",
+        description="Run the guardian: it runs disarm callbacks outside the robot's Python process and "
+        "disarms a robot whose process crashed, hung or stopped sending heartbeats. Robots with "
+        "Settings(guardian=True) start their own; run this to supervise it yourself.", formatter_class=fmt)
+    g.add_argument("--socket", metavar="PATH", help="Unix socket to listen on")
+    g.add_argument("--journal", metavar="PATH", help="safety journal to write (SQLite)")
+    g.add_argument("--window", metavar="SECONDS", help="heartbeat window in seconds (default 0.5)")
+    g.add_argument("--once", action="store_true", help="serve one robot session, then exit")
+    g.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="log level (default INFO)")
+    g.set_defaults(func=cmd_guardian)
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--pid", type=int, metavar="PID",
+                   help="the robot process to talk to, when robots of the same name run in several")
+    p.add_argument("--timeout", type=float, default=30.0, metavar="SECONDS",
+                   help="how long to wait for the robot process to answer (default 30)")
+
+
+def _run(args: argparse.Namespace, body: Any) -> int:
+    try:
+        return body(args)
+    except _Fail as exc:
+        print(f"beambots {args.command}: {exc.message}", file=sys.stderr)
+        return exc.status
+    except op.OperatorError as exc:
+        if exc.code == "no_runtime_dir":
+            print(f"beambots {args.command}: no running robot found in {exc.path} (the folder does not exist)",
+                  file=sys.stderr)
+            return 1
+        print(f"beambots {args.command}: {exc} [code: {exc.code}]", file=sys.stderr)
+        return 2
+
+
+# ------------------------------------------------------------------ locating robots
+def _gather(args: argparse.Namespace) -> tuple[Path, list[op.ProcessStatus]]:
+    d = op.runtime_dir()
+    procs = op.status_all(d, timeout=args.timeout)
+    if getattr(args, "pid", None) is not None:
+        procs = [p for p in procs if p.pid == args.pid]
+        if not procs:
+            raise _Fail(1, f"no running robot process {args.pid} in {d}")
+    return d, procs
+
+
+def _refusals(procs: list[op.ProcessStatus]) -> list[str]:
+    return [f"{p.path}: {p.error.get('message', p.error)}" for p in procs if p.error]
+
+
+def _locate(args: argparse.Namespace) -> tuple[op.ProcessStatus, dict[str, Any]]:
+    d, procs = _gather(args)
+    hits = [(p, r) for p in procs for r in p.robots if r.get("name") == args.robot]
+    if len(hits) > 1:
+        pids = ", ".join(str(p.pid) for p, _ in hits)
+        raise _Fail(2, f"robot {args.robot!r} runs in {len(hits)} processes (pids {pids}); pick one with --pid")
+    if hits:
+        return hits[0]
+    problems = _refusals(procs)
+    if problems:
+        raise _Fail(2, f"robot {args.robot!r} not found, and some robot processes could not be asked: "
+                    + "; ".join(problems))
+    running = [f"{r['name']} (pid {p.pid})" for p in procs for r in p.robots]
+    if not running:
+        raise _Fail(1, f"no running robot found in {d}")
+    raise _Fail(1, f"robot {args.robot!r} is not running (running: {', '.join(running)})")
+
+
+def _send(args: argparse.Namespace, proc: op.ProcessStatus, msg: dict[str, Any]) -> dict[str, Any]:
+    resp = op.request(proc.path, msg, timeout=args.timeout)
+    if resp["ok"]:
+        return resp
+    err = resp.get("error") or {}
+    code = err.get("code", "unknown")
+    lines = [f"robot {args.robot!r} (pid {proc.pid}): {err.get('message', 'refused')} [code: {code}]"]
+    for f in err.get("failures") or []:
+        lines.append(f"  {f['path']}: {f['kind']} ({f['detail']})")
+    st = err.get("status")
+    if st and st.get("safety_state"):
+        lines.append(f"  safety state now: {st['safety_state']}")
+        if st["safety_state"] == "error":
+            lines.append("  hardware may not be safe; check it, then acknowledge with "
+                         f"`beambots force-disarm {args.robot} --reason TEXT`")
+    if code == "permission_denied":
+        lines[0] += f" (socket {proc.path})"
+    raise _Fail(2 if code in _USAGE_CODES else 1, "\n".join(lines))
+
+
+# --------------------------------------------------------------------- commands
+def cmd_status(args: argparse.Namespace) -> int:
+    """``beambots status [ROBOT] [--pid PID] [--json]``."""
+    return _run(args, _status)
+
+
+def _status(args: argparse.Namespace) -> int:
+    d, procs = _gather(args)
+    robots = [r for p in procs for r in p.robots if args.robot is None or r.get("name") == args.robot]
+    errors = [{"pid": p.pid, "socket": str(p.path), **(p.error or {})} for p in procs if p.error]
+    if args.json:
+        print(json.dumps({"runtime_dir": str(d), "robots": robots, "errors": errors}, indent=2))
+    else:
+        for i, r in enumerate(robots):
+            if i:
+                print()
+            print(_format_robot(r))
+    for e in errors:
+        print(f"beambots status: robot process {e['pid']} could not be asked ({e['socket']}): "
+              f"{e.get('message', e.get('code'))}", file=sys.stderr)
+    if robots:
+        return 0
+    if errors:
+        return 2 if any(e.get("code") in _USAGE_CODES for e in errors) else 1
+    if args.robot is not None and any(p.robots for p in procs):
+        running = ", ".join(f"{r['name']} (pid {p.pid})" for p in procs for r in p.robots)
+        print(f"beambots status: robot {args.robot!r} is not running (running: {running})", file=sys.stderr)
+    else:
+        print(f"beambots status: no running robot found in {d}", file=sys.stderr)
+    return 1
+
+
+def _when(wall: Any) -> str:
+    if not isinstance(wall, (int, float)):
+        return "?"
+    return _dt.datetime.fromtimestamp(wall).isoformat(sep=" ", timespec="seconds")
+
+
+def _format_robot(r: dict[str, Any]) -> str:
+    lines = [f"robot {r['name']}  (pid {r['pid']}, {r.get('definition', '?')})"]
+    state = r.get("safety_state")
+    lines.append(f"  safety:       {state or 'unknown'}" + (f"  ({r['note']})" if r.get("note") else ""))
+    if state == "error":
+        lines.append("                hardware may not be safe; check it, then "
+                     f"`beambots force-disarm {r['name']} --reason TEXT`")
+    lines.append(f"  operational:  {r.get('operational_state') or 'unknown'}")
+    causes = r.get("last_causes") or {}
+    lines.append(f"  last causes:  arm={causes.get('arm') or '-'}  disarm={causes.get('disarm') or '-'}  "
+                 f"state={causes.get('state') or '-'}")
+    ack = causes.get("acknowledged")
+    if ack:
+        lines.append(f"  acknowledged: by {ack.get('operator') or 'an unnamed operator'} at {_when(ack.get('wall'))}: "
+                     f"{ack.get('reason') or 'no reason given'}")
+    lines.append(f"  arm blockers: {', '.join(r.get('arm_blockers') or []) or 'none (an arm would be accepted)'}")
+    g = r.get("guardian")
+    if g is None:
+        lines.append("  guardian:     not used")
+    elif not g.get("known"):
+        lines.append(f"  guardian:     health unknown ({g.get('detail')})")
+    else:
+        lines.append("  guardian:     " + ", ".join(f"{k}={v}" for k, v in g.items() if k != "known"))
+    regs = r.get("registrations") or []
+    lines.append(f"  callbacks:    {len(regs)} registered" + (f" ({', '.join(regs)})" if regs else ""))
+    last = r.get("last_disarm")
+    if last:
+        if last["ok"]:
+            lines.append(f"  last disarm:  ok, {last['callbacks']} callback(s) in {last['seconds']:.3f} s")
+        else:
+            lines.append(f"  last disarm:  FAILED in {last['seconds']:.3f} s")
+            for f in last["failures"]:
+                lines.append(f"                {f['path']}: {f['kind']} ({f['detail']})")
+    if r.get("journal"):
+        lines.append(f"  journal:      {r['journal']}")
+    return "\n".join(lines)
+
+
+def cmd_arm(args: argparse.Namespace) -> int:
+    """``beambots arm ROBOT``."""
+    return _run(args, lambda a: _act(a, {"op": "arm", "robot": a.robot}))
+
+
+def cmd_disarm(args: argparse.Namespace) -> int:
+    """``beambots disarm ROBOT``."""
+    return _run(args, lambda a: _act(a, {"op": "disarm", "robot": a.robot}))
+
+
+def _act(args: argparse.Namespace, msg: dict[str, Any]) -> int:
+    proc, _ = _locate(args)
+    resp = _send(args, proc, msg)
+    st = resp.get("status") or {}
+    print(f"{args.robot}: {st.get('safety_state')} (operational: {st.get('operational_state')}, pid {proc.pid})")
+    return 0
+
+
+def cmd_force_disarm(args: argparse.Namespace) -> int:
+    """``beambots force-disarm ROBOT --reason TEXT [--operator NAME] [--yes]``."""
+    return _run(args, _force_disarm)
+
+
+def _force_disarm(args: argparse.Namespace) -> int:
+    if not args.reason.strip():
+        raise _Fail(2, "--reason must say why it is safe to acknowledge")
+    proc, robot = _locate(args)
+    # Only a robot in error is asked about: anything else is refused by the safety
+    # system (not_in_error), which stays the one place that decides.
+    if robot.get("safety_state") == "error" and not args.yes:
+        if not sys.stdin.isatty():
+            raise _Fail(2, f"refusing to force-disarm {args.robot!r} without confirmation: stdin is not a "
+                        "terminal; check the hardware, then pass --yes")
+        try:
+            answer = input(f"Force-disarm {args.robot}? Hardware may not be safe: its last disarm failed or its "
+                           "supervision gave up, and the robot may be armed again afterwards. [y/N] ")
+        except EOFError:
+            answer = ""
+        if answer.strip().lower() not in ("y", "yes"):
+            raise _Fail(1, f"not force-disarmed; robot {args.robot!r} stays in error")
+    msg: dict[str, Any] = {"op": "force_disarm", "robot": args.robot, "reason": args.reason}
+    if args.operator:
+        msg["operator"] = args.operator
+    resp = _send(args, proc, msg)
+    st = resp.get("status") or {}
+    ack = (st.get("last_causes") or {}).get("acknowledged") or {}
+    print(f"{args.robot}: {st.get('safety_state')} (acknowledged by {ack.get('operator')}: {ack.get('reason')}; "
+          f"pid {proc.pid})")
+    return 0
+
+
+def cmd_journal(args: argparse.Namespace) -> int:
+    """``beambots journal``: delegates to :func:`beambots.journal.journal_main`."""
+    return _run(args, _journal)
+
+
+def _journal(args: argparse.Namespace) -> int:
+    import os
+
+    from .journal import journal_main
+
+    path = args.journal or os.environ.get("BEAMBOTS_JOURNAL")
+    if not path:
+        path = _running_journal(args)
+    argv = [*(["--journal", path] if path else []), *(["--robot", args.robot] if args.robot else []),
+            *(["--since", args.since] if args.since else []), *(["--json"] if args.json else [])]
+    return journal_main(argv)
+
+
+def _running_journal(args: argparse.Namespace) -> str | None:
+    """The one journal the running robots write, if they agree on one."""
+    try:
+        procs = op.status_all(op.runtime_dir())
+    except op.OperatorError:
+        return None
+    paths = sorted({r["journal"] for p in procs for r in p.robots
+                    if r.get("journal") and (args.robot is None or r.get("name") == args.robot)})
+    if len(paths) > 1:
+        raise _Fail(2, f"running robots write {len(paths)} journals ({', '.join(paths)}); pick one with --journal")
+    return paths[0] if paths else None
+
+
+def cmd_guardian(args: argparse.Namespace) -> int:
+    """``beambots guardian``: delegates to the guardian's ``main``."""
+    from . import guardian
+
+    main = getattr(guardian, "main", None)
+    if main is None:  # until the package re-exports it
+        from .guardian._server import main
+    argv = [*(["--socket", args.socket] if args.socket else []), *(["--journal", args.journal] if args.journal else []),
+            *(["--window", args.window] if args.window else []), *(["--once"] if args.once else []),
+            *(["--log-level", args.log_level] if args.log_level else [])]
+    return int(main(argv) or 0)

@@ -1,0 +1,753 @@
+"""The operator socket: how ``beambots status`` / ``arm`` / ``force-disarm`` reach a robot.
+
+Every robot PROCESS offers one Unix socket, ``<runtime_dir>/<pid>.sock``, served by
+one thread owned by this module; every robot started in the process is enrolled on
+it (:func:`enroll`, :func:`withdraw`, called by the robot runtime). The runtime
+folder is private: created ``0700``, and refused unless it is a real folder (not a
+symlink) owned by us with mode exactly ``0700``; the socket file is ``0600``. On top
+of the file permissions the server checks the connecting process's uid with
+``SO_PEERCRED`` (only our uid, or root), so loosened permissions alone never let
+another user in.
+
+Protocol: one JSON object on one line (at most :data:`MAX_REQUEST` bytes) per
+connection, answered by one JSON line. The schema is strict (unknown keys, wrong
+types, duplicate keys are errors) and the server does only the four fixed
+operations below, nothing else a request could name::
+
+    {"op": "status", "robot": NAME?}
+    {"op": "arm" | "disarm", "robot": NAME}
+    {"op": "force_disarm", "robot": NAME, "reason": TEXT, "operator": NAME?}
+
+``arm`` and ``disarm`` go through :func:`beambots.safety.arm` / ``disarm`` — the routed
+API — so the intent of arming lives in one place whoever asks (issue 8). A response
+is ``{"ok": true, ...}`` or ``{"ok": false, "error": {"code", "message", ...}}``; the
+codes are ``SafetyError.code`` values plus ``bad_request``, ``permission_denied``,
+``not_running``, ``ambiguous``, ``busy`` and ``internal``.
+
+The client half (:func:`find_sockets`, :func:`request`, :func:`status_all`) is what
+the CLI uses; it removes the stale sockets of processes that died without cleaning up.
+"""
+
+from __future__ import annotations
+
+import atexit
+import errno
+import json
+import logging
+import os
+import pwd
+import re
+import select
+import socket
+import stat
+import struct
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import BeambotsError, DisarmFailed, SafetyError
+
+__all__ = [
+    "OperatorError", "ProcessStatus", "MAX_REQUEST", "OPS", "runtime_dir", "check_runtime_dir",
+    "socket_path", "enroll", "withdraw", "enrolled", "server_socket", "find_sockets", "request",
+    "status_all", "robot_status",
+]
+
+log = logging.getLogger("beambots.operator")
+
+OPS = ("status", "arm", "disarm", "force_disarm")
+MAX_REQUEST = 4096  # bytes, newline included: every legal request fits many times over
+MAX_RESPONSE = 4 * 1024 * 1024  # a status of many robots with long failure details
+MAX_CONNECTIONS = 8  # concurrent connections; more are answered "busy" at once
+REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
+JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
+NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")  # robot names on the wire
+TEXT_LIMITS = {"operator": 128, "reason": 1024}
+SOCKET_RE = re.compile(r"([1-9][0-9]{0,9})\.sock")
+_SUN_PATH_MAX = 107  # sizeof(sockaddr_un.sun_path) - 1 on Linux
+_UCRED = struct.Struct("3i")  # struct ucred {pid_t pid; uid_t uid; gid_t gid;} on Linux
+_ENV_DISABLE = "BEAMBOTS_OPERATOR"
+
+
+class OperatorError(BeambotsError):
+    """The operator socket cannot be offered or reached.
+
+    Attributes:
+        code: ``unsafe_runtime_dir``, ``no_runtime_dir``, ``path_too_long``,
+            ``unreachable``, ``permission_denied``, ``bad_response``.
+        path: the folder or socket concerned.
+    """
+
+    def __init__(self, code: str, message: str, *, path: str | os.PathLike[str] | None = None) -> None:
+        self.code = code
+        self.path = None if path is None else os.fspath(path)
+        super().__init__(message)
+
+
+# ------------------------------------------------------------------ runtime folder
+def runtime_dir() -> Path:
+    """``$BEAMBOTS_RUNTIME_DIR``, else ``$XDG_RUNTIME_DIR/beambots``, else ``/tmp/beambots-<uid>``."""
+    env = os.environ.get("BEAMBOTS_RUNTIME_DIR")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_RUNTIME_DIR")
+    if xdg:
+        return Path(xdg) / "beambots"
+    return Path(f"/tmp/beambots-{os.geteuid()}")
+
+
+def check_runtime_dir(path: Path, *, create: bool) -> Path:
+    """Make sure ``path`` is a private folder: ours, mode exactly 0700, not a symlink.
+
+    A shared ``/tmp`` lets anyone create ``/tmp/beambots-<uid>`` first; a folder we
+    do not own, or that others can enter, could hold a planted socket that answers as
+    a robot, so it is refused rather than repaired.
+
+    Args:
+        path: the folder.
+        create: create it (mode 0700, parents as needed) when missing.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        OperatorError: ``no_runtime_dir`` (missing and ``create`` is false) or
+            ``unsafe_runtime_dir`` (naming what is wrong and the fix).
+    """
+    if create:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.mkdir(path, 0o700)
+        except FileExistsError:
+            pass
+        else:
+            os.chmod(path, 0o700)  # mkdir's mode is masked by the umask; 0700 exactly
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        raise OperatorError("no_runtime_dir", f"runtime folder {path} does not exist", path=path) from None
+    if stat.S_ISLNK(st.st_mode):
+        raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} is a symlink; refusing it "
+                            "(remove it, or set BEAMBOTS_RUNTIME_DIR to a private folder)", path=path)
+    if not stat.S_ISDIR(st.st_mode):
+        raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} is not a folder", path=path)
+    if st.st_uid != os.geteuid():
+        raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} is owned by uid {st.st_uid}, not by "
+                            f"us (uid {os.geteuid()}); refusing it (set BEAMBOTS_RUNTIME_DIR to a folder "
+                            "you own)", path=path)
+    mode = stat.S_IMODE(st.st_mode)
+    if mode != 0o700:
+        raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} has mode {mode:04o}, expected 0700; "
+                            f"refusing it (fix: chmod 700 {path})", path=path)
+    return path
+
+
+def socket_path(directory: Path, pid: int) -> Path:
+    """The operator socket of process ``pid`` in ``directory``."""
+    return directory / f"{pid}.sock"
+
+
+def _peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
+    # The kernel records (pid, uid, gid) at connect(): a client cannot forge them.
+    pid, uid, gid = _UCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _UCRED.size))
+    return pid, uid, gid
+
+
+def _user_name(uid: int) -> str:
+    try:
+        return pwd.getpwuid(uid).pw_name
+    except KeyError:
+        return f"uid:{uid}"
+
+
+# ----------------------------------------------------------------------- requests
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+_ALLOWED_KEYS = {
+    "status": ({"op"}, {"robot"}),
+    "arm": ({"op", "robot"}, set()),
+    "disarm": ({"op", "robot"}, set()),
+    "force_disarm": ({"op", "robot", "reason"}, {"operator"}),
+}
+
+
+def parse_request(line: bytes) -> dict[str, Any]:
+    """Decode and validate one request line.
+
+    Raises:
+        ValueError: the line is not one JSON object of the schema; the message names
+            the key and what was expected.
+    """
+    try:
+        text = line.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError("request is not UTF-8") from None
+    try:
+        msg = json.loads(text, object_pairs_hook=_no_duplicates, parse_constant=_no_constant)
+    except ValueError as exc:
+        raise ValueError(f"request is not valid JSON: {exc}") from None
+    if not isinstance(msg, dict):
+        raise ValueError(f"request must be a JSON object, got {type(msg).__name__}")
+    op = msg.get("op")
+    if op not in OPS:
+        raise ValueError(f"unknown op {op!r}; expected one of {', '.join(OPS)}")
+    required, optional = _ALLOWED_KEYS[op]
+    missing = sorted(required - msg.keys())
+    if missing:
+        raise ValueError(f"op {op!r}: missing key(s) {', '.join(missing)}")
+    extra = sorted(msg.keys() - required - optional)
+    if extra:
+        raise ValueError(f"op {op!r}: unexpected key(s) {', '.join(extra)} "
+                         f"(allowed: {', '.join(sorted(required | optional))})")
+    robot = msg.get("robot")
+    if robot is not None and not (isinstance(robot, str) and NAME_RE.fullmatch(robot)):
+        raise ValueError(f"robot must be a robot name ({NAME_RE.pattern}), got {robot!r}")
+    for key, limit in TEXT_LIMITS.items():
+        if key not in msg:
+            continue
+        v = msg[key]
+        if not isinstance(v, str) or not v.strip() or len(v) > limit or not v.isprintable():
+            raise ValueError(f"{key} must be a non-empty printable string of at most {limit} characters, "
+                             f"got {v!r:.80}")
+    return msg
+
+
+def _error(code: str, message: str, **extra: Any) -> dict[str, Any]:
+    return {"ok": False, "error": {"code": code, "message": message, **extra}}
+
+
+def _jsonable(value: Any) -> Any:
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [_jsonable(v) for v in value]
+    return str(value)
+
+
+def robot_status(robot: Any) -> dict[str, Any]:
+    """Everything ``beambots status`` shows for one running robot, as JSON-ready data.
+
+    Runs on the operator server's connection thread; every read is lock-free or short
+    (the controller's reads never wait behind a disarm, DESIGN.md "Runtime semantics").
+    """
+    from . import safety
+
+    ctl = robot.safety_controller
+    cls = type(robot)
+    out: dict[str, Any] = {"name": robot.name, "pid": os.getpid(),
+                           "definition": f"{cls.__module__}:{cls.__qualname__}"}
+    try:
+        out["safety_state"] = str(ctl.state(robot.name))
+        out["last_causes"] = _jsonable(ctl.last_causes(robot.name))
+        out["arm_blockers"] = _jsonable(safety.arm_blockers(robot))
+        report = ctl.last_report(robot.name)
+        out["registrations"] = ["/".join(e.path) for e in ctl.registrations(robot.name)]
+    except SafetyError as exc:
+        # The robot was forgotten by its controller (robot_down) but not stopped yet.
+        out.update(safety_state=None, last_causes=None, arm_blockers=[exc.code], registrations=[],
+                   note=str(exc))
+        report = None
+    try:
+        out["operational_state"] = robot.operational_state
+    except SafetyError:
+        out["operational_state"] = None
+    out["last_disarm"] = None if report is None else {
+        "ok": report.ok, "seconds": report.seconds, "callbacks": len(report.results),
+        "failures": [{"path": "/".join(p), "kind": k, "detail": d} for p, k, d in report.failures]}
+    out["guardian"] = _guardian_health(robot)
+    settings = getattr(robot, "settings", None)
+    out["journal"] = getattr(settings, "journal", None)
+    return out
+
+
+def _guardian_health(robot: Any) -> dict[str, Any] | None:
+    guardian = getattr(robot, "_guardian", None)
+    if guardian is None:
+        return None
+    health = getattr(guardian, "health", None)
+    if health is None:
+        # Say plainly that we cannot tell, rather than report a health we did not read.
+        return {"known": False, "detail": f"{type(guardian).__name__} offers no health() to read"}
+    try:
+        return {"known": True, **_jsonable(health())}
+    except Exception as exc:
+        return {"known": False, "detail": f"health() raised {type(exc).__name__}: {exc}"}
+
+
+# ------------------------------------------------------------------------- server
+class _Server:
+    """The process's operator socket: one accept thread, one thread per connection.
+
+    Owned by the module (:func:`enroll` starts it, :func:`withdraw` stops it); every
+    thread it starts is joined in :meth:`stop` or, when still running an arm/disarm
+    after :data:`JOIN_SECONDS`, logged and counted in ``abandoned``.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self.pid = os.getpid()
+        self.path = socket_path(directory, self.pid)
+        if len(os.fsencode(self.path)) > _SUN_PATH_MAX:
+            raise OperatorError("path_too_long", f"operator socket path {self.path} is longer than "
+                                f"{_SUN_PATH_MAX} bytes; set BEAMBOTS_RUNTIME_DIR to a shorter folder",
+                                path=self.path)
+        self._robots: dict[int, Any] = {}
+        self._robots_lock = threading.Lock()
+        self._conns: dict[threading.Thread, socket.socket] = {}
+        self._conns_lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._listener: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self.abandoned = 0
+
+    # -- lifecycle ------------------------------------------------------------
+    def start(self) -> None:
+        """Bind, publish and start accepting (runs on the enrolling robot's thread)."""
+        tmp = self.directory / f"{self.pid}.sock.tmp"
+        for p in (tmp, self.path):
+            self._remove_own_socket(p)
+        lsock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            # Mode of the socket inode before bind (Linux: bind masks it by the umask),
+            # then chmod after: the file is never more open than 0600.
+            os.fchmod(lsock.fileno(), 0o600)
+            lsock.bind(os.fspath(tmp))
+            os.chmod(tmp, 0o600)
+            lsock.listen(MAX_CONNECTIONS)
+            # Published by rename only once listening, so a client never sees a
+            # socket that refuses connections and takes it for a dead process's.
+            os.rename(tmp, self.path)
+        except BaseException:
+            lsock.close()
+            self._remove_own_socket(tmp)
+            raise
+        self._listener = lsock
+        self._thread = threading.Thread(target=self._accept_loop, name=f"beambots-operator:{self.pid}",
+                                        daemon=True)
+        self._thread.start()
+        log.info("operator socket listening on %s", self.path)
+
+    def stop(self) -> None:
+        """Stop accepting, remove the socket file, join every thread we started."""
+        self._stopping.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        me = threading.current_thread()
+        if self._thread is not None and self._thread is not me:
+            self._thread.join(JOIN_SECONDS)
+        self._remove_own_socket(self.path)
+        with self._conns_lock:
+            conns = dict(self._conns)
+        for t, c in conns.items():
+            try:
+                c.shutdown(socket.SHUT_RDWR)  # wakes a connection still reading its request
+            except OSError:
+                pass
+        deadline = time.monotonic() + JOIN_SECONDS
+        for t in conns:
+            if t is me:
+                continue
+            t.join(max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                self.abandoned += 1
+                log.error("operator: connection thread %s still running after %.0f s; abandoned", t.name,
+                          JOIN_SECONDS)
+        if self._listener is not None:
+            self._listener.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def forget_after_fork(self) -> None:
+        """In a forked child: drop the parent's sockets without touching its socket file."""
+        for s in (self._listener, self._wake_r, self._wake_w):
+            if s is not None:
+                s.close()
+
+    def _remove_own_socket(self, p: Path) -> None:
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            return
+        if stat.S_ISSOCK(st.st_mode) and st.st_uid == os.geteuid():
+            os.unlink(p)
+        else:
+            raise OperatorError("unsafe_runtime_dir", f"{p} exists and is not our socket; refusing to "
+                                "replace it", path=p)
+
+    # -- robots -----------------------------------------------------------------
+    def add(self, robot: Any) -> None:
+        with self._robots_lock:
+            self._robots[id(robot)] = robot
+
+    def remove(self, robot: Any) -> bool:
+        """Forget ``robot``; returns whether no robot is left."""
+        with self._robots_lock:
+            self._robots.pop(id(robot), None)
+            return not self._robots
+
+    def robots(self) -> list[Any]:
+        with self._robots_lock:
+            return list(self._robots.values())
+
+    # -- threads ----------------------------------------------------------------
+    def _accept_loop(self) -> None:
+        """Body of the accept thread."""
+        assert self._listener is not None
+        while not self._stopping.is_set():
+            ready, _, _ = select.select([self._listener, self._wake_r], [], [])
+            if self._wake_r in ready or self._stopping.is_set():
+                return
+            try:
+                conn, _ = self._listener.accept()
+            except OSError as exc:
+                if exc.errno in (errno.EAGAIN, errno.ECONNABORTED, errno.EINTR):
+                    continue
+                log.error("operator: accept failed; no longer serving %s", self.path, exc_info=True)
+                return
+            with self._conns_lock:
+                if len(self._conns) >= MAX_CONNECTIONS:
+                    full = True
+                else:
+                    full = False
+                    t = threading.Thread(target=self._connection, args=(conn,), daemon=True,
+                                         name=f"beambots-operator-conn:{self.pid}")
+                    self._conns[t] = conn
+            if full:
+                self._reply(conn, _error("busy", f"operator socket busy: {MAX_CONNECTIONS} requests running"))
+                conn.close()
+                continue
+            t.start()
+
+    def _connection(self, conn: socket.socket) -> None:
+        """Body of a connection thread: one request, one response."""
+        try:
+            self._reply(conn, self._serve(conn))
+        except Exception:
+            log.error("operator: request failed", exc_info=True)
+        finally:
+            conn.close()
+            with self._conns_lock:
+                self._conns.pop(threading.current_thread(), None)
+
+    def _serve(self, conn: socket.socket) -> dict[str, Any] | None:
+        _pid, uid, _gid = _peer_credentials(conn)
+        # Defense in depth beside the 0700 folder and 0600 socket: only our uid or root.
+        if uid not in (os.geteuid(), 0):
+            log.warning("operator: refused a connection from uid %d", uid)
+            return _error("permission_denied", f"uid {uid} may not use the operator socket of process "
+                          f"{self.pid} (only uid {os.geteuid()} or root)")
+        line = self._read_line(conn)
+        if line is None:
+            return None  # the peer hung up or the server is stopping
+        if isinstance(line, dict):
+            return line
+        try:
+            req = parse_request(line)
+        except ValueError as exc:
+            return _error("bad_request", str(exc))
+        return self._dispatch(req, uid)
+
+    def _read_line(self, conn: socket.socket) -> bytes | dict[str, Any] | None:
+        buf = b""
+        deadline = time.monotonic() + REQUEST_SECONDS
+        while b"\n" not in buf:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return _error("bad_request", f"no complete request line within {REQUEST_SECONDS:.0f} s")
+            conn.settimeout(remaining)
+            try:
+                chunk = conn.recv(MAX_REQUEST + 1 - len(buf))
+            except TimeoutError:
+                return _error("bad_request", f"no complete request line within {REQUEST_SECONDS:.0f} s")
+            except OSError:
+                return None
+            if not chunk:
+                if self._stopping.is_set() or not buf:
+                    return None
+                break  # EOF ends the request as a newline would
+            buf += chunk
+            if len(buf) > MAX_REQUEST and b"\n" not in buf[:MAX_REQUEST]:
+                return _error("bad_request", f"request longer than {MAX_REQUEST} bytes")
+        return buf.split(b"\n", 1)[0]
+
+    def _reply(self, conn: socket.socket, msg: dict[str, Any] | None) -> None:
+        if msg is None:
+            return
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode() + b"\n"
+        try:
+            conn.settimeout(REQUEST_SECONDS)
+            conn.sendall(data)
+        except OSError as exc:
+            log.info("operator: client left before the response (%s)", exc)
+
+    def _find(self, name: str) -> Any | dict[str, Any]:
+        matches = [r for r in self.robots() if r.name == name]
+        if not matches:
+            running = sorted(r.name for r in self.robots())
+            return _error("not_running", f"robot {name!r} is not running in process {self.pid} "
+                          f"(running here: {', '.join(running) or 'none'})")
+        if len(matches) > 1:
+            return _error("ambiguous", f"{len(matches)} robots named {name!r} run in process {self.pid} "
+                          "(on different safety controllers)")
+        return matches[0]
+
+    def _dispatch(self, req: dict[str, Any], uid: int) -> dict[str, Any]:
+        from . import safety
+
+        op = req["op"]
+        if op == "status":
+            robots = self.robots()
+            if req.get("robot") is not None:
+                found = self._find(req["robot"])
+                if isinstance(found, dict):
+                    return found
+                robots = [found]
+            return {"ok": True, "pid": self.pid, "robots": [robot_status(r) for r in robots]}
+        robot = self._find(req["robot"])
+        if isinstance(robot, dict):
+            return robot
+        try:
+            if op == "arm":
+                safety.arm(robot)
+            elif op == "disarm":
+                safety.disarm(robot)
+            else:
+                operator = req.get("operator") or _user_name(uid)
+                log.warning("operator: force_disarm of robot %r requested by %s (uid %d): %s", robot.name,
+                            operator, uid, req["reason"])
+                safety.force_disarm(robot, operator=operator, reason=req["reason"])
+        except DisarmFailed as exc:
+            return _error(exc.code, str(exc), failures=[{"path": "/".join(p), "kind": k, "detail": d}
+                                                        for p, k, d in exc.failures],
+                          status=robot_status(robot))
+        except SafetyError as exc:
+            return _error(exc.code, str(exc), status=robot_status(robot))
+        except Exception as exc:
+            log.error("operator: %s of robot %r raised", op, robot.name, exc_info=True)
+            return _error("internal", f"{op} of robot {robot.name!r} raised {type(exc).__name__}: {exc}",
+                          status=robot_status(robot))
+        return {"ok": True, "pid": self.pid, "status": robot_status(robot)}
+
+
+_lock = threading.Lock()  # guards _server: enrol/withdraw may race from robots' threads
+_server: _Server | None = None
+
+
+def _after_fork_in_child() -> None:
+    global _server, _lock
+    _lock = threading.Lock()
+    if _server is not None:
+        _server.forget_after_fork()
+        _server = None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+
+
+def _at_exit() -> None:
+    # An interpreter that exits with robots still enrolled leaves no socket behind.
+    srv = _server
+    if srv is not None and srv.pid == os.getpid():
+        try:
+            srv._remove_own_socket(srv.path)
+        except OperatorError:
+            pass
+
+
+atexit.register(_at_exit)
+
+
+def enroll(robot: Any) -> Path | None:
+    """Offer ``robot`` on this process's operator socket (started with the first robot).
+
+    Called by the robot runtime when a robot starts, on that thread. Setting the
+    environment variable ``BEAMBOTS_OPERATOR=off`` disables the socket. Idempotent:
+    enrolling a robot twice offers it once.
+
+    Returns:
+        The socket path, or None when disabled.
+
+    Raises:
+        OperatorError: the runtime folder is unsafe (``unsafe_runtime_dir``) or the
+            socket path is too long; the message names the path and the fix.
+    """
+    global _server
+    if os.environ.get(_ENV_DISABLE, "").lower() in ("off", "0", "no", "false"):
+        return None
+    with _lock:
+        if _server is None:
+            srv = _Server(check_runtime_dir(runtime_dir(), create=True))
+            srv.start()
+            _server = srv
+        _server.add(robot)
+        return _server.path
+
+
+def withdraw(robot: Any) -> None:
+    """Take ``robot`` off the operator socket; the last robot out stops the server.
+
+    Called by the robot runtime when a robot stops. Idempotent. Stopping joins the
+    server's threads (a connection still running an arm/disarm gets
+    :data:`JOIN_SECONDS`) and removes the socket file.
+    """
+    global _server
+    # Stopped under the lock: a robot enrolling meanwhile waits, so a new server never
+    # binds the same <pid>.sock while the old one still removes it.
+    with _lock:
+        srv = _server
+        if srv is None or not srv.remove(robot):
+            return
+        _server = None
+        srv.stop()
+
+
+def enrolled() -> list[Any]:
+    """The robots this process offers on its operator socket now."""
+    srv = _server
+    return [] if srv is None else srv.robots()
+
+
+def server_socket() -> Path | None:
+    """This process's operator socket, or None when no robot is enrolled."""
+    srv = _server
+    return None if srv is None else srv.path
+
+
+# ------------------------------------------------------------------------- client
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, someone else's
+    return True
+
+
+def find_sockets(directory: Path | None = None) -> list[tuple[int, Path]]:
+    """``(pid, socket path)`` of every live robot process in the runtime folder.
+
+    Removes the sockets of processes that died without cleaning up (a SIGKILL).
+
+    Raises:
+        OperatorError: ``no_runtime_dir`` when the folder does not exist;
+            ``unsafe_runtime_dir`` when it is not private (never trust its sockets).
+    """
+    d = check_runtime_dir(directory if directory is not None else runtime_dir(), create=False)
+    out: list[tuple[int, Path]] = []
+    for entry in sorted(os.scandir(d), key=lambda e: e.name):
+        m = SOCKET_RE.fullmatch(entry.name)
+        if m is None:
+            continue
+        pid = int(m.group(1))
+        p = Path(entry.path)
+        if _pid_alive(pid):
+            out.append((pid, p))
+            continue
+        try:
+            st = os.lstat(p)
+            if stat.S_ISSOCK(st.st_mode) and st.st_uid == os.geteuid():
+                os.unlink(p)
+                log.info("operator: removed stale socket %s (process %d is gone)", p, pid)
+        except FileNotFoundError:
+            pass
+    return out
+
+
+def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dict[str, Any]:
+    """Send one request to the operator socket at ``path``; return its JSON response.
+
+    Raises:
+        OperatorError: ``unreachable`` (nobody listens, or no answer within
+            ``timeout``), ``permission_denied`` (the file system refused), or
+            ``bad_response``.
+    """
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout)
+        try:
+            s.connect(os.fspath(path))
+        except PermissionError as exc:
+            raise OperatorError("permission_denied", f"{path}: permission denied ({exc.strerror})",
+                                path=path) from exc
+        except (ConnectionRefusedError, FileNotFoundError) as exc:
+            raise OperatorError("unreachable", f"{path}: no robot process listening ({exc.strerror})",
+                                path=path) from exc
+        except OSError as exc:
+            raise OperatorError("unreachable", f"{path}: cannot connect: {exc}", path=path) from exc
+        try:
+            s.sendall(json.dumps(dict(msg), separators=(",", ":")).encode() + b"\n")
+            buf = b""
+            while b"\n" not in buf:
+                chunk = s.recv(65536)
+                if not chunk:
+                    break
+                buf += chunk
+                if len(buf) > MAX_RESPONSE:
+                    raise OperatorError("bad_response", f"{path}: response longer than {MAX_RESPONSE} bytes",
+                                        path=path)
+        except TimeoutError as exc:
+            raise OperatorError("unreachable", f"{path}: no answer within {timeout:g} s", path=path) from exc
+        except OSError as exc:
+            raise OperatorError("unreachable", f"{path}: connection failed: {exc}", path=path) from exc
+    if not buf:
+        raise OperatorError("bad_response", f"{path}: the robot process closed the connection without an "
+                            "answer", path=path)
+    try:
+        resp = json.loads(buf.split(b"\n", 1)[0])
+    except ValueError as exc:
+        raise OperatorError("bad_response", f"{path}: response is not JSON: {exc}", path=path) from exc
+    if not isinstance(resp, dict) or not isinstance(resp.get("ok"), bool):
+        raise OperatorError("bad_response", f"{path}: response is not an operator answer: {resp!r:.200}",
+                            path=path)
+    return resp
+
+
+@dataclass
+class ProcessStatus:
+    """What one robot process answered to ``status`` (or why it did not)."""
+
+    pid: int
+    path: Path
+    robots: list[dict[str, Any]] = field(default_factory=list)
+    error: dict[str, Any] | None = None
+
+
+def status_all(directory: Path | None = None, *, timeout: float = 10.0) -> list[ProcessStatus]:
+    """Ask every live robot process in the runtime folder for the status of its robots.
+
+    Raises:
+        OperatorError: as :func:`find_sockets`.
+    """
+    out: list[ProcessStatus] = []
+    for pid, path in find_sockets(directory):
+        try:
+            resp = request(path, {"op": "status"}, timeout=timeout)
+        except OperatorError as exc:
+            if exc.code == "unreachable" and not path.exists():
+                continue  # the process stopped its server while we looked
+            out.append(ProcessStatus(pid, path, error={"code": exc.code, "message": str(exc)}))
+            continue
+        if resp["ok"]:
+            out.append(ProcessStatus(pid, path, robots=list(resp.get("robots", []))))
+        else:
+            out.append(ProcessStatus(pid, path, error=resp.get("error")))
+    return out

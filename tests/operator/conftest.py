@@ -1,0 +1,84 @@
+"""Fixtures: a private runtime folder and real robot processes that serve it."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).with_name("robot_process.py")
+
+
+class RobotProcess:
+    """A robot process started from ``robot_process.py``; ``stop()`` closes its stdin."""
+
+    def __init__(self, control: Path, names: tuple[str, ...], env: dict[str, str]) -> None:
+        self.control = control
+        self.names = names
+        self.proc = subprocess.Popen([sys.executable, str(SCRIPT), str(control), *names], env=env,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True)
+        line = self.proc.stdout.readline()  # wait on the process saying so, not on a sleep
+        if not line.startswith("ready "):
+            self.proc.kill()
+            _, err = self.proc.communicate()
+            raise AssertionError(f"robot process did not start: {line!r}\n{err}")
+        _, pid, sock = line.split()
+        self.pid = int(pid)
+        self.socket = Path(sock)
+
+    def fail_disarm(self, on: bool = True) -> None:
+        self._flag("fail", on)
+
+    def interlock(self, on: bool = True) -> None:
+        self._flag("interlock", on)
+
+    def _flag(self, name: str, on: bool) -> None:
+        f = self.control / name
+        if on:
+            f.write_text("on")
+        else:
+            f.unlink(missing_ok=True)
+
+    def stop(self) -> str:
+        if self.proc.poll() is not None:
+            return ""
+        out, err = self.proc.communicate(timeout=60)
+        assert self.proc.returncode == 0, err
+        return out
+
+
+@pytest.fixture
+def runtime(tmp_path, monkeypatch) -> Path:
+    d = tmp_path / "run"
+    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
+    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
+    return d
+
+
+@pytest.fixture
+def spawn(tmp_path, runtime):
+    procs: list[RobotProcess] = []
+
+    def _spawn(*names: str, journal: Path | None = None) -> RobotProcess:
+        control = tmp_path / f"control{len(procs)}"
+        control.mkdir()
+        env = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime))
+        if journal is not None:
+            env["OPS_TEST_JOURNAL"] = str(journal)
+        p = RobotProcess(control, names or ("tiny",), env)
+        procs.append(p)
+        return p
+
+    yield _spawn
+    for p in procs:
+        try:
+            if p.proc.poll() is None:
+                p.stop()
+        finally:
+            if p.proc.poll() is None:
+                p.proc.kill()
+            p.proc.communicate()  # reaps it and closes the pipes
