@@ -17,7 +17,7 @@ import sys
 
 from beambots.guardian import GuardianClient
 from beambots.journal import Journal
-from beambots.safety._controller import SafetyController
+from beambots.safety import SafetyController
 
 import gcallbacks
 

@@ -15,7 +15,7 @@ from ghelpers import wait_exit
 import gcallbacks
 from beambots.errors import DisarmFailed, RegistrationError
 from beambots.guardian import GuardianClient, callback_ref, check_opts
-from beambots.safety._controller import SafetyController
+from beambots.safety import SafetyController
 
 
 @pytest.fixture

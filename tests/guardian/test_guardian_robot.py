@@ -1,0 +1,31 @@
+"""The robot runtime with ``Settings(guardian=True, journal=...)``: the seam the lead wired."""
+
+from __future__ import annotations
+
+import os
+
+from conftest import read_journal
+from ghelpers import wait_exit
+
+import grobot
+from beambots import safety
+from beambots.journal import Journal
+
+
+def test_robot_with_guardian_runs_disarm_in_the_guardian_and_journals(journal_path, fifo):
+    arm = grobot.make_robot(str(journal_path), fifo.path)
+    robot = arm.start()
+    try:
+        g = robot._guardian
+        assert g.guardian_pid != os.getpid()
+        safety.arm(robot)
+        safety.disarm(robot)
+        (line,) = fifo.lines(1)
+        assert int(line.split()[2]) == g.guardian_pid
+    finally:
+        robot.stop()
+    assert wait_exit(g.guardian_pid)
+    kinds = [r.kind for r in read_journal(journal_path)]
+    assert kinds == ["registration", "transition", "transition", "disarm_run", "transition", "clean_stop"]
+    with Journal(journal_path) as j:
+        assert j.startup_state(robot.name) == ("disarmed", "callbacks")
