@@ -247,7 +247,9 @@ def _format_robot(r: dict[str, Any]) -> str:
     elif not g.get("known"):
         lines.append(f"  guardian:     health unknown ({g.get('detail')})")
     else:
-        lines.append("  guardian:     " + ", ".join(f"{k}={v}" for k, v in g.items() if k != "known"))
+        lines.append(f"  guardian:     {'healthy' if g.get('healthy') else 'LOST (callbacks run in-process)'}"
+                     f" (pid {g.get('pid')}, heartbeat window {g.get('window')} s, "
+                     f"{g.get('guardian_disarms') or 0} disarm(s) on its own)")
     regs = r.get("registrations") or []
     lines.append(f"  callbacks:    {len(regs)} registered" + (f" ({', '.join(regs)})" if regs else ""))
     last = r.get("last_disarm")

@@ -280,14 +280,17 @@ def _guardian_health(robot: Any) -> dict[str, Any] | None:
     guardian = getattr(robot, "_guardian", None)
     if guardian is None:
         return None
-    health = getattr(guardian, "health", None)
-    if health is None:
+    # GuardianClient's documented attributes: ``healthy`` turns False once the guardian
+    # was lost (callbacks then run in-process); its pid comes from SO_PEERCRED.
+    healthy = getattr(guardian, "healthy", None)
+    pid = getattr(guardian, "guardian_pid", None)
+    if not isinstance(healthy, bool):
         # Say plainly that we cannot tell, rather than report a health we did not read.
-        return {"known": False, "detail": f"{type(guardian).__name__} offers no health() to read"}
-    try:
-        return {"known": True, **_jsonable(health())}
-    except Exception as exc:
-        return {"known": False, "detail": f"health() raised {type(exc).__name__}: {exc}"}
+        return {"known": False, "detail": f"{type(guardian).__name__} has no 'healthy' flag to read"}
+    alive = _pid_alive(pid) if isinstance(pid, int) and pid > 0 else None
+    return {"known": True, "healthy": healthy and alive is not False, "connected": healthy, "pid": pid,
+            "process_alive": alive, "window": getattr(guardian, "window", None),
+            "guardian_disarms": getattr(guardian, "guardian_disarms", None)}
 
 
 # ------------------------------------------------------------------------- server

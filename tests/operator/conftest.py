@@ -18,8 +18,8 @@ class RobotProcess:
     def __init__(self, control: Path, names: tuple[str, ...], env: dict[str, str]) -> None:
         self.control = control
         self.names = names
-        self.proc = subprocess.Popen([sys.executable, str(SCRIPT), str(control), *names], env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        self.proc = subprocess.Popen([sys.executable, str(SCRIPT), *names],
+                                     env=dict(env, OPS_TEST_CONTROL=str(control)), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True)
         line = self.proc.stdout.readline()  # wait on the process saying so, not on a sleep
         if not line.startswith("ready "):
@@ -63,12 +63,15 @@ def runtime(tmp_path, monkeypatch) -> Path:
 def spawn(tmp_path, runtime):
     procs: list[RobotProcess] = []
 
-    def _spawn(*names: str, journal: Path | None = None) -> RobotProcess:
+    def _spawn(*names: str, journal: Path | None = None, runtime_dir: Path | None = None,
+               guardian: bool = False) -> RobotProcess:
         control = tmp_path / f"control{len(procs)}"
         control.mkdir()
-        env = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime))
+        env = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime_dir or runtime))
         if journal is not None:
             env["OPS_TEST_JOURNAL"] = str(journal)
+        if guardian:
+            env["OPS_TEST_GUARDIAN"] = "1"
         p = RobotProcess(control, names or ("tiny",), env)
         procs.append(p)
         return p

@@ -225,6 +225,20 @@ def test_journal_of_the_running_robot(spawn, capsys, tmp_path):
     assert robot(capsys)["journal"] == str(journal)
 
 
+def test_status_shows_guardian_health(spawn, capsys):
+    p = spawn("tiny", guardian=True)
+    r = robot(capsys)
+    g = r["guardian"]
+    assert g["known"] and g["healthy"] and g["process_alive"]
+    assert isinstance(g["pid"], int) and g["pid"] not in (p.pid, os.getpid())
+    assert main(["status", "tiny"]) == 0
+    assert f"guardian:     healthy (pid {g['pid']}, heartbeat window 0.5 s, 0 disarm(s) on its own)" \
+        in capsys.readouterr().out
+    assert main(["arm", "tiny"]) == 0
+    assert main(["disarm", "tiny"]) == 0  # the servo's callback runs in the guardian process
+    assert robot(capsys)["last_disarm"]["ok"]
+
+
 def test_help_speaks_to_operators(capsys):
     with pytest.raises(SystemExit):
         main(["force-disarm", "--help"])
