@@ -33,7 +33,7 @@ from typing import Any
 
 from beambots.errors import RegistrationError, SafetyError
 from beambots.journal import jsonable
-from beambots.safety._executor import CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
@@ -114,7 +114,7 @@ class GuardianRunner:
     Runs the callbacks IN THE GUARDIAN: the calling thread sends one request and
     blocks on the answer, so it needs the robot's GIL only to send and to return. When
     the guardian is gone or does not answer within ``timeout + 1 s``, the run falls
-    back to an in-process :class:`~beambots.safety._executor.ThreadExecutor` (logged
+    back to an in-process :class:`~beambots.safety.ThreadExecutor` (logged
     CRITICAL): the callbacks run either way.
     """
 

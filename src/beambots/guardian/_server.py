@@ -37,7 +37,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from beambots.safety._executor import EXCEPTION, CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
 from ._callbacks import resolve
@@ -476,7 +476,7 @@ class Guardian:
             try:
                 entries.append(Entry(path, resolve(e["callback"]), e["opts"]))
             except LookupError as exc:
-                unresolved[i] = CallbackResult(path, False, EXCEPTION, f"guardian: {exc}", 0.0)
+                unresolved[i] = CallbackResult(path, False, "exception", f"guardian: {exc}", 0.0)
         report = self.executor.run(s.robot, entries, float(msg["timeout"]))
         ran = iter(report.results)
         results = [unresolved[i] if i in unresolved else next(ran) for i in range(len(msg["entries"]))]
