@@ -357,7 +357,10 @@ class _Server:
         me = threading.current_thread()
         if self._thread is not None and self._thread is not me:
             self._thread.join(JOIN_SECONDS)
-        self._remove_own_socket(self.path)
+        try:
+            self._remove_own_socket(self.path)
+        except OperatorError as exc:  # replaced behind our back: leave it, say so
+            log.error("operator: %s", exc)
         with self._conns_lock:
             conns = dict(self._conns)
         for t, c in conns.items():

@@ -237,3 +237,23 @@ def test_runtime_dir_resolution(monkeypatch):
     assert operator.runtime_dir() == Path("/run/user/1000/beambots")
     monkeypatch.delenv("XDG_RUNTIME_DIR")
     assert operator.runtime_dir() == Path(f"/tmp/beambots-{os.geteuid()}")
+
+
+def test_robot_start_and_stop_enrol_and_withdraw(runtime):
+    from beambots import Robot, SafetyController
+
+    class Wired(Robot):
+        pass
+
+    ctl = SafetyController(install_shutdown_hooks=False)
+    robot = Wired.start(safety_controller=ctl, name="wired")
+    try:
+        if robot not in operator.enrolled():
+            pytest.skip("Robot.start() does not call beambots.operator.enroll yet (robot/_robot.py, the lead's)")
+        path = operator.server_socket()
+        assert path is not None and path.exists()
+    finally:
+        robot.stop()
+        ctl.shutdown()
+    assert robot not in operator.enrolled()
+    assert not path.exists()
