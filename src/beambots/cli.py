@@ -134,9 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("spec", nargs="?", help="spec file (default: spec/safety.toml)")
     d.set_defaults(func=cmd_diagram)
 
-    from . import specdiff
+    from . import _cli_ops, specdiff
 
     specdiff.add_parser(sub)
+    _cli_ops.add_commands(sub)  # status, arm, disarm, force-disarm, journal, guardian
     return p
 
 

@@ -24,6 +24,7 @@ import time
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
+from .. import operator as _operator
 from .. import safety as _safety
 from .._generated.safety_machine import step as _machine_step
 from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
@@ -185,6 +186,9 @@ class Robot:
         robot._setup(safety_controller or _safety.default_controller(), name or cls.definition.name)
         try:
             robot._boot()
+            # Offer the robot on the operator socket (beambots status / force-disarm);
+            # an unsafe runtime folder refuses the start rather than run unreachable.
+            _operator.enroll(robot)
         except BaseException:
             robot._teardown(disarm=True)
             raise
@@ -225,13 +229,17 @@ class Robot:
             from ..guardian import GuardianClient
 
             self._guardian = GuardianClient.spawn(robot=name, journal_path=d.settings.journal,
-                                                  window=d.settings.guardian_window)
+                                                  window=d.settings.guardian_window,
+                                                  disarm_timeout=d.settings.disarm_timeout)
             runner = self._guardian.runner
             validator = self._guardian.validate_registration
             if journal is not None:
-                # The guardian writes the journal while it runs (issue 7).
                 journal.close()
-                journal = self._guardian.journal_proxy
+            # Always the proxy: transitions and (de)registrations reach the guardian
+            # synchronously, before they are published, so a robot killed right after
+            # arm() is already known to the guardian as armed. The guardian writes the
+            # journal while it runs (issue 7).
+            journal = self._guardian.journal_proxy
         self._journal = journal
         controller.add_robot(
             name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self,
@@ -624,6 +632,7 @@ class Robot:
         self._teardown(disarm=not self._gone, timeout=timeout)
 
     def _teardown(self, *, disarm: bool, timeout: float | None = None) -> None:
+        _operator.withdraw(self)
         self._stopping.set()
         ctl = self.safety_controller
         if disarm:
