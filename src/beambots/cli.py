@@ -110,6 +110,12 @@ def cmd_diagram(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demo_main() -> int:
+    from .demo import run
+
+    return run()
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="beambots", description="beambots: the safety layer for Python robots. "
                                 "Exit codes: 0 ok, 1 a check failed or the safety system refused, 2 bad input.")
@@ -135,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_diagram)
 
     from . import _cli_ops, specdiff
+
+    dm = sub.add_parser("demo", help="run the simulated arm end to end, narrated (under a minute)",
+                        description="A simulated 3-servo Dynamixel arm with a watchdog, the guardian and the "
+                        "journal: arm, a command, a hardware error, a transient and a persistent crash, "
+                        "force-disarm, re-arm, and SIGKILL of the robot process while armed.")
+    dm.set_defaults(func=lambda args: _demo_main())
 
     specdiff.add_parser(sub)
     _cli_ops.add_commands(sub)  # status, arm, disarm, force-disarm, journal, guardian

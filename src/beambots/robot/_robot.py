@@ -84,9 +84,12 @@ class _ComponentWorker:
             wctx.stopping.wait()
 
     def stop(self, wctx: Any) -> None:
-        stop = getattr(self.instance, "stop", None)
-        if stop is not None and self.cctx is not None:
-            stop(self.cctx)
+        try:
+            stop = getattr(self.instance, "stop", None)
+            if stop is not None and self.cctx is not None:
+                stop(self.cctx)
+        finally:
+            self.robot._component_stopped(self.entry, self.instance)
 
 
 class _DirectSafety:
@@ -206,6 +209,7 @@ class Robot:
         self._running: dict[int, tuple[CommandHandle, Command]] = {}
         self._cmd_threads: set[threading.Thread] = set()
         self._instances: dict[tuple[str, ...], Any] = {}
+        self._running_cond = threading.Condition()
         self._registered: set[tuple[str, ...]] = set()
         self._stopping = threading.Event()
         self._stopped = False
@@ -356,12 +360,32 @@ class Robot:
 
     # -------------------------------------------------------------- components
     def _component_started(self, entry: ComponentEntry, instance: Any) -> None:
-        self._instances[entry.path] = instance
+        with self._running_cond:
+            self._instances[entry.path] = instance
+            self._running_cond.notify_all()
         if _static_disarm(type(instance)) is not None:
             with self._audit_cond:
                 self._registered.discard(entry.path)
                 self._audit_due[entry.path] = (time.monotonic() + AUDIT_SECONDS, type(instance).__qualname__)
                 self._audit_cond.notify()
+
+    def _component_stopped(self, entry: ComponentEntry, instance: Any) -> None:
+        # A stopped component is no longer reachable through controller()/component():
+        # nothing may drive hardware through an instance whose thread has ended.
+        with self._running_cond:
+            if self._instances.get(entry.path) is instance:
+                del self._instances[entry.path]
+            self._running_cond.notify_all()
+
+    def wait_running(self, timeout: float | None = None) -> bool:
+        """Wait until every component of the definition is running (e.g. after a restart).
+
+        Returns:
+            True when all are up, False if ``timeout`` passed first.
+        """
+        want = {e.path for e in type(self).definition.components}
+        with self._running_cond:
+            return self._running_cond.wait_for(lambda: want <= self._instances.keys(), timeout)
 
     def _register_component_disarm(self, cctx: ComponentContext, opts: Mapping[str, Any] | None) -> None:
         cls = type(cctx.component)

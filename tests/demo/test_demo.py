@@ -1,0 +1,37 @@
+"""`beambots demo` runs end to end and its narration shows every expected state."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end():
+    exe = Path(sys.executable).with_name("beambots")
+    r = subprocess.run([str(exe), "demo"], capture_output=True, text=True, timeout=120)
+    out = r.stdout
+    assert r.returncode == 0, out + r.stderr
+    expected = [
+        "state disarmed → armed  (cause: command)",
+        "torque id 1: ON, id 2: ON, id 3: ON",
+        "hardware error published on safety/error from sensor/encoder",
+        "restarted; still armed",
+        "state armed → error  (cause: topology_failure)",
+        "torque id 1: off, id 2: off, id 3: off",
+        "arm refused: in_error",
+        "state error → disarmed  (cause: api)",
+        "guardian turned torque off",
+        "watchdog cut actuator power",
+        "transition    armed → disarmed (guardian)",
+        "would start in disarmed (cause guardian)",
+        "demo: all 10 steps did what the spec says",
+    ]
+    pos = 0
+    for line in expected:
+        found = out.find(line, pos)
+        assert found >= 0, f"narration lacks (in order) {line!r}:\n{out}"
+        pos = found
