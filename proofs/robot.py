@@ -1,0 +1,502 @@
+"""Robot-level proofs: a robot definition checked with z3 together with the safety spec.
+
+``beambots verify module:RobotClass [--spec PATH]`` (issue 5, "Robot-level proofs";
+DESIGN.md "Proof obligations": robot definitions). :func:`check_robot` returns the same
+:class:`~beambots_proofs.ObligationResult` list as :func:`~beambots_proofs.check_all`,
+so :func:`~beambots_proofs.format_report` and ``beambots spec-diff`` show them.
+
+Every obligation is a z3 query over :class:`~._robot_model.RobotModel` (the command
+table and operational states as data, in the spec encoding's z3 context):
+
+- the four definition rules of the reference ("DSL validation"), although the class
+  check enforces them too: a definition built directly is proved as it stands;
+- no command allowed in an operational state that mirrors a safety state the spec
+  admits no command in (by ``admits_commands``, not by name);
+- every custom state reachable from the robot's initial operational state (``idle``
+  by default) and able to return to it, through declared ``next_state`` edges;
+- the disarm command admitted in every armed operational state the robot can reach
+  (``executing`` included: a disarm requested while a command runs is routed too);
+- over the bounded product of safety state × operational state: no command is ever
+  admitted in a transient or fault state, and disarmed is reachable from every
+  reachable product state.
+
+A handler may also return ``Result(next_state=...)`` to any custom state; that is not
+known statically, so the graph obligations follow declared ``next_state`` edges only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import z3
+
+from beambots.errors import SpecError
+from beambots.spec import Spec, load_spec
+
+from ._encoding import EdgePath, Encoding, MissingVocabulary
+from ._obligations import DEFAULT_DEPTH, ObligationResult, check_all
+from ._report import format_report
+from ._robot_model import EXECUTING, OpPath, ProductPath, RobotModel
+
+__all__ = ["ROBOT_OBLIGATIONS", "RobotObligation", "check_robot", "find_spec", "main"]
+
+Verdict = tuple[bool, list[str], str]
+
+
+@dataclass(frozen=True)
+class RobotObligation:
+    """A named robot-level proof obligation.
+
+    Attributes:
+        name: the name in reports (distinct from every spec obligation's name).
+        doc: what it means, in one line.
+        query: ``query(model, depth) -> (holds, trace, message)``.
+    """
+
+    name: str
+    doc: str
+    query: Callable[[RobotModel, int], Verdict]
+
+    def run(self, model: RobotModel, depth: int) -> ObligationResult:
+        t0 = time.perf_counter()
+        try:
+            holds, trace, message = self.query(model, depth)
+        except MissingVocabulary as exc:
+            holds, trace, message = False, [], f"cannot be checked: {exc}"
+        return ObligationResult(self.name, holds, time.perf_counter() - t0, trace, message)
+
+
+ROBOT_OBLIGATIONS: dict[str, RobotObligation] = {}
+
+
+def _obligation(name: str, doc: str) -> Callable[[Callable[[RobotModel, int], Verdict]], RobotObligation]:
+    def register(fn: Callable[[RobotModel, int], Verdict]) -> RobotObligation:
+        if name in ROBOT_OBLIGATIONS:
+            raise RuntimeError(f"robot obligation {name!r} registered twice")
+        ob = RobotObligation(name, doc, fn)
+        ROBOT_OBLIGATIONS[name] = ob
+        return ob
+    return register
+
+
+def _names(names: Sequence[str]) -> str:
+    return ", ".join(names) if names else "(none)"
+
+
+def _in_order(m: RobotModel, names: Sequence[str]) -> list[str]:
+    order = [c.name for c in m.commands]
+    return sorted(names, key=order.index)
+
+
+def _offers(m: RobotModel, state: str) -> str:
+    """The commands allowed in ``state`` and where each leads, for messages."""
+    parts = []
+    for c in m.commands:
+        if state in c.allowed_states:
+            where = ("leaves armed" if c.is_disarm else "arms" if c.is_arm
+                     else f"next_state {c.next_state}" if c.next_state else "stays")
+            parts.append(f"{c.name} ({where})")
+    return _names(parts)
+
+
+# -- the four definition rules ----------------------------------------------------------
+
+def _two_flagged(m: RobotModel, flag: Callable[[z3.ExprRef], z3.BoolRef], what: str,
+                 start: str, handler: str) -> Verdict:
+    k1, k2 = m.cmd_var("k1"), m.cmd_var("k2")
+    model = m.enc.solve(m.is_command(k1), m.is_command(k2), k1 != k2, flag(k1), flag(k2))
+    if model is None:
+        return True, [], f"at most one command is flagged {what}"
+    a, b = _in_order(m, [m.cmd_name(model, k1), m.cmd_name(model, k2)])
+    return False, [start, what, f"{a} | {b}"], (
+        f"commands {a!r} and {b!r} are both flagged {what}, so safety.{what} has two commands to route to "
+        f"(rule: at most one {what} command; the built-in {handler} handler flags its command)")
+
+
+@_obligation("at_most_one_arm_command", "at most one command is flagged arm (Arm counts)")
+def _one_arm(m: RobotModel, depth: int) -> Verdict:
+    return _two_flagged(m, m.is_arm, "arm", "disarmed", "Arm")
+
+
+@_obligation("at_most_one_disarm_command", "at most one command is flagged disarm (Disarm counts)")
+def _one_disarm(m: RobotModel, depth: int) -> Verdict:
+    return _two_flagged(m, m.is_disarm, "disarm", m.home, "Disarm")
+
+
+@_obligation("no_command_both_arm_and_disarm", "no command is flagged both arm and disarm")
+def _not_both(m: RobotModel, depth: int) -> Verdict:
+    k = m.cmd_var("k")
+    model = m.enc.solve(m.is_command(k), m.is_arm(k), m.is_disarm(k))
+    if model is None:
+        return True, [], "no command is flagged both arm and disarm"
+    x = m.cmd_name(model, k)
+    return False, ["disarmed", x, "armed", x, "disarming"], (
+        f"command {x!r} is flagged both arm and disarm: safety.arm and safety.disarm would both run it "
+        "(rule: a command is the arm command or the disarm command, not both)")
+
+
+@_obligation("arm_command_allows_disarmed", "the arm command's allowed_states include disarmed")
+def _arm_allows_disarmed(m: RobotModel, depth: int) -> Verdict:
+    if m.arm_cmd is None:
+        return True, [], "no flagged arm command: safety.arm flips the state directly"
+    k = m.cmd_var("k")
+    model = m.enc.solve(m.is_command(k), m.is_arm(k), z3.Not(m.allowed(k, m.op("disarmed"))))
+    if model is None:
+        return True, [], f"arm command {m.arm_cmd.name!r} is admitted in 'disarmed'"
+    x = m.cmd_name(model, k)
+    return False, ["disarmed", x, "rejected:not_allowed"], (
+        f"arm command {x!r} has allowed_states {list(m.by_name[x].allowed_states)} without 'disarmed': "
+        "every routed arm is refused (arm_command_failed) (rule: the arm command must be runnable while disarmed)")
+
+
+@_obligation("disarm_command_runnable_when_armed", "the disarm command is allowed in some armed operational state")
+def _disarm_runnable(m: RobotModel, depth: int) -> Verdict:
+    if m.disarm_cmd is None:
+        return True, [], "no flagged disarm command: safety.disarm flips the state directly"
+    armed = list(m.d.armed_states)
+    k = m.cmd_var("k")
+    model = m.enc.solve(m.is_command(k), m.is_disarm(k),
+                        *[z3.Not(m.allowed(k, m.op(a))) for a in armed])
+    if model is None:
+        return True, [], f"disarm command {m.disarm_cmd.name!r} is allowed in an armed state"
+    x = m.cmd_name(model, k)
+    return False, [m.home, x, "rejected:not_allowed"], (
+        f"disarm command {x!r} has allowed_states {list(m.by_name[x].allowed_states)}, none of them an armed "
+        f"state ({_names(armed)}) (rule: the disarm command must be reachable from an armed state)")
+
+
+# -- the command table against the spec -------------------------------------------------
+
+@_obligation("commands_only_where_spec_admits",
+             "no command is allowed in an operational state whose safety state admits no command")
+def _where_spec_admits(m: RobotModel, depth: int) -> Verdict:
+    enc = m.enc
+    k, o, s = m.cmd_var("k"), m.op_var("o"), enc.state_var("s")
+    model = enc.solve(m.is_command(k), m.allowed(k, o), m.op_matches(o, s), z3.Not(enc.admits(s)))
+    if model is None:
+        shut = [d.name for d in enc.spec.states if not d.admits_commands]
+        return True, [], f"no command is allowed where the spec admits none ({_names(shut)})"
+    cmd, op, st = m.cmd_name(model, k), m.op_name(model, o), enc.state_name(model, s)
+    why = (f"command {cmd!r} allows operational state {op!r}, shown while the safety state is {st!r}, "
+           f"which the spec says admits no command (admits_commands = false)")
+    # The trace: the shortest run of the spec from its initial state into ``st``.
+    target = enc.states[st]
+    path = EdgePath(enc, enc.initial, tag="w")
+    for n in range(len(enc.spec.states)):
+        if n:
+            path.extend()
+        found = enc.solve(path.constraints, path.end == target)
+        if found is not None:
+            return False, path.decode(found) + [cmd, "admitted"], why
+    return False, [st, cmd, "admitted"], f"{why} ({st!r} is unreachable from {enc.spec.initial!r})"
+
+
+# -- custom states and the disarm command in the armed command graph ---------------------
+
+def _op_reach(m: RobotModel, tag: str, start: z3.ExprRef) -> OpPath:
+    path = OpPath(m, start, tag=tag)
+    # |Op| - 1 steps reach every state reachable at all: the search below is exact.
+    for _ in range(max(len(m.op_names) - 1, 0)):
+        path.extend()
+    return path
+
+
+def _shortest_op_path(m: RobotModel, start: z3.ExprRef, goal: Callable[[z3.ExprRef], z3.BoolRef],
+                      *extra: z3.BoolRef) -> tuple[list[str], z3.ModelRef] | None:
+    path = _op_reach(m, "short", start)
+    for n in range(len(path.states)):
+        model = m.enc.solve(path.constraints[:n], goal(path.states[n]), *extra)
+        if model is not None:
+            return path.decode(model, n), model
+    return None
+
+
+@_obligation("custom_states_reachable", "every custom state is reachable from the initial operational state")
+def _custom_reachable(m: RobotModel, depth: int) -> Verdict:
+    targets = [c for c in m.custom if c != m.home]
+    if not targets:
+        return True, [], f"no custom state besides {m.home!r}"
+    # An arm lands in the initial state or in the arm command's next_state.
+    roots = sorted({m.home, m.arm_landing})
+    where = " or ".join(repr(r) for r in roots)
+    paths = {t: _op_reach(m, f"reach.{t}", m.op_var(f"reach.{t}.o0")) for t in targets}
+    begin = {t: m.enc.any_of(paths[t].states[0] == m.op(r) for r in roots) for t in targets}
+    goals = {t: z3.And(begin[t], paths[t].end == m.op(t)) for t in targets}
+    if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
+        return True, [], f"every custom state ({_names(targets)}) is reachable from {where}"
+    stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
+    every = _op_reach(m, "all", m.op_var("all.o0"))
+    start = m.enc.any_of(every.states[0] == m.op(r) for r in roots)
+    reachable = [n for n in m.op_names if m.enc.solve(every.constraints, start, every.end == m.op(n)) is not None]
+    first = stuck[0]
+    return False, [], (
+        f"custom state {first!r} is not reachable from {where}: no chain of commands' next_state leads "
+        f"there (unreachable: {_names(stuck)}; reachable: {_names(reachable)}); "
+        f"commands allowed in {first!r}: {_offers(m, first)}")
+
+
+@_obligation("custom_states_return_to_initial",
+             "from every custom state a chain of commands leads back to the initial operational state")
+def _custom_return(m: RobotModel, depth: int) -> Verdict:
+    targets = [c for c in m.custom if c != m.home]
+    if not targets:
+        return True, [], f"no custom state besides {m.home!r}"
+    home = m.op(m.home)
+    paths = {t: _op_reach(m, f"back.{t}", m.op(t)) for t in targets}
+    goals = {t: paths[t].end == home for t in targets}
+    if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
+        return True, [], f"every custom state ({_names(targets)}) can return to {m.home!r}"
+    stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
+    first = stuck[0]
+    found = _shortest_op_path(m, home, lambda o: o == m.op(first))
+    trace = found[0] if found is not None else [first]
+    return False, trace, (
+        f"custom state {first!r} has no way back to {m.home!r} (stuck: {_names(stuck)}); "
+        f"commands allowed in {first!r}: {_offers(m, first)}")
+
+
+@_obligation("disarm_admitted_in_every_armed_state",
+             "the disarm command is admitted in every armed operational state the robot can reach")
+def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
+    d = m.disarm_cmd
+    if d is None:
+        return True, [], "no flagged disarm command: safety.disarm flips the state directly from every armed state"
+    kd = m.cmds[d.name]
+    start = m.op_var("start")
+    begin = m.enc.any_of(start == m.op(n) for n in sorted({m.home, m.arm_landing}))
+    found = _shortest_op_path(m, start, lambda o: z3.Not(m.allowed(kd, o)), begin)
+    consequence = "a routed disarm there is refused and escalates to error (disarm_command_failed)"
+    if found is not None:
+        trace, _ = found
+        where = trace[-1]
+        return False, trace + [d.name, "rejected:not_allowed"], (
+            f"disarm command {d.name!r} is not admitted in {where!r} (allowed: {_names(list(d.allowed_states))}): "
+            + consequence)
+    # ``executing`` is shown while any command other than the disarm itself runs.
+    k = m.cmd_var("k")
+    runs = z3.And(m.is_command(k), z3.Not(m.is_disarm(k)), z3.Not(m.allowed(kd, m.op(EXECUTING))))
+    found = _shortest_op_path(m, start, lambda o: m.allowed(k, o), begin, runs)
+    if found is not None:
+        trace, model = found
+        cmd = m.cmd_name(model, k)
+        return False, trace + [cmd, EXECUTING, d.name, "rejected:not_allowed"], (
+            f"disarm command {d.name!r} is not admitted in {EXECUTING!r}, shown while {cmd!r} runs "
+            f"(allowed: {_names(list(d.allowed_states))}): " + consequence)
+    return True, [], f"disarm command {d.name!r} is admitted in every reachable armed state"
+
+
+# -- the product: safety state × operational state -------------------------------------
+
+def _product_path(m: RobotModel, tag: str, s0: z3.ExprRef, r0: z3.ExprRef, depth: int) -> ProductPath:
+    path = ProductPath(m, s0, r0, tag=tag)
+    for _ in range(depth):
+        path.extend()
+    return path
+
+
+@_obligation("no_command_admitted_in_disarming_or_error",
+             "on every run of safety × operational state, no command is admitted in a transient or fault state")
+def _product_no_command(m: RobotModel, depth: int) -> Verdict:
+    enc = m.enc
+    path = _product_path(m, "adm", enc.initial, m.op(m.home), depth)
+    k = m.cmd_var("k")
+
+    def bad(i: int) -> z3.BoolRef:
+        s, r = path.states[i]
+        return z3.And(z3.Or(enc.is_transient(s), enc.is_error(s)), m.is_command(k), m.admitted(k, s, r))
+
+    if enc.solve(path.constraints, bad(depth)) is None:
+        return True, [], f"no command is admitted in a transient or fault state within {depth} steps"
+    for n in range(depth + 1):
+        model = enc.solve(path.constraints[:n], bad(n))
+        if model is not None:
+            cmd = m.cmd_name(model, k)
+            s, r = path.states[n]
+            where = m.product_token(model, s, r)
+            return False, path.decode(model, n) + [cmd, "admitted"], (
+                f"command {cmd!r} is admitted in {where!r}: its allowed_states include "
+                f"{m.op_name(model, m.exposed(s, r))!r} and the spec admits commands in "
+                f"{enc.state_name(model, s)!r}")
+    raise AssertionError("a counterexample at full depth has a shortest prefix")
+
+
+@_obligation("disarmed_reachable_from_every_product_state",
+             "from every reachable (safety state, operational state) some run leads back to disarmed")
+def _product_home(m: RobotModel, depth: int) -> Verdict:
+    enc = m.enc
+    enc.require_kind("safe")
+    path = _product_path(m, "prod", enc.initial, m.op(m.home), depth)
+    s_end, r_end = path.end
+    # Enumerate the reachable product states: each query asks for one not seen yet.
+    seen: list[tuple[str, str]] = []
+    while True:
+        fresh = [z3.Not(z3.And(s_end == enc.states[s], r_end == m.op(r))) for s, r in seen]
+        model = enc.solve(path.constraints, *fresh)
+        if model is None:
+            break
+        seen.append((enc.state_name(model, s_end), m.op_name(model, r_end)))
+    # A run from a reachable state stays among the reachable ones, so len(seen) - 1
+    # steps are enough for the way back: that half of the search is exact.
+    back = {pair: _product_path(m, f"home{i}", enc.states[pair[0]], m.op(pair[1]), len(seen) - 1)
+            for i, pair in enumerate(seen)}
+    goals = {pair: enc.is_safe(p.end[0]) for pair, p in back.items()}
+    # Each BFS layer adds a state until none is new, so n <= depth states found within
+    # depth steps are all there are (no bound on the reachable half either).
+    exact = f"{len(seen)} reachable product states" + (
+        ", all of them" if len(seen) <= depth else f" within depth {depth}")
+    if enc.solve([c for p in back.values() for c in p.constraints], list(goals.values())) is not None:
+        return True, [], f"disarmed is reachable from every reachable product state ({exact})"
+    stuck = [pair for pair in seen if enc.solve(back[pair].constraints, goals[pair]) is None]
+    s0, r0 = stuck[0]
+    for n in range(depth + 1):
+        s, r = path.states[n]
+        model = enc.solve(path.constraints[:n], s == enc.states[s0], r == m.op(r0))
+        if model is not None:
+            trace = path.decode(model, n)
+            return False, trace, (
+                f"from {trace[-1]!r} no run of events and commands leads to "
+                f"{_names(enc.names_of_kind('safe'))} (stuck: "
+                f"{_names(sorted({m.pair_token(a, b) for a, b in stuck}))})")
+    raise AssertionError("an enumerated product state has a shortest path")
+
+
+# -- running them ------------------------------------------------------------------------
+
+def _definition_of(robot: Any) -> Any:
+    from beambots.robot import RobotDefinition
+
+    if isinstance(robot, RobotDefinition):
+        return robot
+    definition = getattr(robot, "definition", None)
+    if isinstance(robot, type) and isinstance(definition, RobotDefinition):
+        return definition
+    raise TypeError(f"expected a RobotDefinition or a beambots.Robot subclass, got {robot!r}")
+
+
+def check_robot(definition: Any, spec: Spec, *, depth: int = DEFAULT_DEPTH) -> list[ObligationResult]:
+    """Run every robot-level obligation on ``definition`` against ``spec``.
+
+    Args:
+        definition: a ``beambots.robot.RobotDefinition`` (also one built directly,
+            bypassing the class checks) or a ``Robot`` subclass.
+        spec: the safety spec the robot runs under.
+        depth: BMC depth of the product obligations (at least 1).
+
+    Returns:
+        One :class:`ObligationResult` per entry of :data:`ROBOT_OBLIGATIONS`, in order.
+
+    Raises:
+        TypeError: ``definition`` is neither a definition nor a Robot subclass.
+        ValueError: ``depth`` is below 1.
+        SpecError: an outcome of ``spec`` names an undeclared state or event.
+    """
+    if not isinstance(depth, int) or isinstance(depth, bool) or depth < 1:
+        raise ValueError(f"depth must be a positive integer, got {depth!r}")
+    model = RobotModel(_definition_of(definition), Encoding(spec))
+    return [ob.run(model, depth) for ob in ROBOT_OBLIGATIONS.values()]
+
+
+class _BadInput(Exception):
+    """A target or spec ``main`` cannot use; the message names it (exit 2)."""
+
+
+def find_spec(start: Path | None = None) -> Path | None:
+    """The spec a robot is proved against when none is given.
+
+    ``spec/safety.toml`` in ``start`` (default: the current folder) or the nearest
+    folder above it; else the repository's own (an editable install keeps ``proofs/``
+    beside ``spec/``); None when neither exists.
+    """
+    here = (start or Path.cwd()).resolve()
+    for d in (here, *here.parents):
+        if (d / "spec" / "safety.toml").is_file():
+            return d / "spec" / "safety.toml"
+    repo = Path(__file__).resolve().parent.parent / "spec" / "safety.toml"
+    return repo if repo.is_file() else None
+
+
+def _find_spec() -> Path:
+    found = find_spec()
+    if found is None:
+        raise _BadInput(f"no spec/safety.toml in {Path.cwd()} or above (give --spec PATH)")
+    return found
+
+
+def _load_robot(target: str) -> tuple[type, Any]:
+    from beambots.robot import Robot
+
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise _BadInput(f"{target!r}: expected module:RobotClass")
+    cwd = str(Path.cwd())
+    added = cwd not in sys.path
+    if added:
+        sys.path.insert(0, cwd)  # ``beambots verify robots:MyRobot`` from the robot's folder
+    try:
+        mod = importlib.import_module(module)
+    except Exception as exc:
+        # A DefinitionError raised while the class is created lands here too.
+        raise _BadInput(f"cannot import module {module!r}: {type(exc).__name__}: {exc}") from exc
+    finally:
+        if added:
+            sys.path.remove(cwd)
+    obj: Any = mod
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise _BadInput(f"module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not (isinstance(obj, type) and issubclass(obj, Robot) and obj is not Robot):
+        raise _BadInput(f"{target}: {attr!r} is not a beambots.Robot subclass")
+    return obj, obj.definition
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``beambots verify module:RobotClass [--spec PATH] [--depth N]``.
+
+    Imports the module (the current folder is on ``sys.path``), proves the spec's own
+    obligations and the robot's, and prints one line per obligation.
+
+    Returns:
+        0 when everything holds, 1 when an obligation fails, 2 on bad input (the
+        module does not import, the name is not a Robot subclass, the spec is missing
+        or malformed; the message names it).
+    """
+    parser = argparse.ArgumentParser(prog="beambots verify",
+                                     description="Prove a robot definition against the safety spec with z3.")
+    parser.add_argument("target", help="the robot, as module:RobotClass")
+    parser.add_argument("--spec", default=None, help="spec file (default: spec/safety.toml here or above)")
+    parser.add_argument("--depth", type=int, default=DEFAULT_DEPTH,
+                        help=f"BMC depth of the bounded obligations (default {DEFAULT_DEPTH})")
+    args = parser.parse_args(argv)
+    if args.depth < 1:
+        parser.error(f"--depth must be at least 1, got {args.depth}")
+    try:
+        robot_cls, definition = _load_robot(args.target)
+        spec_path = Path(args.spec) if args.spec else _find_spec()
+        if not spec_path.is_file():
+            raise _BadInput(f"spec file {str(spec_path)!r} does not exist")
+        spec = load_spec(spec_path)
+        spec_results = check_all(spec, depth=args.depth)
+        robot_results = check_robot(definition, spec, depth=args.depth)
+    except (_BadInput, SpecError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"spec {spec_path} (sha256 {spec.sha256[:12]}, BMC depth {args.depth})")
+    print(format_report(spec_results))
+    print(f"robot {args.target} ({robot_cls.__name__}: {len(definition.commands)} commands, "
+          f"custom states: {_names(list(definition.custom_state_names))})")
+    print(format_report(robot_results))
+    ok = all(r.holds for r in [*spec_results, *robot_results])
+    print(f"verify {args.target}: {'ok' if ok else 'FAILED'}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
