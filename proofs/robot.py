@@ -15,7 +15,8 @@ table and operational states as data, in the spec encoding's z3 context):
 - every custom state reachable from the robot's initial operational state (``idle``
   by default) and able to return to it, through declared ``next_state`` edges;
 - the disarm command admitted in every armed operational state the robot can reach
-  (``executing`` included: a disarm requested while a command runs is routed too);
+  (``executing`` included: a disarm requested while a command runs is routed too, and
+  admitted by ``executing`` or by the state the running command started in);
 - over the bounded product of safety state × operational state: no command is ever
   admitted in a transient or fault state, and disarmed is reachable from every
   reachable product state.
@@ -38,12 +39,12 @@ from typing import Any
 import z3
 
 from beambots.errors import SpecError
-from beambots.spec import Spec, load_spec
+from beambots.spec import Spec, find_spec_file, load_spec
 
 from ._encoding import EdgePath, Encoding, MissingVocabulary
 from ._obligations import DEFAULT_DEPTH, ObligationResult, check_all
 from ._report import format_report
-from ._robot_model import EXECUTING, OpPath, ProductPath, RobotModel
+from ._robot_model import OpPath, ProductPath, RobotModel
 
 __all__ = ["ROBOT_OBLIGATIONS", "RobotObligation", "check_robot", "find_spec", "main"]
 
@@ -279,16 +280,9 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
         return False, trace + [d.name, "rejected:not_allowed"], (
             f"disarm command {d.name!r} is not admitted in {where!r} (allowed: {_names(list(d.allowed_states))}): "
             + consequence)
-    # ``executing`` is shown while any command other than the disarm itself runs.
-    k = m.cmd_var("k")
-    runs = z3.And(m.is_command(k), z3.Not(m.is_disarm(k)), z3.Not(m.allowed(kd, m.op(EXECUTING))))
-    found = _shortest_op_path(m, start, lambda o: m.allowed(k, o), begin, runs)
-    if found is not None:
-        trace, model = found
-        cmd = m.cmd_name(model, k)
-        return False, trace + [cmd, EXECUTING, d.name, "rejected:not_allowed"], (
-            f"disarm command {d.name!r} is not admitted in {EXECUTING!r}, shown while {cmd!r} runs "
-            f"(allowed: {_names(list(d.allowed_states))}): " + consequence)
+    # ``executing`` needs no query of its own: the runtime admits the disarm command
+    # during ``executing`` by the state the running command started in as well, and
+    # every such state was just shown to admit it.
     return True, [], f"disarm command {d.name!r} is admitted in every reachable armed state"
 
 
@@ -414,10 +408,9 @@ def find_spec(start: Path | None = None) -> Path | None:
     folder above it; else the repository's own (an editable install keeps ``proofs/``
     beside ``spec/``); None when neither exists.
     """
-    here = (start or Path.cwd()).resolve()
-    for d in (here, *here.parents):
-        if (d / "spec" / "safety.toml").is_file():
-            return d / "spec" / "safety.toml"
+    found = find_spec_file(start)
+    if found is not None:
+        return found
     repo = Path(__file__).resolve().parent.parent / "spec" / "safety.toml"
     return repo if repo.is_file() else None
 

@@ -19,23 +19,16 @@ from .errors import BeambotsError, SpecError
 DEFAULT_SPEC = Path("spec") / "safety.toml"
 
 
-def find_repo_root(start: Path | None = None) -> Path | None:
-    """The nearest folder at or above ``start`` holding ``spec/safety.toml``."""
-    here = (start or Path.cwd()).resolve()
-    for d in (here, *here.parents):
-        if (d / DEFAULT_SPEC).is_file():
-            return d
-    return None
-
-
 def _spec_path(arg: str | None) -> Path:
+    from .spec import find_spec_file
+
     if arg:
         return Path(arg)
-    root = find_repo_root()
-    if root is None:
+    found = find_spec_file()
+    if found is None:
         raise SpecError(f"no {DEFAULT_SPEC} here or in any parent folder; pass the spec path",
                         path=str(DEFAULT_SPEC))
-    return root / DEFAULT_SPEC
+    return found
 
 
 def _generated_dir(spec_path: Path) -> Path:

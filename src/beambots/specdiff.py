@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import BeambotsError, SpecError
-from .spec import Outcome, Spec, load_spec, loads_spec
+from .spec import Outcome, Spec, find_spec_file, load_spec, loads_spec
 
 __all__ = [
     "JSON_FORMAT", "SpecDiffError", "Side", "Change", "ObligationStatus", "ObligationDelta",
@@ -735,19 +735,14 @@ def _robot_obligations(old: Side, new: Side, depth: int,
     check = getattr(robot_proofs, "check_robot", None)
     if check is None:
         return None, "robot proofs not available: beambots_proofs.robot has no check_robot()"
-    spec_path = _find_spec_file(Path(cwd) if cwd is not None else Path.cwd())
+    here = Path(cwd) if cwd is not None else Path.cwd()
+    # The working tree's spec when there is one, else the spec beambots was built from
+    # (the robot proofs' own rule, so verify and spec-diff check against the same file).
+    spec_path = find_spec_file(here) or robot_proofs.find_spec(here)
     if spec_path is None:
         return None, "robot proofs not run: no spec/safety.toml in this folder or above"
     spec = load_spec(spec_path)
     return (check(old.robot, spec, depth=depth), check(new.robot, spec, depth=depth)), ""
-
-
-def _find_spec_file(start: Path) -> Path | None:
-    here = start.resolve()
-    for d in (here, *here.parents):
-        if (d / "spec" / "safety.toml").is_file():
-            return d / "spec" / "safety.toml"
-    return None
 
 
 # -- rendering ------------------------------------------------------------------------

@@ -7,7 +7,6 @@ import os
 import pytest
 from ghelpers import Fifo
 
-from beambots.journal import Journal
 
 
 @pytest.fixture
@@ -20,11 +19,6 @@ def fifo(tmp_path):
 @pytest.fixture
 def journal_path(tmp_path):
     return tmp_path / "journal.db"
-
-
-def read_journal(path):
-    with Journal(path) as j:
-        return j.records()
 
 
 @pytest.fixture

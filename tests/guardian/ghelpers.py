@@ -168,3 +168,11 @@ class StandaloneGuardian:
         self._thread.join(WAIT)
         self.proc.stdout.close()
         self.proc.stderr.close()
+
+
+def read_journal(path):
+    """Every committed record of the journal at ``path``."""
+    from beambots.journal import Journal
+
+    with Journal(path) as j:
+        return j.records()

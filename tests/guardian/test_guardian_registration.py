@@ -134,7 +134,7 @@ def test_deregistration_reaches_the_guardian(guarded, fifo, journal_path):
     g.close()
     assert wait_exit(g.guardian_pid)
     assert [line.split()[1] for line in fifo.lines(1)] == ["a"]
-    from conftest import read_journal
+    from ghelpers import read_journal
 
     kinds = [r.kind for r in read_journal(journal_path)]
     assert kinds.count("registration") == 2 and kinds.count("deregistration") == 1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from conftest import read_journal
+from ghelpers import read_journal
 from ghelpers import wait_exit
 
 import grobot

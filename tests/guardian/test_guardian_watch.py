@@ -12,7 +12,7 @@ import os
 import signal
 
 import pytest
-from conftest import read_journal
+from ghelpers import read_journal
 from ghelpers import WAIT, RobotProc, wait_exit
 
 from beambots.testing import SimulatedDynamixelBus

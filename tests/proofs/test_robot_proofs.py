@@ -202,12 +202,13 @@ def test_disarm_not_admitted_in_a_reachable_custom_state_fails(spec: Spec) -> No
     assert "escalates to error (disarm_command_failed)" in r.message
 
 
-def test_disarm_not_admitted_while_a_command_runs_fails(spec: Spec) -> None:
+def test_disarm_allowed_in_idle_covers_a_command_running_from_idle(spec: Spec) -> None:
+    # The runtime admits the disarm command during "executing" by the state the running
+    # command started in (tests/robot/test_routing.py shows it), so ["idle"] suffices.
     d = definition(ARM, Command("disarm", handler=Disarm, allowed_states=["idle"]),
                    Command("wave", handler=Noop))
-    r = failing(d, spec)["disarm_admitted_in_every_armed_state"]
-    assert r.trace_text == "idle -wave-> executing -disarm-> rejected:not_allowed"
-    assert "not admitted in 'executing', shown while 'wave' runs" in r.message
+    r = results(d, spec)["disarm_admitted_in_every_armed_state"]
+    assert r.holds, r.message
 
 
 # -- the product with the spec ---------------------------------------------------------

@@ -250,3 +250,29 @@ def test_prearm_checks_report_every_reason(start):
     safety.arm(r)
     assert safety.is_armed(r)
     assert safety.arm_blockers(r) == ["already_armed"]
+
+
+def test_routed_disarm_while_a_command_runs_is_admitted_by_the_state_it_started_in(start):
+    # The built-in Disarm allowed only in "idle" still disarms while a command that
+    # started in idle is executing: a motion in progress never turns a disarm into an
+    # escalation. The running command is cancelled.
+    entered = threading.Event()
+
+    class Move(CommandHandler):
+        def run(self, goal, ctx):
+            entered.set()
+            ctx.cancelled.wait(30)
+            return "stopped"
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, allowed_states=["disarmed"]),
+                    Command("disarm", handler=Disarm, allowed_states=["idle"]),
+                    Command("move", handler=Move)]
+
+    r = start(R)
+    safety.arm(r)
+    h = r.move()
+    assert entered.wait(5) and r.operational_state == "executing"
+    safety.disarm(r)
+    assert safety.state(r) == "disarmed"
+    assert h.result(timeout=5) == "stopped" and h.cancelled.is_set()

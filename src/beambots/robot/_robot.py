@@ -498,7 +498,12 @@ class Robot:
                 raise CommandRejected("safety_error", f"robot {self.name} is in error (force_disarm to "
                                       f"acknowledge); command {name!r} refused", command=name)
             op = "executing" if self._running else ("disarmed" if s == _safety.SafetyState.DISARMED else self._op)
-            if op not in cmd.allowed_states:
+            # "executing" is shown over the state a command started in. The disarm
+            # command is the safety path: it is admitted by that underlying state too,
+            # so a motion in progress never turns a disarm into an escalation.
+            admitted = op in cmd.allowed_states or (
+                cmd.is_disarm and op == "executing" and self._op in cmd.allowed_states)
+            if not admitted:
                 raise CommandRejected("not_allowed", f"robot {self.name}: command {name!r} is not allowed in "
                                       f"state {op!r} (allowed: {', '.join(cmd.allowed_states)})", command=name)
             limit = d.category_limits.get(cmd.category, 1)

@@ -5,6 +5,7 @@ z3 and ``generator/`` renders it with jinja2; neither reads the TOML itself.
 """
 
 from ._loader import IDENT as IDENT
+from ._loader import find_spec_file as find_spec_file
 from ._loader import load_spec as load_spec
 from ._loader import loads_spec as loads_spec
 from ._model import ACTIONS as ACTIONS
@@ -16,5 +17,5 @@ from ._model import Outcome as Outcome
 from ._model import Spec as Spec
 from ._model import StateDef as StateDef
 
-__all__ = ["IDENT", "load_spec", "loads_spec", "ACTIONS", "EVENT_KINDS", "STATE_KINDS",
+__all__ = ["IDENT", "find_spec_file", "load_spec", "loads_spec", "ACTIONS", "EVENT_KINDS", "STATE_KINDS",
            "EventDef", "Invariant", "Outcome", "Spec", "StateDef"]
