@@ -241,10 +241,15 @@ def test_no_thread_left_behind_after_stop(controller):
         controllers = [Controller("bus", Bus)]
         topology = Link("base", Joint("j", Actuator("servo", Steady, name="s")))
 
+    before = set(threading.enumerate())
     r = R.start(safety_controller=controller)
+    safety.arm(r)
+    safety.disarm(r)
     safety.arm(r)
     r.stop()
     left = [t for t in supervision_threads() if t.is_alive()]
     assert left == []
-    assert not [t for t in threading.enumerate() if t.name.startswith(("beambots-cmd:", "beambots-audit:"))
-                and t.is_alive()]
+    # Nothing at all outlives the robot: supervisors, components, commands, the audit,
+    # pub/sub dispatch, the operator socket and the disarm executor's warm workers.
+    extra = [t.name for t in set(threading.enumerate()) - before if t.is_alive()]
+    assert extra == []

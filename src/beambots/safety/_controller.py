@@ -186,7 +186,15 @@ class SafetyController:
             rec = self._records.pop(name, None)
         if rec is None:
             raise self._not_registered(name)
+        self._forgotten(rec)
         _log.info("robot %r removed in state %s", name, rec.state)
+
+    @staticmethod
+    def _forgotten(rec: _Robot) -> None:
+        """Pair of the runner's ``warm_up`` in add_robot: the last robot drains the pool."""
+        cool = getattr(rec.runner, "cool_down", None)
+        if cool is not None:
+            cool()
 
     def robots(self) -> list[str]:
         """Names of every robot this controller owns."""
@@ -445,8 +453,11 @@ class SafetyController:
             return self._fire(rec, Event.ROBOT_DOWN, "robot_down", reason=reason)
         finally:
             with self._lock:
-                if self._records.get(rec.name) is rec:
+                mine = self._records.get(rec.name) is rec
+                if mine:
                     del self._records[rec.name]
+            if mine:
+                self._forgotten(rec)
 
     def stop_robot(self, robot: Any, *, cause: str = "shutdown") -> DisarmReport | None:
         """The robot is stopping: disarm it if armed or disarming, then remove it.
@@ -458,8 +469,11 @@ class SafetyController:
             return self._shutdown_one(rec, _check_cause(cause))
         finally:
             with self._lock:
-                if self._records.get(rec.name) is rec:
+                mine = self._records.get(rec.name) is rec
+                if mine:
                     del self._records[rec.name]
+            if mine:
+                self._forgotten(rec)
 
     def shutdown(self, cause: str = "shutdown") -> None:
         """Disarm every armed or disarming robot, best effort (errors are logged)."""

@@ -214,6 +214,10 @@ class ThreadExecutor:
         self.abandoned = 0
         self.abandoned_paths: list[tuple[str, Path]] = []
         self._warmed = False
+        self._users = 0        # robots (across controllers) that may call run()
+        self._busy = 0         # workers inside a callback right now (hung ones included)
+        self._draining = False  # no user left: idle workers exit instead of parking
+        self._changed = threading.Condition(self._lock)
 
     # -- pool ---------------------------------------------------------------
     @property
@@ -226,18 +230,50 @@ class ThreadExecutor:
         return len(self._idle)
 
     def warm_up(self) -> None:
-        """Pre-spawn ``warm`` parked workers (once); called when a robot is added."""
+        """A robot was added: pre-spawn ``warm`` parked workers if none are warm yet.
+
+        Paired with :meth:`cool_down` when the robot goes; the first user warms the
+        pool and the last one drains it, so no worker outlives the last robot.
+        """
         with self._lock:
+            self._users += 1
+            self._draining = False
             if self._warmed:
                 return
             self._warmed = True
-            n = self._warm
+            n = max(0, self._warm - len(self._idle))
         for _ in range(n):
             park = _thread.allocate_lock()
             park.acquire()
             with self._lock:
                 self._idle.append(park)
             self._spawn(park, parked=True)
+
+    def cool_down(self, timeout: float = 2.0) -> None:
+        """A robot went: when it was the last, idle workers exit and are waited for.
+
+        Workers still inside a callback (a hung one, abandoned by its run) cannot be
+        joined; they exit when their callback returns. Waits at most ``timeout``.
+        """
+        with self._lock:
+            self._users = max(0, self._users - 1)
+            if self._users:
+                return
+            self._draining = True
+            self._warmed = False
+            parks, self._idle = self._idle, []
+            self._pending += len(parks)
+        for park in parks:
+            park.release()
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while self._draining and self._threads > self._busy:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    _log.warning("disarm executor: %d idle worker(s) still running after %.1f s",
+                                 self._threads - self._busy, timeout)
+                    break
+                self._changed.wait(left)
 
     def _spawn(self, park: _thread.LockType, *, parked: bool) -> None:
         with self._lock:
@@ -274,20 +310,27 @@ class ThreadExecutor:
                     if chain:
                         self._pending += 1
                     if call is None:
-                        if len(self._idle) >= self._max_idle:
+                        if self._draining or len(self._idle) >= self._max_idle:
                             return
                         self._idle.append(park)
                         parked = True
                         continue
+                    self._busy += 1
                 if chain:
                     # Before running our call: someone else takes the next one, so a
                     # hanging callback never delays the start of another.
                     self._signal_one()
-                if not call.execute():
+                try:
+                    reusable = call.execute()
+                finally:
+                    with self._lock:
+                        self._busy -= 1
+                if not reusable:
                     return  # abandoned once: never reused
         finally:
             with self._lock:
                 self._threads -= 1
+                self._changed.notify_all()
 
     # -- runs ---------------------------------------------------------------
     def run(self, robot: str, entries: Sequence[Entry], timeout: float) -> DisarmReport:
