@@ -189,6 +189,15 @@ class SafetyController:
         self._forgotten(rec)
         _log.info("robot %r removed in state %s", name, rec.state)
 
+    def _drop(self, rec: _Robot) -> None:
+        """Forget ``rec`` unless the name was already taken over by a newer robot."""
+        with self._lock:
+            mine = self._records.get(rec.name) is rec
+            if mine:
+                del self._records[rec.name]
+        if mine:
+            self._forgotten(rec)
+
     @staticmethod
     def _forgotten(rec: _Robot) -> None:
         """Pair of the runner's ``warm_up`` in add_robot: the last robot drains the pool."""
@@ -452,12 +461,7 @@ class SafetyController:
         try:
             return self._fire(rec, Event.ROBOT_DOWN, "robot_down", reason=reason)
         finally:
-            with self._lock:
-                mine = self._records.get(rec.name) is rec
-                if mine:
-                    del self._records[rec.name]
-            if mine:
-                self._forgotten(rec)
+            self._drop(rec)
 
     def stop_robot(self, robot: Any, *, cause: str = "shutdown") -> DisarmReport | None:
         """The robot is stopping: disarm it if armed or disarming, then remove it.
@@ -468,12 +472,7 @@ class SafetyController:
         try:
             return self._shutdown_one(rec, _check_cause(cause))
         finally:
-            with self._lock:
-                mine = self._records.get(rec.name) is rec
-                if mine:
-                    del self._records[rec.name]
-            if mine:
-                self._forgotten(rec)
+            self._drop(rec)
 
     def shutdown(self, cause: str = "shutdown") -> None:
         """Disarm every armed or disarming robot, best effort (errors are logged)."""
