@@ -700,7 +700,10 @@ def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dic
         except OSError as exc:
             raise OperatorError("unreachable", f"{path}: cannot connect: {exc}", path=path) from exc
         try:
-            s.sendall(json.dumps(dict(msg), separators=(",", ":")).encode() + b"\n")
+            try:
+                s.sendall(json.dumps(dict(msg), separators=(",", ":")).encode() + b"\n")
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # a refusal (another uid) is answered before the request is read: read it
             buf = b""
             while b"\n" not in buf:
                 chunk = s.recv(65536)

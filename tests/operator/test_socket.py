@@ -146,9 +146,14 @@ def _as_nobody(sock: Path, data: bytes) -> str:
             except PermissionError:
                 out = b"EACCES"
             else:
-                s.sendall(data)
+                try:
+                    s.sendall(data)
+                except BrokenPipeError:
+                    pass  # the server answers a refused uid before reading its request
                 out = s.makefile("rb").readline()
             os.write(w, out)
+        except BaseException as exc:  # say what went wrong instead of returning nothing
+            os.write(w, f"child error: {exc!r}".encode())
         finally:
             os._exit(0)
     os.close(w)
@@ -179,10 +184,12 @@ def test_a_request_from_another_uid_is_refused(spawn, open_runtime, capsys):
     os.chmod(runtime, 0o711)
     os.chmod(p.socket, 0o666)
     try:
-        resp = json.loads(_as_nobody(p.socket, request))
+        got = _as_nobody(p.socket, request)
     finally:
         os.chmod(runtime, 0o700)
         os.chmod(p.socket, 0o600)
+    assert got.startswith("{"), got
+    resp = json.loads(got)
     assert resp["ok"] is False
     assert resp["error"]["code"] == "permission_denied"
     assert "uid 65534 may not use the operator socket" in resp["error"]["message"]

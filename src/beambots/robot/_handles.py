@@ -19,7 +19,13 @@ class CommandHandle:
         self._done = threading.Event()
         self._value: Any = None
         self._exc: BaseException | None = None
-        self.flipped = False  # the handler flipped the safety state (routing failure semantics)
+        # Routing bookkeeping (reference "Failure semantics"), guarded by `flip_lock`:
+        # the handler flips under it, and a routed caller that gives up marks the
+        # handle abandoned under it, so "failed before the flip" is decided exactly once.
+        self.flip_lock = threading.Lock()
+        self.flipped = False      # the handler flipped the safety state
+        self.abandoned = False    # the routed caller gave up: a later arm must not happen
+        self.superseded: BaseException | None = None  # another request was already doing it
 
     def _finish(self, value: Any = None, exc: BaseException | None = None) -> None:
         self._value, self._exc = value, exc

@@ -22,7 +22,7 @@ import logging
 import threading
 import time
 from collections.abc import Mapping
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 from .. import operator as _operator
 from .. import safety as _safety
@@ -68,8 +68,11 @@ class _ComponentWorker:
         self.instance = d.impl()
         self.cctx = ComponentContext(options=d.options, path=self.entry.path, robot=self.robot,
                                      stopping=wctx.stopping, component=self.instance, joint=self.entry.joint)
-        self.robot._component_started(self.entry, self.instance)
+        self.robot._component_starting(self.entry, self.instance)
         self.instance.start(self.cctx)
+        # Reachable through controller()/component() only once start() returned: a
+        # component still starting (or whose start raised) drives no hardware.
+        self.robot._component_started(self.entry, self.instance)
 
     def run(self, wctx: Any) -> None:
         """Runs on the component's own thread until it returns, raises or is stopped."""
@@ -104,16 +107,41 @@ class _DirectSafety:
         return self._robot.safety_controller.state(self._robot.name)
 
     def arm(self) -> None:
-        self._robot.safety_controller.flip_arm(self._robot.name, cause="command")
-        self._handle.flipped = True
+        h = self._handle
+        with h.flip_lock:
+            if h.abandoned or h.cancelled.is_set():
+                # The routed caller already reported this arm as failed (timeout) or the
+                # command was cancelled: arming now would contradict what it was told.
+                raise SafetyError("command_cancelled", f"robot {self._robot.name}: arm command "
+                                  f"{h.name!r} was cancelled or given up on; not arming", robot=self._robot.name)
+            try:
+                self._robot.safety_controller.flip_arm(self._robot.name, cause="command")
+            except SafetyError as exc:
+                if exc.code == "already_armed":
+                    h.superseded = exc  # another arm got there first: not this command's failure
+                raise
+            h.flipped = True
 
     def disarm(self, timeout: float | None = None) -> None:
-        try:
-            self._robot.safety_controller.flip_disarm(self._robot.name, timeout=timeout, cause="command")
-        except DisarmFailed:
-            self._handle.flipped = True  # it did flip: to disarming, then to error
-            raise
-        self._handle.flipped = True
+        h = self._handle
+        with h.flip_lock:
+            try:
+                self._robot.safety_controller.flip_disarm(self._robot.name, timeout=timeout, cause="command")
+            except DisarmFailed:
+                h.flipped = True  # it did flip: to disarming, then to error
+                raise
+            except SafetyError as exc:
+                if exc.code == "in_error":
+                    h.flipped = True  # it flipped; an escalation meanwhile decided error
+                elif exc.code in _SUPERSEDED:
+                    h.superseded = exc  # another request is already making the robot safe
+                raise
+            h.flipped = True
+
+
+# Rejections that mean another request is already doing (or did) what a routed
+# arm/disarm asked for: not a failure of this command, so no routing event.
+_SUPERSEDED = frozenset({"already_armed", "already_disarmed", "already_disarming", "already_in_error"})
 
 
 class RobotSafety:
@@ -186,7 +214,12 @@ class Robot:
         if cls is Robot:
             raise DefinitionError("Robot.start(): subclass Robot to define a robot")
         robot = object.__new__(cls)
-        robot._setup(safety_controller or _safety.default_controller(), name or cls.definition.name)
+        ctl = safety_controller or _safety.default_controller()
+        name = name or cls.definition.name
+        if name in ctl.robots():
+            raise SafetyError("already_registered", f"robot {name!r} is already running on this safety "
+                              "controller; stop it first or start this one with name=...", robot=name)
+        robot._setup(ctl, name)
         try:
             robot._boot()
             # Offer the robot on the operator socket (beambots status / force-disarm);
@@ -224,33 +257,47 @@ class Robot:
         journal = None
         initial_state = None
         initial_cause = None
-        if d.settings.journal:
-            from ..journal import Journal
+        added = False
+        try:
+            if d.settings.journal:
+                from ..journal import Journal
 
-            journal = Journal(d.settings.journal)
-            initial_state, initial_cause = journal.startup_state(name)
-        if d.settings.guardian:
-            from ..guardian import GuardianClient
+                journal = Journal(d.settings.journal)
+                initial_state, initial_cause = journal.startup_state(name)
+            if d.settings.guardian:
+                from ..guardian import GuardianClient
 
-            self._guardian = GuardianClient.spawn(robot=name, journal_path=d.settings.journal,
-                                                  window=d.settings.guardian_window,
-                                                  disarm_timeout=d.settings.disarm_timeout)
-            runner = self._guardian.runner
-            validator = self._guardian.validate_registration
-            if journal is not None:
+                self._guardian = GuardianClient.spawn(robot=name, journal_path=d.settings.journal,
+                                                      window=d.settings.guardian_window,
+                                                      disarm_timeout=d.settings.disarm_timeout)
+                runner = self._guardian.runner
+                validator = self._guardian.validate_registration
+                if journal is not None:
+                    journal.close()
+                # Always the proxy: transitions and (de)registrations reach the guardian
+                # synchronously, before they are published, so a robot killed right after
+                # arm() is already known to the guardian as armed. The guardian writes the
+                # journal while it runs (issue 7).
+                journal = self._guardian.journal_proxy
+            self._journal = journal
+            controller.add_robot(
+                name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self,
+                runner=runner, journal=journal, registration_validator=validator,
+                **({"initial_state": initial_state, "initial_cause": initial_cause} if initial_state else {}))
+            added = True
+            if self._guardian is not None:
+                self._guardian.attach(controller, name)
+        except BaseException:
+            # Nothing of a half-made robot may outlive the failed start: its record,
+            # its guardian process, its journal handle.
+            if added:
+                controller.remove_robot(name)
+            if self._guardian is not None:
+                self._guardian.close()
+            elif journal is not None:
                 journal.close()
-            # Always the proxy: transitions and (de)registrations reach the guardian
-            # synchronously, before they are published, so a robot killed right after
-            # arm() is already known to the guardian as armed. The guardian writes the
-            # journal while it runs (issue 7).
-            journal = self._guardian.journal_proxy
-        self._journal = journal
-        controller.add_robot(
-            name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self,
-            runner=runner, journal=journal, registration_validator=validator,
-            **({"initial_state": initial_state, "initial_cause": initial_cause} if initial_state else {}))
-        if self._guardian is not None:
-            self._guardian.attach(controller, name)
+            self.pubsub.close()
+            raise
         self._audit_thread = threading.Thread(target=self._audit_loop, name=f"beambots-audit:{name}", daemon=True)
         self._audit_thread.start()
 
@@ -363,6 +410,9 @@ class Robot:
         with self._running_cond:
             self._instances[entry.path] = instance
             self._running_cond.notify_all()
+
+    def _component_starting(self, entry: ComponentEntry, instance: Any) -> None:
+        """The audit clock starts when start() begins (issue 4: within a second of starting)."""
         if _static_disarm(type(instance)) is not None:
             with self._audit_cond:
                 self._registered.discard(entry.path)
@@ -447,7 +497,9 @@ class Robot:
         try:
             self.safety_controller.flip_disarm(self.name, timeout=timeout, cause=cause)
         except SafetyError as exc:
-            if exc.code not in ("already_disarmed", "already_disarming", "already_in_error"):
+            # Another request got there first (or escalated meanwhile): the robot is
+            # already leaving armed, which is all an emergency disarm asks for.
+            if exc.code not in ("already_disarmed", "already_disarming", "already_in_error", "in_error"):
                 raise
 
     # ---------------------------------------------------------------- commands
@@ -489,9 +541,13 @@ class Robot:
             if self._stopping.is_set():
                 raise CommandRejected("not_allowed", f"robot {self.name}: stopping; command {name!r} refused",
                                       command=name)
+            # `leaving` is read before the state: a transition out of armed sets it before
+            # its cancel_commands action takes this lock, and clears it only after the new
+            # state is committed, so no new command slips in while the robot is leaving.
+            leaving = self.safety_controller.leaving_armed(self.name)
             s = self.safety_controller.state(self.name)
             # disarming admits no command: invariant no_command_while_disarming
-            if s == _safety.SafetyState.DISARMING:
+            if leaving or s == _safety.SafetyState.DISARMING:
                 raise CommandRejected("disarming", f"robot {self.name} is disarming; command {name!r} refused",
                                       command=name)
             if s == _safety.SafetyState.ERROR:
@@ -542,7 +598,7 @@ class Robot:
                     exc = DefinitionError(f"command {cmd.name!r} returned Result(next_state={nxt!r}), which "
                                           "is not idle or a custom state")
                     nxt = None
-            if self.safety_controller_state_is_armed():
+            if self._armed_and_staying():
                 if exc is None and nxt is None:
                     nxt = cmd.next_state
                 if nxt is not None:
@@ -553,11 +609,13 @@ class Robot:
             log.info("robot %s: command %s failed: %r", self.name, cmd.name, exc)
         handle._finish(value, exc)
 
-    def safety_controller_state_is_armed(self) -> bool:
+    def _armed_and_staying(self) -> bool:
+        """Armed and not on the way out (called under self._lock; see execute())."""
+        ctl = self.safety_controller
         try:
-            return self.safety_controller.is_armed(self.name)
+            return not ctl.leaving_armed(self.name) and ctl.is_armed(self.name)
         except SafetyError:
-            return False
+            return False  # forgotten (robot_down)
 
     # ----------------------------------------------------------------- router
     # The safety controller calls these (DESIGN.md: routing of arm/disarm through
@@ -611,27 +669,44 @@ class Robot:
         try:
             handle = self.execute(cmd.name, **goal)
         except CommandRejected as exc:
-            ctl.fire_routing(self.name, before_flip, cause="command", reason=exc)
-            raise SafetyError(before_flip, f"robot {self.name}: {cmd.name!r} command refused before the flip: "
-                              f"{exc}", robot=self.name, reason=exc) from exc
+            if exc.code in ("disarming", "safety_error"):
+                # Another request is already disarming (or parked the robot in error)
+                # since the check above: its outcome stands; this is no command failure.
+                code = "already_disarming" if exc.code == "disarming" else "already_in_error"
+                raise SafetyError(code, f"robot {self.name}: {event} refused: {exc}", robot=self.name,
+                                  reason=exc) from exc
+            self._routing_failed(before_flip, cmd, exc, "refused before the flip")
         wait = cmd.timeout if cmd.timeout is not None else None
         if wait is None and timeout is not None:
             wait = timeout + 1.0
         try:
             handle.result(wait)
         except BaseException as exc:
+            with handle.flip_lock:  # waits for a flip in progress, so it is classified right
+                if not handle.flipped:
+                    handle.abandoned = True
             if isinstance(exc, TimeoutError):
                 handle.cancel()
+            if handle.superseded is not None:
+                raise handle.superseded from exc
             if not handle.flipped:
-                ctl.fire_routing(self.name, before_flip, cause="command", reason=exc)
-                raise SafetyError(before_flip, f"robot {self.name}: {cmd.name!r} command failed before the "
-                                  f"flip: {exc!r}", robot=self.name, reason=exc) from exc
+                self._routing_failed(before_flip, cmd, exc, "failed before the flip")
             ctl.fire_routing(self.name, "command_failed_after_flip", cause="command", reason=exc)
             raise
         if not handle.flipped:
-            reason = f"{cmd.name!r} command returned without flipping the safety state"
-            ctl.fire_routing(self.name, before_flip, cause="command", reason=reason)
-            raise SafetyError(before_flip, f"robot {self.name}: {reason}", robot=self.name, reason=reason)
+            self._routing_failed(before_flip, cmd, "returned without flipping the safety state",
+                                 "did not flip")
+
+    def _routing_failed(self, event: str, cmd: Command, reason: object, what: str) -> NoReturn:
+        """A flagged command failed before its flip: fire ``event`` and raise its code."""
+        message = f"robot {self.name}: {cmd.name!r} command {what}: {reason!r}"
+        try:
+            self.safety_controller.fire_routing(self.name, event, cause="command", reason=reason)
+        except SafetyError as exc:
+            # arm_command_failed is always a rejection (state unchanged); say it plainly.
+            raise SafetyError(event, message, robot=self.name, reason=reason) from exc
+        raise SafetyError(event, message, robot=self.name, reason=reason) from (
+            reason if isinstance(reason, BaseException) else None)
 
     def cancel_commands(self, reason: object = None) -> None:
         """Action ``cancel_commands``: the robot is leaving ``armed``.
@@ -664,7 +739,9 @@ class Robot:
         _operator.withdraw(self)
         self._stopping.set()
         ctl = self.safety_controller
-        if disarm:
+        # Only our own record: after robot_down forgot us, a newer robot may own the name.
+        mine = ctl.router_of(self.name) is self
+        if disarm and mine:
             try:
                 ctl.stop_robot(self.name, cause="shutdown")
             except SafetyError as exc:
@@ -674,7 +751,10 @@ class Robot:
                 handle.cancel()
             threads = list(self._cmd_threads)
         deadline = time.monotonic() + (timeout if timeout is not None else self.settings.component_shutdown_timeout)
+        me = threading.current_thread()
         for t in threads:
+            if t is me:
+                continue  # stop() called from a command handler: that thread finishes after us
             t.join(max(0.0, deadline - time.monotonic()))
             if t.is_alive():
                 log.error("robot %s: command thread %s did not return on stop; abandoned", self.name, t.name)
@@ -683,13 +763,12 @@ class Robot:
         with self._audit_cond:
             self._stopped = True
             self._audit_cond.notify_all()
-        self._audit_thread.join(5.0)
+        if self._audit_thread is not threading.current_thread():
+            self._audit_thread.join(5.0)
         if self._guardian is not None:
             self._guardian.clean_stop(self.name)
-        try:
+        if ctl.router_of(self.name) is self:
             ctl.remove_robot(self.name)
-        except SafetyError:
-            pass  # already forgotten (robot_down)
         if self._journal is not None and self._guardian is None:
             self._journal.close()
         if self._guardian is not None:

@@ -58,7 +58,7 @@ class _Robot:
 
     __slots__ = ("name", "state", "lock", "owner", "driver", "registry", "pubsub", "timeout", "router",
                  "runner", "journal", "causes", "acknowledged", "run_id", "run_done",
-                 "last_report")
+                 "last_report", "leaving")
 
     def __init__(self, name: str, state: SafetyState, pubsub: PubSub, timeout: float,
                  router: Any, runner: Runner, journal: Any, validator: Validator | None,
@@ -80,6 +80,10 @@ class _Robot:
         self.run_done = threading.Event()
         self.run_done.set()
         self.last_report: DisarmReport | None = None
+        # Set (under `lock`) from the moment a transition out of armed begins (its
+        # cancel_commands action) until its target is committed: the robot still reads
+        # armed meanwhile, but must admit no new command (see leaving_armed()).
+        self.leaving = False
 
 
 _SHARED: list[ThreadExecutor] = []
@@ -212,6 +216,11 @@ class SafetyController:
     def pubsub(self, robot: Any) -> PubSub:
         return self._rec(robot).pubsub
 
+    def router_of(self, robot: Any) -> Any:
+        """The router a robot was added with, or None if no robot of that name is here."""
+        rec = self._records.get(self._name(robot))
+        return None if rec is None else rec.router
+
     def set_router(self, robot: Any, router: Any) -> None:
         """Install (or clear with None) the robot runtime's routing hooks."""
         self._rec(robot).router = router
@@ -237,6 +246,15 @@ class SafetyController:
 
     def is_disarming(self, robot: Any) -> bool:
         return self.state(robot) is _DISARMING
+
+    def leaving_armed(self, robot: Any) -> bool:
+        """True while a transition out of ``armed`` is under way but not yet committed.
+
+        A topology failure runs every callback before committing ``error``, so the
+        state still reads ``armed`` for that long; the robot runtime refuses new
+        commands meanwhile (invariant no_command_while_disarming, in spirit).
+        """
+        return self._rec(robot).leaving
 
     def last_causes(self, robot: Any) -> dict[str, Any]:
         """Why the robot is where it is.
@@ -529,6 +547,8 @@ class SafetyController:
                 assert target is not None
                 actions = st.actions
                 if "cancel_commands" in actions:
+                    if src is _ARMED and target is not _ARMED:
+                        rec.leaving = True  # cleared by _commit (or below, whatever happens)
                     self._cancel_commands(rec)
                 if "acknowledge" in actions:
                     self._acknowledge(rec, operator, reason)
@@ -553,6 +573,7 @@ class SafetyController:
                         if target is not src:
                             self._commit(rec, src, target, event, cause, reason)
             finally:
+                rec.leaving = False
                 rec.owner = None
         # Transient target: the lock is released so reads and other requests are
         # answered at once (`already_disarming`) while the callbacks run.
@@ -606,6 +627,7 @@ class SafetyController:
         # Caller holds rec.lock. Assignment is the linearisation point readers see.
         self._note_disarm_cause(rec, src, event, cause)
         rec.state = target
+        rec.leaving = False
         rec.causes["state"] = cause
         if target is _ARMED:
             rec.causes["arm"] = cause

@@ -1,0 +1,158 @@
+"""Regression tests for races between routing, commands, supervision and stop()."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from beambots import Command, CommandHandler, Robot, safety
+from beambots.commands import Arm, Disarm
+from beambots.errors import CommandRejected, SafetyError
+
+
+def test_a_routed_arm_that_timed_out_never_arms_later(start):
+    go, finished = threading.Event(), threading.Event()
+    seen = []
+
+    class SlowArm(CommandHandler):
+        def run(self, goal, ctx):
+            try:
+                go.wait(30)
+                ctx.safety.arm()
+            except SafetyError as exc:
+                seen.append(exc.code)
+                raise
+            finally:
+                finished.set()
+
+    class R(Robot):
+        commands = [Command("arm", handler=SlowArm, arm=True, allowed_states=["disarmed"], timeout=0.05)]
+
+    r = start(R)
+    with pytest.raises(SafetyError) as ei:
+        safety.arm(r)
+    assert ei.value.code == "arm_command_failed"
+    go.set()
+    assert finished.wait(10)
+    assert seen == ["command_cancelled"]
+    assert safety.state(r) == "disarmed"  # what the caller was told stays true
+
+
+def test_no_command_is_admitted_while_the_robot_is_leaving_armed(start):
+    entered, release = threading.Event(), threading.Event()
+
+    class Noop(CommandHandler):
+        def run(self, goal, ctx):
+            return "ran"
+
+    class R(Robot):
+        commands = [Command("wave", handler=Noop)]
+
+    r = start(R)
+
+    def slow(opts):
+        entered.set()
+        release.wait(30)
+
+    safety.register(r, ("base", "slow"), slow)
+    safety.arm(r)
+    t = threading.Thread(target=r.safety_controller.topology_down, args=(r.name, "test"))
+    t.start()
+    assert entered.wait(10)
+    # topology_down runs every callback before committing error: the state still
+    # reads armed, but the robot is on its way out and refuses new motion.
+    assert safety.state(r) == "armed"
+    with pytest.raises(CommandRejected) as ei:
+        r.wave()
+    assert ei.value.code == "disarming"
+    release.set()
+    t.join(10)
+    assert safety.state(r) == "error"
+
+
+def test_a_disarm_overtaken_by_another_is_not_escalated(start):
+    go, finished = threading.Event(), threading.Event()
+
+    class HomeThenDisarm(CommandHandler):
+        def run(self, goal, ctx):
+            try:
+                go.wait(30)
+                ctx.safety.disarm()
+            finally:
+                finished.set()
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, allowed_states=["disarmed"]),
+                    Command("disarm", handler=HomeThenDisarm, disarm=True, allowed_states=["idle"])]
+
+    r = start(R)
+    safety.arm(r)
+    out = {}
+
+    def routed():
+        try:
+            safety.disarm(r)
+        except SafetyError as exc:
+            out["code"] = exc.code
+
+    t = threading.Thread(target=routed)
+    t.start()
+    r.emergency_disarm(cause="estop")  # gets there first, directly
+    assert safety.state(r) == "disarmed"
+    go.set()
+    t.join(10)
+    assert finished.is_set()
+    assert out == {"code": "already_disarmed"}
+    assert safety.state(r) == "disarmed"  # not escalated to error
+
+
+def test_stop_of_a_forgotten_robot_leaves_a_newer_one_alone(controller):
+    class R(Robot):
+        pass
+
+    old = R.start(safety_controller=controller, name="twin")
+    controller.robot_down("twin", "test")  # the controller forgets it
+    new = R.start(safety_controller=controller, name="twin")
+    try:
+        safety.arm(new)
+        old.stop()
+        assert safety.state(new) == "armed" and "twin" in controller.robots()
+    finally:
+        new.stop()
+    assert "twin" not in controller.robots()
+
+
+def test_stop_from_inside_a_command_handler(start):
+    done = threading.Event()
+    errors = []
+
+    class Quit(CommandHandler):
+        def run(self, goal, ctx):
+            try:
+                ctx.robot.stop()
+            except BaseException as exc:  # pragma: no cover - the bug this guards
+                errors.append(exc)
+            done.set()
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, allowed_states=["disarmed"]), Command("quit", handler=Quit)]
+
+    r = start(R)
+    safety.arm(r)
+    r.quit()
+    assert done.wait(10)
+    assert errors == []
+    assert r.name not in r.safety_controller.robots()
+
+
+def test_second_start_of_a_running_name_is_refused_before_anything_starts(start):
+    class R(Robot):
+        pass
+
+    start(R, name="solo")
+    before = set(threading.enumerate())
+    with pytest.raises(SafetyError) as ei:
+        start(R, name="solo")
+    assert ei.value.code == "already_registered"
+    assert set(threading.enumerate()) - before == set()
