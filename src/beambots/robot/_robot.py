@@ -661,6 +661,9 @@ class Robot:
                               f"{ctl.state(self.name)}: {reject}", robot=self.name)
         if event == "arm":
             # Pre-arm checks refuse before the arm command runs, with every reason at once.
+            # They run again at the flip (flip_arm): conditions can change while the arm
+            # command works (homing takes seconds; a battery sags), and the flip is what
+            # makes hardware live.
             blockers = self.prearm_blockers()
             if blockers:
                 raise SafetyError("prearm_failed", f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
