@@ -58,3 +58,11 @@ def hang(opts: Mapping[str, Any]) -> None:
     """Outlives any short timeout (kind ``timeout``); returns after ``opts['seconds']``."""
     _tell(opts, "ran")
     time.sleep(opts["seconds"])
+
+
+def gate(opts: Mapping[str, Any]) -> None:
+    """Succeeds once the test lets it: tells the FIFO it started, then blocks until a
+    line arrives on the FIFO ``opts['gate']`` (so the test acts while it runs)."""
+    _tell(opts, "ran")
+    with open(opts["gate"], "rb") as f:
+        f.readline()

@@ -6,6 +6,7 @@ bounds a broken run; nothing sleeps to let something happen.
 
 from __future__ import annotations
 
+import ctypes
 import os
 import re
 import select
@@ -161,13 +162,54 @@ class StandaloneGuardian:
         with self._cond:
             return "\n".join(self._lines)
 
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-        self.proc.wait(WAIT)
-        self._thread.join(WAIT)
-        self.proc.stdout.close()
-        self.proc.stderr.close()
+    def stop(self) -> int:
+        """SIGTERM (unless it already exited); wait for the exit; return its code.
+
+        A guardian still running after :data:`WAIT` is a bug, not slowness: it is sent
+        SIGUSR1 (faulthandler: every thread's stack goes to its log), killed, and the
+        failure shows those stacks.
+        """
+        try:
+            if self.proc.poll() is None:
+                self.proc.terminate()
+            return self.wait()
+        finally:
+            self._thread.join(WAIT)
+            self.proc.stdout.close()
+            self.proc.stderr.close()
+
+    def wait(self) -> int:
+        """Wait for the guardian to exit; see :meth:`stop` for what happens if it does not."""
+        try:
+            return self.proc.wait(WAIT)
+        except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGUSR1)
+            try:
+                self.wait_log(r"most recent call first", 10.0)
+            except AssertionError:
+                pass  # no stacks: the failure below still shows the log
+            self.proc.kill()
+            self.proc.wait()
+            raise AssertionError(f"guardian {self.proc.pid} did not exit within {WAIT:.0f} s:\n"
+                                 f"{self.log_text()}") from None
+
+    def threads(self) -> list[int]:
+        """Thread ids of the guardian process, the main thread (= the pid) first."""
+        tids = sorted(int(t) for t in os.listdir(f"/proc/{self.proc.pid}/task"))
+        tids.remove(self.proc.pid)
+        return [self.proc.pid, *tids]
+
+
+def tgkill(pid: int, tid: int, sig: int) -> None:
+    """Send ``sig`` to one thread ``tid`` of process ``pid`` (Linux ``tgkill``).
+
+    A process-directed signal may be delivered to any thread that does not block it;
+    this picks the thread, so a test can make the unlucky case happen every time.
+    """
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.tgkill(pid, tid, sig) != 0:
+        err = ctypes.get_errno()
+        raise OSError(err, f"tgkill({pid}, {tid}, {sig}): {os.strerror(err)}")
 
 
 def read_journal(path):

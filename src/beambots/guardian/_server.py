@@ -19,10 +19,21 @@ the external watchdog cuts power (docs/guardian.md "Watchdog").
 Threads (all owned by :class:`Guardian`, joined by :meth:`Guardian.stop`): the accept
 loop (the caller of :meth:`Guardian.serve`), one reader per connection, one watch
 thread, one thread per heartbeat-loss action, and the executor's workers.
+
+Signals. A Python signal handler runs only on the main thread, between bytecodes,
+and the kernel may hand a process-directed SIGTERM to any thread (or to the main
+thread just before it enters ``epoll_wait``): the C-level handler then only sets a
+flag and the accept loop, blocked without a timeout, never looks at it. So the
+guardian never relies on its Python handler: :func:`main` makes the wake pipe the
+interpreter's signal wakeup fd (``signal.set_wakeup_fd``), the C handler writes the
+signal number into it from whichever thread caught the signal, and the accept loop
+reads it and stops. The Python-level handler does nothing (it takes no lock, logs
+nothing: it may interrupt code holding the logging or ``Event`` locks).
 """
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import os
 import secrets
@@ -120,6 +131,7 @@ class _Session:
         self.idle.set()
         self.closed = False
         self.runners: set[socket.socket] = set()
+        self.ended = threading.Event()  # set by the reader when the session is over (acted, closed)
 
 
 class Guardian:
@@ -154,7 +166,12 @@ class Guardian:
         self._threads: set[threading.Thread] = set()
         self._threads_lock = threading.Lock()
         self._listener: socket.socket | None = None
+        # Wakes the accept loop: stop_async() writes b"\0"; with stop_on_signals() the
+        # interpreter's C signal handler writes the signal number (module docstring).
         self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)  # set_wakeup_fd requires it; a full pipe already wakes
+        self._stop_signals: frozenset[int] = frozenset()
         self._served = 0
 
     # --------------------------------------------------------------- lifecycle
@@ -201,6 +218,20 @@ class Guardian:
         self._spawn(self._watch, "beambots-guardian-watch")
         log.info("guardian %d listening on %s (journal %s)", os.getpid(), self.socket_path, self.journal_path)
 
+    def stop_on_signals(self, signals: Sequence[int] = (signal.SIGTERM, signal.SIGINT)) -> None:
+        """Stop serving when one of ``signals`` arrives, whichever thread the kernel gives it to.
+
+        Call from the main thread (Python's rule for signal handlers), before
+        :meth:`bind` so that a signal during start-up is not lost. Makes the wake pipe
+        the interpreter's signal wakeup fd; the Python-level handler is a no-op, the
+        accept loop acts on the signal number it reads from the pipe (module docstring,
+        "Signals").
+        """
+        self._stop_signals = frozenset(int(s) for s in signals)
+        signal.set_wakeup_fd(self._wake_w, warn_on_full_buffer=False)
+        for sig in self._stop_signals:
+            signal.signal(sig, _ignore_signal)
+
     def serve(self) -> None:
         """Accept connections until :meth:`stop` (or, with ``once``, until the session ended)."""
         assert self._listener is not None, "bind() first"
@@ -219,24 +250,59 @@ class Guardian:
                 for key, _ in sel.select(timeout):
                     if key.fileobj is self._listener:
                         self._accept()
+                    else:
+                        self._drain_wake()
         finally:
             sel.close()
             self.stop()
 
+    def _drain_wake(self) -> None:
+        """Empty the wake pipe; a stop signal's number in it stops the accept loop."""
+        while True:
+            try:
+                data = os.read(self._wake_r, 4096)
+            except (BlockingIOError, InterruptedError):
+                return
+            if not data:
+                return
+            for sig in set(data) & self._stop_signals:
+                log.warning("guardian: signal %d: stopping", sig)
+                self._stopping.set()
+
     def stop(self) -> None:
-        """Stop serving: act for every robot still live (fail safe), close, join threads."""
+        """Stop serving: act for every robot still live (fail safe), close, join threads.
+
+        Every wait here is bounded: a session's reader gets the robot's disarm timeout
+        plus a margin to apply what the robot already sent and act; after that this
+        thread acts for it. Threads are then joined against one shared deadline.
+        """
         with self._cond:
             if self._stopped:
                 return
             self._stopped = True
         self.stop_async()
         with self._cond:
+            # Under _cond: a control hello registering after this sees _stopping and is refused.
             sessions = list(self._sessions.values())
             self._cond.notify_all()
         for s in sessions:
-            # The guardian is going away while the robot is live: nobody would watch it.
-            self._act(s, "guardian_stopping")
-            self._close_session_sockets(s)
+            # Shut only our read side: the reader still gets every line the robot sent
+            # before this (an "armed" transition in flight must count), then end of
+            # stream; it acts ("guardian_stopping") and can still tell the robot.
+            try:
+                s.control.shutdown(socket.SHUT_RD)
+            except OSError:
+                pass
+        deadline = time.monotonic() + max((s.timeout for s in sessions), default=0.0) + GONE_WAIT + 3 * POLL
+        for s in sessions:
+            s.ended.wait(max(0.0, deadline - time.monotonic()))
+        for s in sessions:
+            if not s.ended.is_set():
+                # Its reader is stuck (it cannot be in recv: we shut that down). The
+                # guardian is going away while the robot is live: nobody would watch it.
+                log.error("guardian: robot %r: session reader did not finish; acting from stop()", s.robot)
+                self._act(s, "guardian_stopping")
+                self._close_session_sockets(s)
         if self._listener is not None:
             self._listener.close()
             try:
@@ -246,8 +312,9 @@ class Guardian:
         me = threading.current_thread()
         with self._threads_lock:
             threads = [t for t in self._threads if t is not me]
+        deadline = time.monotonic() + POLL * 3
         for t in threads:
-            t.join(POLL * 3)
+            t.join(max(0.0, deadline - time.monotonic()))
         if self.journal is not None:
             self.journal.close()
 
@@ -333,26 +400,51 @@ class Guardian:
             self._refuse(conn, pid, "hello: a control connection carries no session token")
             return
         with self._cond:
-            if robot in self._sessions or (self.once and self._served):
+            if self._stopping.is_set():
+                stopping = True
+                busy = False
+            elif robot in self._sessions or (self.once and self._served):
+                stopping = False
                 busy = True
             else:
+                stopping = False
                 busy = False
                 self._served += 1
                 s = _Session(robot, secrets.token_hex(16), conn, _Process(pid), uid,
                              float(hello.get("window", self.window)), float(hello.get("timeout", 5.0)))
                 self._sessions[robot] = s
+        if stopping:
+            self._refuse(conn, pid, f"hello: robot {robot!r}: the guardian is stopping")
+            return
         if busy:
             self._refuse(conn, pid, f"hello: robot {robot!r} already has a session with this guardian")
             return
         log.info("guardian: robot %r (pid %d) connected, window %.3f s, timeout %.3f s", robot, pid, s.window,
                  s.timeout)
+        try:
+            self._control_session(s, conn, reader, pid)
+        finally:
+            s.ended.set()  # stop() waits for this (bounded)
+        if self.once:
+            self.stop_async()
+
+    def _control_session(self, s: _Session, conn: socket.socket, reader: P.LineReader, pid: int) -> None:
+        """Read the robot's control messages until end of stream; then act if it is live.
+
+        Ends on end of stream: the robot closed, or stop() shut our read side (after
+        the lines already received, so a transition the robot sent counts). A read
+        timeout while stopping also ends it (nothing was in flight).
+        """
+        robot = s.robot
         reason = "channel_closed"
         if self._send(s, conn, {"type": "welcome", "v": P.VERSION, "session": s.token, "pid": os.getpid()}):
             try:
-                while not self._stopping.is_set():
+                while True:
                     try:
                         line = reader.read_line()
                     except TimeoutError:
+                        if self._stopping.is_set():
+                            break
                         continue
                     if line is None:
                         break
@@ -363,9 +455,18 @@ class Guardian:
                             robot, pid, exc)
             except OSError as exc:
                 reason = f"channel_error: {exc}"
-        with s.lock:
-            s.closed = True
-        if not self._stopping.is_set():
+            except Exception as exc:  # noqa: BLE001 - a bug here must still leave the robot disarmed
+                reason = f"internal_error: {type(exc).__name__}: {exc}"
+                log.critical("guardian: robot %r: control reader failed", robot, exc_info=True)
+        if self._stopping.is_set() and reason == "channel_closed":
+            # The guardian is going away while the robot may be live: nobody would watch
+            # it. Its channel is still open for writing, so _act tells it.
+            self._act(s, "guardian_stopping")
+            with s.lock:
+                s.closed = True
+        else:
+            with s.lock:
+                s.closed = True
             self._act(s, reason)
         self._close_session_sockets(s)
         s.idle.wait()  # a heartbeat-loss action may still be using the pidfd
@@ -374,13 +475,14 @@ class Guardian:
             if self._sessions.get(robot) is s:
                 del self._sessions[robot]
         log.info("guardian: robot %r session ended (%s)", robot, reason)
-        if self.once:
-            self.stop_async()
 
     def stop_async(self) -> None:
         """Ask the accept loop to stop (safe from any thread, including readers)."""
         self._stopping.set()
-        os.write(self._wake_w, b"x")
+        try:
+            os.write(self._wake_w, b"\0")  # 0 is no signal number
+        except BlockingIOError:
+            pass  # the pipe is full: the accept loop is woken already
 
     def _on_control(self, s: _Session, msg: dict[str, Any]) -> None:
         t = msg["type"]
@@ -500,6 +602,8 @@ class Guardian:
                     else:
                         nxt = deadline if nxt is None else min(nxt, deadline)
                 if not due:
+                    if self._stopping.is_set():
+                        break  # checked under _cond: stop() notifies under it, no lost wake-up
                     # Woken early by a transition into a live state or by stop().
                     self._cond.wait(None if nxt is None else nxt - now + 0.001)
                     continue
@@ -567,6 +671,10 @@ class Guardian:
             log.error("guardian: journal failed to record %s for robot %r", kind, robot, exc_info=True)
 
 
+def _ignore_signal(signum: int, frame: Any) -> None:
+    """The Python-level handler of stop signals: nothing (the wake pipe carries them)."""
+
+
 def _result_json(r: CallbackResult) -> dict[str, Any]:
     return {"path": list(r.path), "ok": r.ok, "kind": r.kind, "detail": r.detail[:60000], "seconds": r.seconds}
 
@@ -575,8 +683,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``beambots guardian [--socket PATH] [--journal PATH] [--window S] [--once]``.
 
     Runs the guardian in the foreground until SIGTERM/SIGINT (or, with ``--once``,
-    until its one robot session ended). Prints ``ready <pid>`` on stdout once it
-    listens, then detaches stdout (so a dead robot's pipe cannot kill it).
+    until its one robot session ended); on either signal it acts for every robot still
+    live and exits 0. SIGUSR1 dumps every thread's stack to the log. Prints ``ready
+    <pid>`` on stdout once it listens, then detaches stdout (so a dead robot's pipe
+    cannot kill it).
 
     Returns:
         The exit code: 0, or 2 when it cannot start (the reason is logged).
@@ -600,18 +710,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.socket is None:
         os.makedirs(os.path.dirname(path), mode=0o700, exist_ok=True)
     g = Guardian(path, journal_path=args.journal, window=args.window, once=args.once)
+    # Before bind(): from the moment robots can connect, a SIGTERM stops us in order.
+    g.stop_on_signals((signal.SIGTERM, signal.SIGINT))
+    # `kill -USR1 <pid>` writes every thread's stack to the log (stderr): the way to see
+    # what a guardian that does not stop is waiting on (tests send it before giving up).
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         g.bind()
     except (OSError, ValueError) as exc:
         log.error("guardian: cannot start: %s", exc)
         return 2
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        log.warning("guardian: signal %d: stopping", signum)
-        g.stop_async()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
     sys.stdout.write(f"ready {os.getpid()}\n")
     sys.stdout.flush()
     devnull = os.open(os.devnull, os.O_WRONLY)
