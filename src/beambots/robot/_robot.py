@@ -305,7 +305,7 @@ class Robot:
         s = self.settings
         self._root = Supervisor(
             f"robot:{self.name}",
-            [ChildSpec("topology", self._make_topology, restart="permanent", shutdown_timeout=None)],
+            [_subtree("topology", self._make_topology)],
             strategy="one_for_one", max_restarts=s.root_max_restarts, max_seconds=s.root_max_seconds,
             on_event=self._on_supervisor_event)
         self._root.monitor(self._on_root_stopped)
@@ -324,56 +324,47 @@ class Robot:
             log.critical("robot %s: topology_down handling still running after %.1f s; restarting the "
                          "topology anyway", self.name, self.settings.disarm_timeout * 2 + 5.0)
         d = type(self).definition
-        s = self.settings
         children: list[ChildSpec] = []
         ctrls = [e for e in d.components if e.path[0] == "controller"]
         sens = [e for e in d.components if e.path[0] == "sensor"]
+        # Bus owners first: rest_for_one restarts the actuators that use a restarted bus.
         if ctrls:
-            children.append(ChildSpec("controllers", lambda: self._group("controllers", ctrls),
-                                      restart="permanent", shutdown_timeout=None))
+            children.append(_subtree("controllers", lambda: self._group("controllers", ctrls)))
         if sens:
-            children.append(ChildSpec("sensors", lambda: self._group("sensors", sens),
-                                      restart="permanent", shutdown_timeout=None))
+            children.append(_subtree("sensors", lambda: self._group("sensors", sens)))
         if d.topology is not None:
-            children.append(ChildSpec(f"link:{d.topology.name}",
-                                      lambda: self._node_supervisor(d.topology, ()), restart="permanent",
-                                      shutdown_timeout=None))
-        sup = Supervisor("topology", children, strategy="rest_for_one", max_restarts=s.topology_max_restarts,
-                         max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
+            children.append(_subtree(f"link:{d.topology.name}", lambda: self._node_supervisor(d.topology, ())))
+        sup = self._supervisor("topology", children, strategy="rest_for_one")
         handled = threading.Event()
         self._topology = (sup, handled)
         sup.monitor(lambda info: self._on_topology_stopped(info, handled))
         return sup
+
+    def _supervisor(self, name: str, children: list[ChildSpec], strategy: str = "one_for_one") -> Supervisor:
+        """Every supervisor below the root spends the topology budget from Settings."""
+        s = self.settings
+        return Supervisor(name, children, strategy=strategy, max_restarts=s.topology_max_restarts,
+                          max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
 
     def _worker_spec(self, entry: ComponentEntry) -> ChildSpec:
         return ChildSpec(entry.path[-1], lambda: _ComponentWorker(self, entry), restart="permanent",
                          shutdown_timeout=self.settings.component_shutdown_timeout)
 
     def _group(self, name: str, entries: list[ComponentEntry]) -> Supervisor:
-        s = self.settings
-        return Supervisor(name, [self._worker_spec(e) for e in entries], strategy="one_for_one",
-                          max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
-                          on_event=self._on_supervisor_event)
+        return self._supervisor(name, [self._worker_spec(e) for e in entries])
 
     def _node_supervisor(self, node: Link | JointDef, prefix: tuple[str, ...]) -> Supervisor:
-        s = self.settings
-        d = type(self).definition
+        """One supervisor per link and joint, mirroring the topology."""
         path = prefix + (node.name,)
-        by_path = {e.path: e for e in d.components}
+        by_path = {e.path: e for e in type(self).definition.components}
         children: list[ChildSpec] = []
         for child in node.children:
-            cpath = path + (child.name,)
             if isinstance(child, (Link, JointDef)):
-                kind = "link" if isinstance(child, Link) else "joint"
-                children.append(ChildSpec(f"{kind}:{child.name}",
-                                          (lambda c=child: self._node_supervisor(c, path)), restart="permanent",
-                                          shutdown_timeout=None))
+                children.append(_subtree(f"{_node_kind(child)}:{child.name}",
+                                         lambda c=child: self._node_supervisor(c, path)))
             else:
-                children.append(self._worker_spec(by_path[cpath]))
-        kind = "link" if isinstance(node, Link) else "joint"
-        return Supervisor(f"{kind}:{'/'.join(path)}", children, strategy="one_for_one",
-                          max_restarts=s.topology_max_restarts, max_seconds=s.topology_max_seconds,
-                          on_event=self._on_supervisor_event)
+                children.append(self._worker_spec(by_path[path + (child.name,)]))
+        return self._supervisor(f"{_node_kind(node)}:{'/'.join(path)}", children)
 
     # ------------------------------------------------------------ supervision hooks
     def _on_topology_stopped(self, info: Any, handled: threading.Event) -> None:
@@ -786,6 +777,15 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {getattr(self, 'name', '?')}>"
+
+
+def _subtree(child_id: str, factory: Any) -> ChildSpec:
+    # Supervisor children get no shutdown timeout: their own children's bound them (OTP).
+    return ChildSpec(child_id, factory, restart="permanent", shutdown_timeout=None)
+
+
+def _node_kind(node: Link | JointDef) -> str:
+    return "link" if isinstance(node, Link) else "joint"
 
 
 def _static_disarm(cls: type) -> Any:
