@@ -243,7 +243,6 @@ class Robot:
         self._cmd_threads: set[threading.Thread] = set()
         self._instances: dict[tuple[str, ...], Any] = {}
         self._running_cond = threading.Condition()
-        self._registered: set[tuple[str, ...]] = set()
         self._stopping = threading.Event()
         self._stopped = False
         self._gone = False
@@ -406,7 +405,6 @@ class Robot:
         """The audit clock starts when start() begins (issue 4: within a second of starting)."""
         if _static_disarm(type(instance)) is not None:
             with self._audit_cond:
-                self._registered.discard(entry.path)
                 self._audit_due[entry.path] = (time.monotonic() + AUDIT_SECONDS, type(instance).__qualname__)
                 self._audit_cond.notify()
 
@@ -436,7 +434,6 @@ class Robot:
                                     "@staticmethod disarm(opts) to register", robot=self.name)
         self.safety_controller.register(self.name, cctx.path, disarm, opts)
         with self._audit_cond:
-            self._registered.add(cctx.path)
             self._audit_due.pop(cctx.path, None)
 
     def _audit_loop(self) -> None:
