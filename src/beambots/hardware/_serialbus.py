@@ -27,6 +27,7 @@ import serial
 from ..errors import DriverError, Failed
 from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import guard_target, still_armed
+from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
 __all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Protocol",
            "PacketReader", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
@@ -152,21 +153,13 @@ def check_disarm_opts(protocol: Protocol, opts: Any) -> tuple[str, int, list[int
     if not isinstance(opts, Mapping):
         raise ValueError(f"{protocol.family} disarm opts must be a mapping with port, baudrate, ids; "
                          f"got {type(opts).__name__}")
-    unknown = set(opts) - {"port", "baudrate", "ids", "reply_timeout"}
-    if unknown:
-        raise ValueError(f"{protocol.family} disarm opts: unknown key(s) {sorted(unknown)} "
-                         "(expected port, baudrate, ids, reply_timeout)")
-    port = opts.get("port")
-    if not isinstance(port, str) or not port:
-        raise ValueError(f"{protocol.family} disarm opts: port must be a device path or pyserial URL, got {port!r}")
-    baud = opts.get("baudrate", protocol.default_baudrate)
-    if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
-        raise ValueError(f"{protocol.family} disarm opts: baudrate must be a positive int, got {baud!r}")
+    where = f"{protocol.family} disarm opts"
+    reject_unknown(opts, ("port", "baudrate", "ids", "reply_timeout"), where, what="key(s)")
+    port = check_port(opts.get("port"), where)
+    baud = check_baudrate(opts.get("baudrate", protocol.default_baudrate), where)
     ids = check_ids(protocol, opts.get("ids"))
-    rt = opts.get("reply_timeout", DEFAULT_REPLY_TIMEOUT)
-    if isinstance(rt, bool) or not isinstance(rt, (int, float)) or not (0 < rt < math.inf):
-        raise ValueError(f"{protocol.family} disarm opts: reply_timeout must be a positive number of seconds, got {rt!r}")
-    return port, baud, ids, float(rt)
+    rt = check_seconds("reply_timeout", opts.get("reply_timeout", DEFAULT_REPLY_TIMEOUT), where)
+    return port, baud, ids, rt
 
 
 def check_ids(protocol: Protocol, ids: Any) -> list[int]:
@@ -259,10 +252,7 @@ class SerialServoBus(Controller):
     def start(self, ctx: ComponentContext) -> None:
         """Open the port, check the servos answer, register the bus's disarm (component thread)."""
         o = dict(ctx.options)
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{type(self).__name__} {'/'.join(ctx.path)}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
+        reject_unknown(o, self._OPTIONS, f"{type(self).__name__} {'/'.join(ctx.path)}")
         opts = {"port": o.get("port"), "baudrate": o.get("baudrate", self.protocol.default_baudrate),
                 "ids": list(o.get("ids") or []), "reply_timeout": o.get("reply_timeout", DEFAULT_REPLY_TIMEOUT)}
         self.port, self.baudrate, self.ids, self.reply_timeout = check_disarm_opts(self.protocol, opts)
@@ -357,10 +347,7 @@ class BusServo(Actuator):
     def start(self, ctx: ComponentContext) -> None:
         """Find the bus controller and check this servo belongs to it (component thread)."""
         o = ctx.options
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{type(self).__name__} {'/'.join(ctx.path)}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
+        reject_unknown(o, self._OPTIONS, f"{type(self).__name__} {'/'.join(ctx.path)}")
         self._ctx = ctx
         self.bus = ctx.robot.controller(o["bus"])
         if not isinstance(self.bus, self.bus_type):

@@ -22,7 +22,6 @@ Line readers are pluggable (option ``line``):
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from typing import Any, ClassVar, Protocol
@@ -31,6 +30,7 @@ import serial
 
 from ..robot._components import ComponentContext, Sensor
 from ._motion import is_armed
+from ._options import check_port, check_seconds, reject_unknown
 
 __all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop"]
 
@@ -113,21 +113,13 @@ class EStop(Sensor):
         """Open the port and build the line reader (component thread)."""
         o = ctx.options
         where = f"EStop {'/'.join(ctx.path)}"
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{where}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
-        self.port = o.get("port")
-        if not isinstance(self.port, str) or not self.port:
-            raise ValueError(f"{where}: port must be a device path or pyserial URL, got {self.port!r}")
+        reject_unknown(o, self._OPTIONS, where)
+        self.port = check_port(o.get("port"), where)
         self.line = o.get("line", "cts")
         if self.line not in LINES:
             raise ValueError(f"{where}: line {self.line!r} must be one of {', '.join(LINES)}")
         for name, default in (("poll", 0.01), ("window", 0.5)):
-            v = o.get(name, default)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < math.inf):
-                raise ValueError(f"{where}: {name} must be a positive number of seconds, got {v!r}")
-            setattr(self, name, float(v))
+            setattr(self, name, check_seconds(name, o.get(name, default), where))
         self._ctx = ctx
         self._ser = serial.serial_for_url(self.port, baudrate=o.get("baudrate", 9600), timeout=0)
         if self.line in ("cts", "dsr", "cd"):

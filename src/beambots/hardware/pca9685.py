@@ -19,6 +19,7 @@ import smbus2
 from ..errors import Failed
 from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import guard_target, still_armed
+from ._options import reject_unknown
 
 __all__ = ["MODE1", "MODE2", "LED0_ON_L", "LED0_OFF_H", "ALL_LED_OFF_H", "PRE_SCALE", "FULL_OFF",
            "MODE1_SLEEP", "MODE1_AI", "MODE1_RESTART", "CHANNELS", "led_off_h", "PCA9685", "Servo"]
@@ -86,10 +87,7 @@ class PCA9685(Controller):
         """Open the bus, set the frequency with every channel off, register the disarm (component thread)."""
         o = ctx.options
         where = f"PCA9685 {'/'.join(ctx.path)}"
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{where}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
+        reject_unknown(o, self._OPTIONS, where)
         self.bus, self.address = _check_bus_address(o.get("bus"), o.get("address", DEFAULT_ADDRESS), where)
         self.channels = _check_channels(o.get("channels", list(range(CHANNELS))), where)
         freq = o.get("frequency", 50)
@@ -156,10 +154,7 @@ class PCA9685(Controller):
         try:
             if not isinstance(opts, Mapping):
                 raise ValueError(f"PCA9685 disarm opts must be a mapping with bus, address, channels; got {opts!r}")
-            unknown = set(opts) - {"bus", "address", "channels"}
-            if unknown:
-                raise ValueError(f"PCA9685 disarm opts: unknown key(s) {sorted(unknown)} "
-                                 "(expected bus, address, channels)")
+            reject_unknown(opts, ("bus", "address", "channels"), "PCA9685 disarm opts", what="key(s)")
             bus, address = _check_bus_address(opts.get("bus"), opts.get("address", DEFAULT_ADDRESS),
                                               "PCA9685 disarm")
             channels = _check_channels(opts.get("channels", list(range(CHANNELS))), "PCA9685 disarm")
@@ -208,10 +203,7 @@ class Servo(Actuator):
         """Find the board and check the channel is covered by its disarm (component thread)."""
         o = ctx.options
         where = f"PCA9685 Servo {'/'.join(ctx.path)}"
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{where}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
+        reject_unknown(o, self._OPTIONS, where)
         self._ctx = ctx
         self.board = ctx.robot.controller(o["board"])
         if not isinstance(self.board, PCA9685):

@@ -44,7 +44,6 @@ see fresh pulses.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -55,6 +54,7 @@ import serial
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
 from ._motion import is_armed
+from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
 __all__ = ["PULSE", "ENABLE", "DISABLE", "ENABLE_LINES", "Heartbeat", "open_port_lines_low"]
 
@@ -75,12 +75,8 @@ def open_port_lines_low(port: str, baudrate: int, timeout: float | None = 0.1) -
 
 
 def _check(opts: Mapping[str, Any], where: str) -> tuple[str, int, str | None]:
-    port = opts.get("port")
-    if not isinstance(port, str) or not port:
-        raise ValueError(f"{where}: port must be a device path or pyserial URL, got {port!r}")
-    baud = opts.get("baudrate", 115200)
-    if isinstance(baud, bool) or not isinstance(baud, int) or baud <= 0:
-        raise ValueError(f"{where}: baudrate must be a positive int, got {baud!r}")
+    port = check_port(opts.get("port"), where)
+    baud = check_baudrate(opts.get("baudrate", 115200), where)
     line = opts.get("enable_line", "rts")
     if line is not None and line not in ENABLE_LINES:
         raise ValueError(f"{where}: enable_line must be 'rts', 'dtr' or None, got {line!r}")
@@ -112,16 +108,12 @@ class Heartbeat(Controller):
         """Open the port with the enable low, register the disarm, subscribe to transitions."""
         o = ctx.options
         where = f"Heartbeat {'/'.join(ctx.path)}"
-        unknown = set(o) - self._OPTIONS
-        if unknown:
-            raise ValueError(f"{where}: unknown option(s) {sorted(unknown)} "
-                             f"(expected {', '.join(sorted(self._OPTIONS))})")
+        reject_unknown(o, self._OPTIONS, where)
         self.port, self.baudrate, self.enable_line = _check(o, where)
         period = o.get("period", 0.05)
         window = o.get("window", 3 * period if isinstance(period, (int, float)) else None)
         for name, v in (("period", period), ("window", window)):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < math.inf):
-                raise ValueError(f"{where}: {name} must be a positive number of seconds, got {v!r}")
+            check_seconds(name, v, where)
         if window < period:
             raise ValueError(f"{where}: window {window} s is shorter than the period {period} s")
         self.period, self.window = float(period), float(window)
