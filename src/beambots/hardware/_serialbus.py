@@ -30,7 +30,7 @@ from ._motion import guard_target, still_armed
 from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
 __all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Protocol",
-           "PacketReader", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
+           "PacketReader", "sync_write_params", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
 
 
 class Packet(NamedTuple):
@@ -91,6 +91,24 @@ class PacketReader:
             if item is None:
                 return out
             out.append(item)
+
+
+def sync_write_params(head: bytes, length: int, items: Mapping[int, bytes]) -> bytes:
+    """Sync Write params: the family's ``head`` (address, length), then id + data per servo.
+
+    Both families lay out the per-servo part the same way; only the width of the
+    address and length fields in ``head`` differs.
+
+    Raises:
+        ValueError: a servo's data is not ``length`` bytes (the id is named).
+    """
+    params = bytearray(head)
+    for servo_id, data in items.items():
+        if len(data) != length:
+            raise ValueError(f"sync write: id {servo_id} data {bytes(data)!r} is not {length} byte(s)")
+        params.append(servo_id)
+        params += data
+    return bytes(params)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 
 from ..errors import Failed
 from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, disarm_bus)
+                         Status, disarm_bus, sync_write_params)
 
 __all__ = [
     "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE", "INST_STATUS",
@@ -151,13 +151,8 @@ def write_packet(dxl_id: int, address: int, data: bytes) -> bytes:
 
 def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> bytes:
     """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
-    params = bytearray(address.to_bytes(2, "little") + length.to_bytes(2, "little"))
-    for dxl_id, data in items.items():
-        if len(data) != length:
-            raise ValueError(f"sync write: id {dxl_id} data {bytes(data)!r} is not {length} byte(s)")
-        params.append(dxl_id)
-        params += data
-    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, bytes(params))
+    head = address.to_bytes(2, "little") + length.to_bytes(2, "little")
+    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, sync_write_params(head, length, items))
 
 
 def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:

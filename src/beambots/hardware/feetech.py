@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 from ..errors import Failed
 from ..robot._components import ComponentContext
 from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, disarm_bus)
+                         Status, disarm_bus, sync_write_params)
 
 __all__ = [
     "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE",
@@ -86,13 +86,7 @@ def write_packet(servo_id: int, address: int, data: bytes) -> bytes:
 
 def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> bytes:
     """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
-    params = bytearray([address, length])
-    for servo_id, data in items.items():
-        if len(data) != length:
-            raise ValueError(f"sync write: id {servo_id} data {bytes(data)!r} is not {length} byte(s)")
-        params.append(servo_id)
-        params += data
-    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, bytes(params))
+    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, sync_write_params(bytes([address, length]), length, items))
 
 
 def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:
