@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
-from typing import Any
+from types import ModuleType
+from typing import ClassVar
 
 from ..hardware import dynamixel as dxl
 from ..hardware import feetech as ft
@@ -63,6 +64,12 @@ class SimulatedServo:
 
 class _ServoBusSim(PtyDevice):
     family = "bus"
+    # Provided by the family: its driver module (the ADDR_* registers, packet_reader,
+    # status_packet, as the drivers use them), the width in bytes of a position
+    # register, and the model number a ping reports.
+    wire: ClassVar[ModuleType]
+    WIDTH: ClassVar[int]
+    MODEL: ClassVar[int]
 
     def __init__(self, ids: Iterable[int]) -> None:
         super().__init__(self.family)
@@ -71,19 +78,15 @@ class _ServoBusSim(PtyDevice):
         self.corrupt = False
         self.packets: list[Packet] = []        # every valid instruction packet, in order
         self.corrupt_packets = 0               # instruction packets that failed CRC/checksum
-        self._reader = self._new_reader()
+        self._reader = self.wire.packet_reader()
 
-    # -- to be provided by the family -----------------------------------------------------
-    def _make_servo(self, servo_id: int) -> SimulatedServo:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _new_reader(self) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError
+    def _make_servo(self, servo_id: int) -> SimulatedServo:
+        w = self.wire
+        return SimulatedServo(servo_id, torque_address=w.ADDR_TORQUE_ENABLE, goal_address=w.ADDR_GOAL_POSITION,
+                              present_address=w.ADDR_PRESENT_POSITION, width=self.WIDTH, byteorder="little",
+                              model=(w.ADDR_MODEL_NUMBER, self.MODEL.to_bytes(2, "little")))
 
     def _handle(self, pkt: Packet) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _status(self, servo_id: int, error: int, params: bytes = b"") -> bytes:  # pragma: no cover
         raise NotImplementedError
 
     # -- shared ----------------------------------------------------------------------------
@@ -101,7 +104,7 @@ class _ServoBusSim(PtyDevice):
 
     def reply(self, servo_id: int, error: int, params: bytes = b"") -> None:
         """Send a status packet (damaged when ``corrupt`` is set)."""
-        pkt = bytearray(self._status(servo_id, error, params))
+        pkt = bytearray(self.wire.status_packet(servo_id, error, params))
         if self.corrupt:
             pkt[-1] ^= 0xFF
         self.send(bytes(pkt))
@@ -142,19 +145,9 @@ class SimulatedDynamixelBus(_ServoBusSim):
     """
 
     family = "dynamixel"
+    wire = dxl
+    WIDTH = 4     # X-series positions are 4-byte signed words
     MODEL = 1060  # XL430-W250
-
-    def _make_servo(self, servo_id: int) -> SimulatedServo:
-        return SimulatedServo(servo_id, torque_address=dxl.ADDR_TORQUE_ENABLE,
-                              goal_address=dxl.ADDR_GOAL_POSITION, present_address=dxl.ADDR_PRESENT_POSITION,
-                              width=4, byteorder="little",
-                              model=(dxl.ADDR_MODEL_NUMBER, self.MODEL.to_bytes(2, "little")))
-
-    def _new_reader(self) -> Any:
-        return dxl.packet_reader()
-
-    def _status(self, servo_id: int, error: int, params: bytes = b"") -> bytes:
-        return dxl.status_packet(servo_id, error, params)
 
     def _handle(self, pkt: Packet) -> None:
         p = pkt.params
@@ -185,19 +178,9 @@ class SimulatedFeetechBus(_ServoBusSim):
     """Feetech STS servos (STS3215 control table, little-endian words) behind a pty."""
 
     family = "feetech"
+    wire = ft
+    WIDTH = 2    # STS positions are 2-byte little-endian words
     MODEL = 777  # STS3215 model number as the SDK reports it (0x0309)
-
-    def _make_servo(self, servo_id: int) -> SimulatedServo:
-        return SimulatedServo(servo_id, torque_address=ft.ADDR_TORQUE_ENABLE,
-                              goal_address=ft.ADDR_GOAL_POSITION, present_address=ft.ADDR_PRESENT_POSITION,
-                              width=2, byteorder="little",
-                              model=(ft.ADDR_MODEL_NUMBER, self.MODEL.to_bytes(2, "little")))
-
-    def _new_reader(self) -> Any:
-        return ft.packet_reader()
-
-    def _status(self, servo_id: int, error: int, params: bytes = b"") -> bytes:
-        return ft.status_packet(servo_id, error, params)
 
     def _handle(self, pkt: Packet) -> None:
         p = pkt.params
