@@ -5,43 +5,13 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from sdk_port import sdk_bytes
 
 from beambots.hardware import dynamixel as dxl
 from beambots.hardware._serialbus import CorruptPacket, Packet, Status
 
 sdk = pytest.importorskip("dynamixel_sdk")
 from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler  # noqa: E402
-
-
-class RecordingPort:
-    """The port surface dynamixel_sdk's packet handler writes to; keeps the bytes."""
-
-    def __init__(self) -> None:
-        self.is_using = False
-        self.sent: list[bytes] = []
-
-    def clearPort(self) -> None:  # noqa: N802 - SDK's name
-        pass
-
-    def writePort(self, packet: list[int]) -> int:  # noqa: N802
-        self.sent.append(bytes(packet))
-        return len(packet)
-
-    # txRxPacket (ping) waits for a status packet: there is none.
-    def setPacketTimeout(self, n: int) -> None:  # noqa: N802
-        pass
-
-    def readPort(self, n: int) -> bytes:  # noqa: N802
-        return b""
-
-    def isPacketTimeout(self) -> bool:  # noqa: N802
-        return True
-
-
-def sdk_bytes(fn, *args) -> bytes:
-    port = RecordingPort()
-    fn(port, *args)
-    return port.sent[0]
 
 
 # Worked examples from the ROBOTIS e-manual, "DYNAMIXEL Protocol 2.0", section 5

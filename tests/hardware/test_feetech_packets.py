@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from sdk_port import sdk_bytes
 
 from beambots.hardware import feetech as ft
 from beambots.hardware._serialbus import CorruptPacket, Packet, Status
@@ -42,36 +43,6 @@ def test_status_by_hand():
 
 
 scs = pytest.importorskip("scservo_sdk")
-
-
-class RecordingPort:
-    """The port surface scservo_sdk's packet handler writes to."""
-
-    def __init__(self) -> None:
-        self.is_using = False
-        self.sent: list[bytes] = []
-
-    def clearPort(self) -> None:  # noqa: N802 - SDK's name
-        pass
-
-    def writePort(self, packet: list[int]) -> int:  # noqa: N802
-        self.sent.append(bytes(packet))
-        return len(packet)
-
-    def setPacketTimeout(self, n: int) -> None:  # noqa: N802
-        pass
-
-    def readPort(self, n: int) -> bytes:  # noqa: N802
-        return b""
-
-    def isPacketTimeout(self) -> bool:  # noqa: N802
-        return True
-
-
-def sdk_bytes(fn, *args) -> bytes:
-    port = RecordingPort()
-    fn(port, *args)
-    return port.sent[0]
 
 
 def test_packets_equal_scservo_sdk():
