@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from contextlib import contextmanager
 
 import pytest
 import serial
@@ -12,24 +13,26 @@ from beambots.hardware.estop import ByteReader, EStop
 from beambots.testing import ManualClock, SimulatedEStop, patch_modem_lines
 
 
-def run_in_thread(component, ctx):
-    t = threading.Thread(target=component.run, args=(ctx,))
+@contextmanager
+def running_byte_estop(robot, box, window):
+    """An EStop on ``box`` in ``bytes`` mode, robot armed, polling on its own thread until exit."""
+    es = EStop()
+    ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="bytes", window=window)
+    robot.safety.state = "armed"
+    t = threading.Thread(target=es.run, args=(ctx,))
     t.start()
-    return t
+    try:
+        yield es
+    finally:
+        ctx.stopping.set()
+        t.join()
 
 
 def test_pressing_the_simulated_button_disarms_with_cause_estop(robot):
     with SimulatedEStop(period=0.02) as box:
-        es = EStop()
-        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="bytes", window=5.0)
-        robot.safety.state = "armed"
-        t = run_in_thread(es, ctx)
-        try:
+        with running_byte_estop(robot, box, window=5.0):
             box.press()
             assert robot.emergency.wait(timeout=10)
-        finally:
-            ctx.stopping.set()
-            t.join()
         cause, reason = robot.emergencies[0]
         assert cause == "estop" and box.port in reason and "opened" in reason
         assert robot.registrations == {}   # an input: nothing of its own to disarm
@@ -37,16 +40,9 @@ def test_pressing_the_simulated_button_disarms_with_cause_estop(robot):
 
 def test_a_silent_box_counts_as_open(robot):
     with SimulatedEStop(period=0.02) as box:
-        es = EStop()
-        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="bytes", window=0.2)
-        robot.safety.state = "armed"
-        t = run_in_thread(es, ctx)
-        try:
+        with running_byte_estop(robot, box, window=0.2):
             box.go_silent()
             assert robot.emergency.wait(timeout=10)
-        finally:
-            ctx.stopping.set()
-            t.join()
 
 
 def test_byte_reader_window_with_manual_clock():
