@@ -43,49 +43,38 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add the operator sub-commands to the ``beambots`` parser."""
     fmt = argparse.RawDescriptionHelpFormatter
 
-    s = sub.add_parser(
-        "status", help="show the safety state of every running robot",
+    s = _robot_command(
+        sub, "status", cmd_status, help="show the safety state of every running robot",
         description="Show each running robot: its safety state (disarmed, armed, disarming, error), its "
         "operational state, why it got there (last arm / disarm causes, the last acknowledgement), the "
         "guardian's health when it has one, and every reason an arm would be refused right now.",
-        epilog=_EPILOG, formatter_class=fmt)
-    s.add_argument("robot", nargs="?", metavar="ROBOT", help="only this robot (default: all)")
+        optional_robot_help="only this robot (default: all)")
     _common(s)
     s.add_argument("--json", action="store_true", help="print JSON instead of text")
-    s.set_defaults(func=cmd_status)
 
-    a = sub.add_parser(
-        "arm", help="arm a running robot (through its arm command, pre-arm checks included)",
+    _common(_robot_command(
+        sub, "arm", cmd_arm, help="arm a running robot (through its arm command, pre-arm checks included)",
         description="Arm ROBOT. This goes through the same path as robot.arm(): the robot's own arm command "
-        "and pre-arm checks run, so the safety system decides exactly as it would for the robot's code.",
-        epilog=_EPILOG, formatter_class=fmt)
-    a.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
-    _common(a)
-    a.set_defaults(func=cmd_arm)
+        "and pre-arm checks run, so the safety system decides exactly as it would for the robot's code."))
 
-    d = sub.add_parser(
-        "disarm", help="disarm a running robot (every disarm callback runs)",
+    _common(_robot_command(
+        sub, "disarm", cmd_disarm, help="disarm a running robot (every disarm callback runs)",
         description="Disarm ROBOT: every registered disarm callback runs at once. If a callback fails the "
         "robot goes to error and the failures are listed; acknowledge with `beambots force-disarm` after "
-        "checking the hardware.", epilog=_EPILOG, formatter_class=fmt)
-    d.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
-    _common(d)
-    d.set_defaults(func=cmd_disarm)
+        "checking the hardware."))
 
-    f = sub.add_parser(
-        "force-disarm", help="acknowledge a robot in error (after checking the hardware)",
+    f = _robot_command(
+        sub, "force-disarm", cmd_force_disarm, help="acknowledge a robot in error (after checking the hardware)",
         description="Acknowledge that ROBOT, which is in error because a disarm failed or its hardware "
         "supervision gave up, has been checked: it returns to disarmed and may be armed again. The safety "
         "system could not confirm the hardware is safe, so look at the robot first. Your name and reason "
-        "are recorded (in the journal when the robot keeps one).", epilog=_EPILOG, formatter_class=fmt)
-    f.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
+        "are recorded (in the journal when the robot keeps one).")
     f.add_argument("--reason", required=True, metavar="TEXT",
                    help="why it is safe to acknowledge (recorded), e.g. 'servo 3 unplugged, power cut'")
     f.add_argument("--operator", metavar="NAME", help="who acknowledges (default: your user name)")
     f.add_argument("--yes", action="store_true",
                    help="do not ask for confirmation (required when stdin is not a terminal)")
     _common(f)
-    f.set_defaults(func=cmd_force_disarm)
 
     j = sub.add_parser(
         "journal", help="print the safety journal (transitions, disarms, acknowledgements)",
@@ -110,6 +99,23 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--once", action="store_true", help="serve one robot session, then exit")
     g.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], help="log level (default INFO)")
     g.set_defaults(func=cmd_guardian)
+
+
+def _robot_command(sub: argparse._SubParsersAction, name: str, func: Any, *, help: str, description: str,
+                   optional_robot_help: str | None = None) -> argparse.ArgumentParser:
+    """A sub-command that talks to a robot: the ROBOT argument and the runtime-folder epilog.
+
+    ``optional_robot_help`` given makes ROBOT optional (``status``: default all robots). The
+    caller adds its own options and then :func:`_common`, in the order ``--help`` shows.
+    """
+    p = sub.add_parser(name, help=help, description=description, epilog=_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    if optional_robot_help is None:
+        p.add_argument("robot", metavar="ROBOT", help="the robot's name (see `beambots status`)")
+    else:
+        p.add_argument("robot", nargs="?", metavar="ROBOT", help=optional_robot_help)
+    p.set_defaults(func=func)
+    return p
 
 
 def _common(p: argparse.ArgumentParser) -> None:
