@@ -177,6 +177,21 @@ def _state_rule(enc: Encoding, bad: Callable[[z3.ExprRef], z3.BoolRef], tail: li
     return build
 
 
+def _rejected(enc: Encoding, depth: int, event: str, where: Callable[[z3.ExprRef], z3.BoolRef],
+              why: str, proved: str) -> Verdict:
+    """``event`` is rejected in every state satisfying ``where``; ``why`` says why it must be."""
+    build = _pair_rule(enc, [event], where, lambda c, s: z3.Not(enc.moves(c)), "a rejection: " + why)
+    return _local(enc, depth, build, proved)
+
+
+def _admits_no_command(enc: Encoding, depth: int, role: Callable[[z3.ExprRef], z3.BoolRef],
+                       label: str) -> Verdict:
+    """No state with ``role`` (a kind, called ``label`` in messages) admits commands."""
+    build = _state_rule(enc, lambda s: z3.And(role(s), enc.admits(s)), ["command", "admitted"],
+                        lambda s: f"{label} state {s!r} admits commands (admits_commands = true)")
+    return _local(enc, depth, build, f"no {label} state admits commands")
+
+
 def _names(names: Sequence[str]) -> str:
     return ", ".join(names) if names else "(none)"
 
@@ -212,9 +227,8 @@ def _determinism(enc: Encoding, depth: int) -> Verdict:
 @_obligation("no_arm_from_error", "arm is rejected in every error state")
 def _no_arm_from_error(enc: Encoding, depth: int) -> Verdict:
     enc.require_kind("fault")
-    build = _pair_rule(enc, ["arm"], enc.is_error, lambda c, s: z3.Not(enc.moves(c)),
-                       "a rejection: a robot in error cannot be armed")
-    return _local(enc, depth, build, "arm is rejected in " + _names(enc.names_of_kind("fault")))
+    return _rejected(enc, depth, "arm", enc.is_error, "a robot in error cannot be armed",
+                     "arm is rejected in " + _names(enc.names_of_kind("fault")))
 
 
 @_obligation("armed_after_error_needs_force_disarm",
@@ -268,31 +282,25 @@ def _failed_callbacks(enc: Encoding, depth: int) -> Verdict:
 
 @_obligation("no_command_while_disarming", "a disarming (transient) state admits no command")
 def _no_command_while_disarming(enc: Encoding, depth: int) -> Verdict:
-    build = _state_rule(enc, lambda s: z3.And(enc.is_transient(s), enc.admits(s)), ["command", "admitted"],
-                        lambda s: f"transient state {s!r} admits commands (admits_commands = true)")
-    return _local(enc, depth, build, "no transient state admits commands")
+    return _admits_no_command(enc, depth, enc.is_transient, "transient")
 
 
 @_obligation("no_arm_while_disarming", "arm is rejected in every disarming (transient) state")
 def _no_arm_while_disarming(enc: Encoding, depth: int) -> Verdict:
-    build = _pair_rule(enc, ["arm"], enc.is_transient, lambda c, s: z3.Not(enc.moves(c)),
-                       "a rejection: an arm cannot overtake a disarm in progress")
-    return _local(enc, depth, build, "arm is rejected in " + _names(enc.names_of_kind("transient")))
+    return _rejected(enc, depth, "arm", enc.is_transient, "an arm cannot overtake a disarm in progress",
+                     "arm is rejected in " + _names(enc.names_of_kind("transient")))
 
 
 @_obligation("no_command_in_error", "an error state admits no command")
 def _no_command_in_error(enc: Encoding, depth: int) -> Verdict:
-    build = _state_rule(enc, lambda s: z3.And(enc.is_error(s), enc.admits(s)), ["command", "admitted"],
-                        lambda s: f"error state {s!r} admits commands (admits_commands = true)")
-    return _local(enc, depth, build, "no error state admits commands")
+    return _admits_no_command(enc, depth, enc.is_error, "error")
 
 
 @_obligation("force_disarm_only_from_error", "force_disarm is rejected outside error")
 def _force_disarm_only_from_error(enc: Encoding, depth: int) -> Verdict:
-    build = _pair_rule(enc, ["force_disarm"], lambda s: z3.Not(enc.is_error(s)),
-                       lambda c, s: z3.Not(enc.moves(c)),
-                       "a rejection: force_disarm acknowledges an error, it is not a shortcut")
-    return _local(enc, depth, build, "force_disarm is rejected in every non-error state")
+    return _rejected(enc, depth, "force_disarm", lambda s: z3.Not(enc.is_error(s)),
+                     "force_disarm acknowledges an error, it is not a shortcut",
+                     "force_disarm is rejected in every non-error state")
 
 
 @_obligation("force_disarm_lands_disarmed", "force_disarm in error is accepted and lands in disarmed")
