@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import z3
 
@@ -432,109 +433,136 @@ class Encoding:
         raise LookupError(f"no claim leads from {source!r} to {target!r}")
 
 
-class Path:
-    """An incremental unrolling ``s0 -c0-> s1 -c1-> ...`` of the relation.
+StateT = TypeVar("StateT")
 
-    Each :meth:`extend` appends one step's constraints to :attr:`constraints`, so a
-    caller can check a property at every depth (shortest counterexample first).
-    With ``allow_stay`` a step may also leave the state unchanged without any claim
-    (used by reachability, where a path may be shorter than the unrolling).
+
+class Unrolling(Generic[StateT]):
+    """What every unrolling of a relation shares: ``s0 -> s1 -> ...`` step by step.
+
+    Each :meth:`extend` (in a subclass) makes one step's variables and formula and
+    hands them to :meth:`_push`, which appends the formula to :attr:`constraints`, so
+    a caller can check a property at every depth (shortest counterexample first).
+    :attr:`choices` holds what the model chooses at each step (a claim, a move, ...).
+    With ``allow_stay`` a step may also leave the state unchanged, its Bool in
+    :attr:`stays` true (a path of ``n`` steps then stands for every path of at most
+    ``n``). :meth:`decode` names the states and steps a model picked, stays left out.
+
+    z3 numbers terms as they are made, reuses the numbers of freed ones, and the
+    numbering steers its search: the order in which a step's terms are made (kept
+    per subclass) and in which an unrolling's lists are released (the attribute
+    order below) decide which of several shortest counterexamples is printed.
     """
 
-    def __init__(self, enc: Encoding, start: z3.ExprRef, *, tag: str, allow_stay: bool) -> None:
+    def __init__(self, enc: Encoding, start: StateT, *, tag: str, allow_stay: bool) -> None:
         self.enc = enc
-        self.constraints: list[z3.BoolRef] = []
         self.tag = tag
         self.allow_stay = allow_stay
-        self.states: list[z3.ExprRef] = [start]
-        self.claims: list[z3.ExprRef] = []
+        self.constraints: list[z3.BoolRef] = []
+        self.states: list[StateT] = [start]
+        self.choices: list[z3.ExprRef] = []
         self.stays: list[z3.BoolRef] = []
 
     @property
-    def end(self) -> z3.ExprRef:
-        return self.states[-1]
-
-    def __len__(self) -> int:
-        return len(self.claims)
-
-    def extend(self) -> None:
-        enc, i = self.enc, len(self.claims)
-        c = z3.Const(f"{self.tag}.c{i}", enc.Claim)
-        s2 = z3.Const(f"{self.tag}.s{i + 1}", enc.State)
-        step = enc.step(self.states[-1], c, s2)
-        if self.allow_stay:
-            stay = z3.Bool(f"{self.tag}.stay{i}", enc.ctx)
-            self.constraints.append(z3.If(stay, s2 == self.states[-1], step))
-            self.stays.append(stay)
-        else:
-            self.constraints.append(step)
-        self.claims.append(c)
-        self.states.append(s2)
-
-    def events(self) -> list[z3.ExprRef]:
-        """The event of each step (meaningless for a stay step)."""
-        return [self.enc.evt(c) for c in self.claims]
-
-    def decode(self, model: z3.ModelRef) -> list[str]:
-        """Alternating state/event names along the path, stay steps left out."""
-        enc = self.enc
-        out = [enc.state_name(model, self.states[0])]
-        for i, c in enumerate(self.claims):
-            if self.allow_stay and enc.holds_in(model, self.stays[i]):
-                continue
-            out += [enc.event_name(model, enc.evt(c)), enc.state_name(model, self.states[i + 1])]
-        return out
-
-
-class EdgePath:
-    """An unrolling ``s0 -> s1 -> ...`` of :meth:`Encoding.edge` (the projected relation).
-
-    Like :class:`Path`, :meth:`extend` appends one step to :attr:`constraints`. With
-    ``observe`` each step also has a Bool in :attr:`flags` (its event is one of
-    ``observe``); :meth:`decode` names an event for every step from the spec's table.
-    """
-
-    def __init__(self, enc: Encoding, start: z3.ExprRef, *, tag: str,
-                 observe: frozenset[str] | None = None, allow_stay: bool = False) -> None:
-        self.enc = enc
-        self.tag = tag
-        self.observe = observe
-        self.allow_stay = allow_stay
-        self.constraints: list[z3.BoolRef] = []
-        self.states: list[z3.ExprRef] = [start]
-        self.flags: list[z3.BoolRef] = []
-        self.stays: list[z3.BoolRef] = []
-
-    @property
-    def end(self) -> z3.ExprRef:
+    def end(self) -> StateT:
         return self.states[-1]
 
     def __len__(self) -> int:
         return len(self.states) - 1
 
+    def _stay_var(self) -> z3.BoolRef | None:
+        """The next step's stay Bool, or None without ``allow_stay``."""
+        return z3.Bool(f"{self.tag}.stay{len(self)}", self.enc.ctx) if self.allow_stay else None
+
+    def _push(self, choice: z3.ExprRef | None, after: StateT, step: z3.BoolRef, stay: z3.BoolRef | None,
+              same: z3.BoolRef | None = None) -> None:
+        """Append one step, formula ``step``, choosing ``choice`` (None: nothing to record)
+        and leading to state ``after``; with a ``stay`` Bool the step may instead keep the
+        state (``same``, by default ``after == end``)."""
+        if choice is not None:
+            self.choices.append(choice)
+        if stay is None:
+            self.constraints.append(step)
+        else:
+            self.constraints.append(z3.If(stay, same if same is not None else after == self.end, step))
+            self.stays.append(stay)
+        self.states.append(after)
+
+    def _state_token(self, model: z3.ModelRef, i: int) -> str:
+        raise NotImplementedError
+
+    def _step_token(self, model: z3.ModelRef, i: int) -> str:
+        raise NotImplementedError
+
+    def decode(self, model: z3.ModelRef, steps: int | None = None) -> list[str]:
+        """Alternating state and step names along the first ``steps`` steps (all by
+        default), stay steps left out."""
+        out = [self._state_token(model, 0)]
+        for i in range(len(self))[:steps]:
+            if self.allow_stay and self.enc.holds_in(model, self.stays[i]):
+                continue
+            out += [self._step_token(model, i), self._state_token(model, i + 1)]
+        return out
+
+
+class Path(Unrolling[z3.ExprRef]):
+    """An incremental unrolling ``s0 -c0-> s1 -c1-> ...`` of the relation, over claims.
+
+    With ``allow_stay`` a step may also leave the state unchanged without any claim
+    (used by reachability, where a path may be shorter than the unrolling). A step's
+    name in :meth:`decode` is its claim's event.
+    """
+
+    @property
+    def claims(self) -> list[z3.ExprRef]:
+        """The claim variable of each step."""
+        return self.choices
+
+    def extend(self) -> None:
+        enc, i = self.enc, len(self)
+        c = z3.Const(f"{self.tag}.c{i}", enc.Claim)
+        s2 = z3.Const(f"{self.tag}.s{i + 1}", enc.State)
+        step = enc.step(self.end, c, s2)
+        self._push(c, s2, step, self._stay_var())
+
+    def events(self) -> list[z3.ExprRef]:
+        """The event of each step (meaningless for a stay step)."""
+        return [self.enc.evt(c) for c in self.claims]
+
+    def _state_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.enc.state_name(model, self.states[i])
+
+    def _step_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.enc.event_name(model, self.enc.evt(self.claims[i]))
+
+
+class EdgePath(Unrolling[z3.ExprRef]):
+    """An unrolling ``s0 -> s1 -> ...`` of :meth:`Encoding.edge` (the projected relation).
+
+    With ``observe`` each step also has a Bool in :attr:`flags` (its event is one of
+    ``observe``); :meth:`decode` names an event for every step from the spec's table.
+    """
+
+    def __init__(self, enc: Encoding, start: z3.ExprRef, *, tag: str,
+                 observe: frozenset[str] | None = None, allow_stay: bool = False) -> None:
+        super().__init__(enc, start, tag=tag, allow_stay=allow_stay)
+        self.observe = observe
+
+    @property
+    def flags(self) -> list[z3.ExprRef]:
+        """With ``observe``, each step's Bool: its event is one of ``observe`` (else empty)."""
+        return self.choices
+
     def extend(self) -> None:
         enc, i = self.enc, len(self)
         s2 = z3.Const(f"{self.tag}.s{i + 1}", enc.State)
         flag = z3.Bool(f"{self.tag}.o{i}", enc.ctx) if self.observe is not None else None
-        step = enc.edge(self.states[-1], s2, self.observe, flag)
-        if self.allow_stay:
-            stay = z3.Bool(f"{self.tag}.stay{i}", enc.ctx)
-            self.constraints.append(z3.If(stay, s2 == self.states[-1], step))
-            self.stays.append(stay)
-        else:
-            self.constraints.append(step)
-        if flag is not None:
-            self.flags.append(flag)
-        self.states.append(s2)
+        step = enc.edge(self.end, s2, self.observe, flag)
+        self._push(flag, s2, step, self._stay_var())
 
-    def decode(self, model: z3.ModelRef, steps: int | None = None) -> list[str]:
-        """Alternating state/event names along the first ``steps`` steps (all by default)."""
-        enc = self.enc
-        names = [enc.state_name(model, s) for s in self.states[:(steps if steps is not None else len(self)) + 1]]
-        out = [names[0]]
-        for i in range(len(names) - 1):
-            if self.allow_stay and enc.holds_in(model, self.stays[i]):
-                continue
-            seen = bool(self.flags) and enc.holds_in(model, self.flags[i])
-            out += [enc.edge_event(names[i], names[i + 1], self.observe, seen), names[i + 1]]
-        return out
+    def _state_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.enc.state_name(model, self.states[i])
+
+    def _step_token(self, model: z3.ModelRef, i: int) -> str:
+        seen = bool(self.flags) and self.enc.holds_in(model, self.flags[i])
+        return self.enc.edge_event(self._state_token(model, i), self._state_token(model, i + 1),
+                                   self.observe, seen)

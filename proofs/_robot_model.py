@@ -39,7 +39,7 @@ import z3
 
 from beambots.spec import STATE_KINDS
 
-from ._encoding import Encoding
+from ._encoding import Encoding, Unrolling
 
 # Operational states that mirror a safety state, by the spec's state kind
 # (``Robot.operational_state``: disarming and error mirror safety; disarmed while safe).
@@ -252,85 +252,66 @@ class RobotModel:
         return self.home
 
 
-class ProductPath:
+class ProductPath(Unrolling[tuple[z3.ExprRef, z3.ExprRef]]):
     """An unrolling ``(s0, r0) -m0-> (s1, r1) ...`` of :meth:`RobotModel.step`.
 
     Every step may also stay put (``allow_stay``), so a path of ``n`` steps stands for
-    every path of at most ``n``.
+    every path of at most ``n``. A step's name in :meth:`decode` is its move: an
+    event, or a command by name.
     """
 
     def __init__(self, model: RobotModel, s0: z3.ExprRef, r0: z3.ExprRef, *, tag: str) -> None:
+        super().__init__(model.enc, (s0, r0), tag=tag, allow_stay=True)
         self.m = model
-        self.tag = tag
-        self.constraints: list[z3.BoolRef] = []
-        self.states: list[tuple[z3.ExprRef, z3.ExprRef]] = [(s0, r0)]
-        self.moves: list[z3.ExprRef] = []
-        self.stays: list[z3.BoolRef] = []
 
     @property
-    def end(self) -> tuple[z3.ExprRef, z3.ExprRef]:
-        return self.states[-1]
+    def moves(self) -> list[z3.ExprRef]:
+        """The move variable of each step."""
+        return self.choices
 
     def extend(self) -> None:
-        m, enc, i = self.m, self.m.enc, len(self.moves)
-        s, r = self.states[-1]
+        m, enc, i = self.m, self.enc, len(self)
+        s, r = self.end
         s2 = z3.Const(f"{self.tag}.s{i + 1}", enc.State)
         r2 = z3.Const(f"{self.tag}.r{i + 1}", m.Op)
         mv = z3.Const(f"{self.tag}.m{i}", m.Move)
-        stay = z3.Bool(f"{self.tag}.stay{i}", enc.ctx)
-        self.constraints.append(z3.If(stay, z3.And(s2 == s, r2 == r), m.step(s, r, mv, s2, r2)))
-        self.moves.append(mv)
-        self.stays.append(stay)
-        self.states.append((s2, r2))
+        stay = self._stay_var()
+        same = z3.And(s2 == s, r2 == r)
+        self._push(mv, (s2, r2), m.step(s, r, mv, s2, r2), stay, same)
 
-    def decode(self, model: z3.ModelRef, steps: int | None = None) -> list[str]:
-        """Alternating product states and moves (events, or commands by name) along the
-        first ``steps`` steps (all by default), stays left out."""
-        m = self.m
-        out = [m.product_token(model, *self.states[0])]
-        for i, mv in enumerate(self.moves[:steps]):
-            if z3.is_true(model.eval(self.stays[i], model_completion=True)):
-                continue
-            name = m.move_name(model, mv)
-            out += [name[:-2] if name.endswith("()") else name, m.product_token(model, *self.states[i + 1])]
-        return out
+    def _state_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.m.product_token(model, *self.states[i])
+
+    def _step_token(self, model: z3.ModelRef, i: int) -> str:
+        name = self.m.move_name(model, self.moves[i])
+        return name[:-2] if name.endswith("()") else name
 
 
-class OpPath:
+class OpPath(Unrolling[z3.ExprRef]):
     """An unrolling of the armed command graph: ``o -k-> succ(k, o)`` for an unflagged
     command ``k`` allowed in ``o`` (flagged commands leave or keep ``armed``, they do
     not move between operational states). Steps may stay put."""
 
     def __init__(self, model: RobotModel, start: z3.ExprRef, *, tag: str) -> None:
+        super().__init__(model.enc, start, tag=tag, allow_stay=True)
         self.m = model
-        self.tag = tag
-        self.constraints: list[z3.BoolRef] = []
-        self.states: list[z3.ExprRef] = [start]
-        self.cmds: list[z3.ExprRef] = []
-        self.stays: list[z3.BoolRef] = []
 
     @property
-    def end(self) -> z3.ExprRef:
-        return self.states[-1]
+    def cmds(self) -> list[z3.ExprRef]:
+        """The command variable of each step."""
+        return self.choices
 
     def extend(self) -> None:
-        m, i = self.m, len(self.cmds)
-        o = self.states[-1]
+        m, i = self.m, len(self)
+        o = self.end
         o2 = z3.Const(f"{self.tag}.o{i + 1}", m.Op)
         k = z3.Const(f"{self.tag}.k{i}", m.Cmd)
-        stay = z3.Bool(f"{self.tag}.stay{i}", m.enc.ctx)
+        stay = self._stay_var()
         edge = z3.And(m.is_command(k), z3.Not(m.is_flagged(k)), m.allowed(k, o), o2 == m.succ(k, o))
-        self.constraints.append(z3.If(stay, o2 == o, edge))
-        self.cmds.append(k)
-        self.stays.append(stay)
-        self.states.append(o2)
+        self._push(k, o2, edge, stay)
 
-    def decode(self, model: z3.ModelRef, steps: int | None = None) -> list[str]:
-        """Alternating operational states and commands along the first ``steps`` steps."""
-        m = self.m
-        out = [m.op_name(model, self.states[0])]
-        for i, k in enumerate(self.cmds[:steps]):
-            if z3.is_true(model.eval(self.stays[i], model_completion=True)):
-                continue
-            out += [m.cmd_name(model, k), m.op_name(model, self.states[i + 1])]
-        return out
+    def _state_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.m.op_name(model, self.states[i])
+
+    def _step_token(self, model: z3.ModelRef, i: int) -> str:
+        return self.m.cmd_name(model, self.cmds[i])
