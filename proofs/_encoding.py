@@ -91,6 +91,11 @@ def claims_of(spec: Spec) -> list[Claim]:
     return out
 
 
+def value_name(model: z3.ModelRef, expr: z3.ExprRef) -> str:
+    """The name of the enum value ``model`` gives ``expr``, its sort prefix (``S:``...) cut."""
+    return model.eval(expr, model_completion=True).decl().name().split(":", 1)[1]
+
+
 def format_trace(tokens: Iterable[str]) -> str:
     """Render alternating ``[state, event, state, ...]`` as ``s0 -e0-> s1 -e1-> s2``."""
     toks = list(tokens)
@@ -374,15 +379,11 @@ class Encoding:
 
     # -- decoding ------------------------------------------------------------------
 
-    @staticmethod
-    def _value_name(model: z3.ModelRef, expr: z3.ExprRef) -> str:
-        return model.eval(expr, model_completion=True).decl().name().split(":", 1)[1]
-
     def state_name(self, model: z3.ModelRef, expr: z3.ExprRef) -> str:
-        return self._value_name(model, expr)
+        return value_name(model, expr)
 
     def event_name(self, model: z3.ModelRef, expr: z3.ExprRef) -> str:
-        return self._value_name(model, expr)
+        return value_name(model, expr)
 
     def claim_of(self, model: z3.ModelRef, expr: z3.ExprRef) -> Claim:
         return self._by_name[model.eval(expr, model_completion=True).decl().name()]

@@ -39,7 +39,7 @@ import z3
 
 from beambots.spec import STATE_KINDS
 
-from ._encoding import Encoding, Unrolling
+from ._encoding import Encoding, Unrolling, value_name
 
 # Operational states that mirror a safety state, by the spec's state kind
 # (``Robot.operational_state``: disarming and error mirror safety; disarmed while safe).
@@ -47,10 +47,6 @@ MIRRORS = {"safe": "disarmed", "transient": "disarming", "fault": "error"}
 EXECUTING = "executing"
 CANCEL = "cancel_commands"
 NO_COMMAND = "~none"  # EnumSort needs a value; only used by a robot without commands
-
-
-def _value(model: z3.ModelRef, expr: z3.ExprRef) -> str:
-    return model.eval(expr, model_completion=True).decl().name().split(":", 1)[1]
 
 
 class RobotModel:
@@ -113,13 +109,13 @@ class RobotModel:
         return z3.Const(name, self.Op)
 
     def cmd_name(self, model: z3.ModelRef, k: z3.ExprRef) -> str:
-        return _value(model, k)
+        return value_name(model, k)
 
     def op_name(self, model: z3.ModelRef, o: z3.ExprRef) -> str:
-        return _value(model, o)
+        return value_name(model, o)
 
     def move_name(self, model: z3.ModelRef, m: z3.ExprRef) -> str:
-        return _value(model, m)
+        return value_name(model, m)
 
     def role(self, op: str) -> str | None:
         """The spec state kind an operational state stands for (None: an unknown name)."""
