@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import z3
 
@@ -31,6 +32,11 @@ DEFAULT_DEPTH = 12
 
 Verdict = tuple[bool, list[str], str]
 """(holds, trace, message) as returned by an obligation's query."""
+
+Subject = TypeVar("Subject")  # what a query runs on: a spec's Encoding, or a robot's model
+Registered = TypeVar("Registered")
+Query = Callable[[Subject, int], Verdict]
+"""``query(subject, depth) -> (holds, trace, message)``."""
 
 Decode = Callable[[z3.ModelRef], tuple[list[str], str]]
 Build = Callable[[z3.ExprRef], tuple[z3.BoolRef, Decode]]
@@ -76,7 +82,7 @@ class Obligation:
 
     name: str
     doc: str
-    query: Callable[[Encoding, int], Verdict]
+    query: Query[Encoding]
 
     def __call__(self, spec: Spec, *, depth: int = DEFAULT_DEPTH) -> ObligationResult:
         """Check this obligation alone on ``spec``."""
@@ -84,25 +90,37 @@ class Obligation:
 
     def run(self, enc: Encoding, *, depth: int = DEFAULT_DEPTH, named: bool = False) -> ObligationResult:
         """Check this obligation on an existing encoding."""
-        t0 = time.perf_counter()
-        try:
-            holds, trace, message = self.query(enc, depth)
-        except MissingVocabulary as exc:
-            holds, trace, message = False, [], f"cannot be checked: {exc}"
-        return ObligationResult(self.name, holds, time.perf_counter() - t0, trace, message, named)
+        return timed_result(self.name, self.query, enc, depth, named)
+
+
+def timed_result(name: str, query: Query[Subject], subject: Subject, depth: int,
+                 named: bool = False) -> ObligationResult:
+    """Run one obligation's query, timed; missing vocabulary fails it, saying why."""
+    t0 = time.perf_counter()
+    try:
+        holds, trace, message = query(subject, depth)
+    except MissingVocabulary as exc:
+        holds, trace, message = False, [], f"cannot be checked: {exc}"
+    return ObligationResult(name, holds, time.perf_counter() - t0, trace, message, named)
+
+
+def registrar(registry: dict[str, Registered], make: Callable[[str, str, Query[Subject]], Registered],
+              what: str) -> Callable[[str, str], Callable[[Query[Subject]], Registered]]:
+    """The decorator ``@obligation(name, doc)`` adding ``make(name, doc, query)`` to
+    ``registry`` (file order is run order); a second one of a name is refused."""
+    def obligation(name: str, doc: str) -> Callable[[Query[Subject]], Registered]:
+        def register(fn: Query[Subject]) -> Registered:
+            if name in registry:
+                raise RuntimeError(f"{what} {name!r} registered twice")
+            ob = make(name, doc, fn)
+            registry[name] = ob
+            return ob
+        return register
+    return obligation
 
 
 OBLIGATIONS: dict[str, Obligation] = {}
-
-
-def _obligation(name: str, doc: str) -> Callable[[Callable[[Encoding, int], Verdict]], Obligation]:
-    def register(fn: Callable[[Encoding, int], Verdict]) -> Obligation:
-        if name in OBLIGATIONS:
-            raise RuntimeError(f"obligation {name!r} registered twice")
-        ob = Obligation(name, doc, fn)
-        OBLIGATIONS[name] = ob
-        return ob
-    return register
+_obligation = registrar(OBLIGATIONS, Obligation, "obligation")
 
 
 # -- generic query shapes -------------------------------------------------------------
@@ -192,7 +210,8 @@ def _admits_no_command(enc: Encoding, depth: int, role: Callable[[z3.ExprRef], z
     return _local(enc, depth, build, f"no {label} state admits commands")
 
 
-def _names(names: Sequence[str]) -> str:
+def names_or_none(names: Sequence[str]) -> str:
+    """``a, b, c`` for messages; ``(none)`` for no name."""
     return ", ".join(names) if names else "(none)"
 
 
@@ -228,7 +247,7 @@ def _determinism(enc: Encoding, depth: int) -> Verdict:
 def _no_arm_from_error(enc: Encoding, depth: int) -> Verdict:
     enc.require_kind("fault")
     return _rejected(enc, depth, "arm", enc.is_error, "a robot in error cannot be armed",
-                     "arm is rejected in " + _names(enc.names_of_kind("fault")))
+                     "arm is rejected in " + names_or_none(enc.names_of_kind("fault")))
 
 
 @_obligation("armed_after_error_needs_force_disarm",
@@ -277,7 +296,7 @@ def _failed_callbacks(enc: Encoding, depth: int) -> Verdict:
                 f"whatever they did; a failure must end in error")
         return z3.Or(missing, bad_outcome, bad_direct), decode
     return _local(enc, depth, build, "every callback failure ends in "
-                  + _names(enc.names_of_kind("fault")))
+                  + names_or_none(enc.names_of_kind("fault")))
 
 
 @_obligation("no_command_while_disarming", "a disarming (transient) state admits no command")
@@ -288,7 +307,7 @@ def _no_command_while_disarming(enc: Encoding, depth: int) -> Verdict:
 @_obligation("no_arm_while_disarming", "arm is rejected in every disarming (transient) state")
 def _no_arm_while_disarming(enc: Encoding, depth: int) -> Verdict:
     return _rejected(enc, depth, "arm", enc.is_transient, "an arm cannot overtake a disarm in progress",
-                     "arm is rejected in " + _names(enc.names_of_kind("transient")))
+                     "arm is rejected in " + names_or_none(enc.names_of_kind("transient")))
 
 
 @_obligation("no_command_in_error", "an error state admits no command")
@@ -309,9 +328,9 @@ def _force_disarm_lands_disarmed(enc: Encoding, depth: int) -> Verdict:
     enc.require_kind("safe")
     build = _pair_rule(enc, ["force_disarm"], enc.is_error,
                        lambda c, s: z3.And(enc.moves(c), enc.is_safe(enc.nxt(c))),
-                       "a transition to " + _names(enc.names_of_kind("safe")))
+                       "a transition to " + names_or_none(enc.names_of_kind("safe")))
     return _local(enc, depth, build, "force_disarm takes every error state to "
-                  + _names(enc.names_of_kind("safe")))
+                  + names_or_none(enc.names_of_kind("safe")))
 
 
 @_obligation("topology_down_ends_in_error",
@@ -335,7 +354,7 @@ def _only_arm_enters_armed(enc: Encoding, depth: int) -> Verdict:
 
     build = _step_rule(enc, bad, lambda s, e, cl: (
         f"({s}, {cl.event}) moves {s!r} into armed state {cl.target!r}; only arm may"))
-    return _local(enc, depth, build, "only arm enters " + _names(enc.names_of_kind("operational")))
+    return _local(enc, depth, build, "only arm enters " + names_or_none(enc.names_of_kind("operational")))
 
 
 @_obligation("routing_arm_failure_unchanged",
@@ -392,8 +411,8 @@ def _all_reachable(enc: Encoding, depth: int) -> Verdict:
         return True, [], f"every state is reachable from {enc.spec.initial!r}"
     reachable = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is not None]
     unreachable = [n for n in enc.states if n not in reachable]
-    return False, [], (f"no trace from {enc.spec.initial!r} reaches {_names(unreachable)} "
-                       f"(reachable: {_names(reachable)})")
+    return False, [], (f"no trace from {enc.spec.initial!r} reaches {names_or_none(unreachable)} "
+                       f"(reachable: {names_or_none(reachable)})")
 
 
 @_obligation("disarmed_reachable_from_every_state", "from every state some trace leads to disarmed")
@@ -402,12 +421,12 @@ def _disarmed_reachable(enc: Encoding, depth: int) -> Verdict:
     paths = _reach_paths(enc, "home", dict(enc.states))
     goal = {name: enc.is_safe(p.end) for name, p in paths.items()}
     if enc.solve([c for p in paths.values() for c in p.constraints], list(goal.values())) is not None:
-        return True, [], "every state can return to " + _names(enc.names_of_kind("safe"))
+        return True, [], "every state can return to " + names_or_none(enc.names_of_kind("safe"))
     stuck = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is None]
     target = enc.states[stuck[0]]
     build = _state_rule(enc, lambda s: s == target, [],
                         lambda s: f"no sequence of events leads from {s!r} to "
-                                  f"{_names(enc.names_of_kind('safe'))} (stuck: {_names(stuck)})")
+                                  f"{names_or_none(enc.names_of_kind('safe'))} (stuck: {names_or_none(stuck)})")
     return _local(enc, depth, build, "")
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,14 +40,13 @@ import z3
 from beambots.errors import SpecError
 from beambots.spec import Spec, find_spec_file, load_spec
 
-from ._encoding import EdgePath, Encoding, MissingVocabulary
-from ._obligations import DEFAULT_DEPTH, ObligationResult, check_all
+from ._encoding import EdgePath, Encoding
+from ._obligations import (DEFAULT_DEPTH, ObligationResult, Query, Verdict, check_all, names_or_none, registrar,
+                           timed_result)
 from ._report import format_report
 from ._robot_model import OpPath, ProductPath, RobotModel
 
 __all__ = ["ROBOT_OBLIGATIONS", "RobotObligation", "check_robot", "find_spec", "main"]
-
-Verdict = tuple[bool, list[str], str]
 
 
 @dataclass(frozen=True)
@@ -63,32 +61,14 @@ class RobotObligation:
 
     name: str
     doc: str
-    query: Callable[[RobotModel, int], Verdict]
+    query: Query[RobotModel]
 
     def run(self, model: RobotModel, depth: int) -> ObligationResult:
-        t0 = time.perf_counter()
-        try:
-            holds, trace, message = self.query(model, depth)
-        except MissingVocabulary as exc:
-            holds, trace, message = False, [], f"cannot be checked: {exc}"
-        return ObligationResult(self.name, holds, time.perf_counter() - t0, trace, message)
+        return timed_result(self.name, self.query, model, depth)
 
 
 ROBOT_OBLIGATIONS: dict[str, RobotObligation] = {}
-
-
-def _obligation(name: str, doc: str) -> Callable[[Callable[[RobotModel, int], Verdict]], RobotObligation]:
-    def register(fn: Callable[[RobotModel, int], Verdict]) -> RobotObligation:
-        if name in ROBOT_OBLIGATIONS:
-            raise RuntimeError(f"robot obligation {name!r} registered twice")
-        ob = RobotObligation(name, doc, fn)
-        ROBOT_OBLIGATIONS[name] = ob
-        return ob
-    return register
-
-
-def _names(names: Sequence[str]) -> str:
-    return ", ".join(names) if names else "(none)"
+_obligation = registrar(ROBOT_OBLIGATIONS, RobotObligation, "robot obligation")
 
 
 def _in_order(m: RobotModel, names: Sequence[str]) -> list[str]:
@@ -104,7 +84,7 @@ def _offers(m: RobotModel, state: str) -> str:
             where = ("leaves armed" if c.is_disarm else "arms" if c.is_arm
                      else f"next_state {c.next_state}" if c.next_state else "stays")
             parts.append(f"{c.name} ({where})")
-    return _names(parts)
+    return names_or_none(parts)
 
 
 # -- the four definition rules ----------------------------------------------------------
@@ -170,7 +150,7 @@ def _disarm_runnable(m: RobotModel, depth: int) -> Verdict:
     x = m.cmd_name(model, k)
     return False, [m.home, x, "rejected:not_allowed"], (
         f"disarm command {x!r} has allowed_states {list(m.by_name[x].allowed_states)}, none of them an armed "
-        f"state ({_names(armed)}) (rule: the disarm command must be reachable from an armed state)")
+        f"state ({names_or_none(armed)}) (rule: the disarm command must be reachable from an armed state)")
 
 
 # -- the command table against the spec -------------------------------------------------
@@ -183,7 +163,7 @@ def _where_spec_admits(m: RobotModel, depth: int) -> Verdict:
     model = enc.solve(m.is_command(k), m.allowed(k, o), m.op_matches(o, s), z3.Not(enc.admits(s)))
     if model is None:
         shut = [d.name for d in enc.spec.states if not d.admits_commands]
-        return True, [], f"no command is allowed where the spec admits none ({_names(shut)})"
+        return True, [], f"no command is allowed where the spec admits none ({names_or_none(shut)})"
     cmd, op, st = m.cmd_name(model, k), m.op_name(model, o), enc.state_name(model, s)
     why = (f"command {cmd!r} allows operational state {op!r}, shown while the safety state is {st!r}, "
            f"which the spec says admits no command (admits_commands = false)")
@@ -231,7 +211,7 @@ def _custom_reachable(m: RobotModel, depth: int) -> Verdict:
     begin = {t: m.enc.any_of(paths[t].states[0] == m.op(r) for r in roots) for t in targets}
     goals = {t: z3.And(begin[t], paths[t].end == m.op(t)) for t in targets}
     if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
-        return True, [], f"every custom state ({_names(targets)}) is reachable from {where}"
+        return True, [], f"every custom state ({names_or_none(targets)}) is reachable from {where}"
     stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
     every = _op_reach(m, "all", m.op_var("all.o0"))
     start = m.enc.any_of(every.states[0] == m.op(r) for r in roots)
@@ -239,7 +219,7 @@ def _custom_reachable(m: RobotModel, depth: int) -> Verdict:
     first = stuck[0]
     return False, [], (
         f"custom state {first!r} is not reachable from {where}: no chain of commands' next_state leads "
-        f"there (unreachable: {_names(stuck)}; reachable: {_names(reachable)}); "
+        f"there (unreachable: {names_or_none(stuck)}; reachable: {names_or_none(reachable)}); "
         f"commands allowed in {first!r}: {_offers(m, first)}")
 
 
@@ -253,13 +233,13 @@ def _custom_return(m: RobotModel, depth: int) -> Verdict:
     paths = {t: _op_reach(m, f"back.{t}", m.op(t)) for t in targets}
     goals = {t: paths[t].end == home for t in targets}
     if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
-        return True, [], f"every custom state ({_names(targets)}) can return to {m.home!r}"
+        return True, [], f"every custom state ({names_or_none(targets)}) can return to {m.home!r}"
     stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
     first = stuck[0]
     found = _shortest_op_path(m, home, lambda o: o == m.op(first))
     trace = found[0] if found is not None else [first]
     return False, trace, (
-        f"custom state {first!r} has no way back to {m.home!r} (stuck: {_names(stuck)}); "
+        f"custom state {first!r} has no way back to {m.home!r} (stuck: {names_or_none(stuck)}); "
         f"commands allowed in {first!r}: {_offers(m, first)}")
 
 
@@ -278,7 +258,7 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
         trace, _ = found
         where = trace[-1]
         return False, trace + [d.name, "rejected:not_allowed"], (
-            f"disarm command {d.name!r} is not admitted in {where!r} (allowed: {_names(list(d.allowed_states))}): "
+            f"disarm command {d.name!r} is not admitted in {where!r} (allowed: {names_or_none(list(d.allowed_states))}): "
             + consequence)
     # ``executing`` needs no query of its own: the runtime admits the disarm command
     # during ``executing`` by the state the running command started in as well, and
@@ -356,8 +336,8 @@ def _product_home(m: RobotModel, depth: int) -> Verdict:
             trace = path.decode(model, n)
             return False, trace, (
                 f"from {trace[-1]!r} no run of events and commands leads to "
-                f"{_names(enc.names_of_kind('safe'))} (stuck: "
-                f"{_names(sorted({m.pair_token(a, b) for a, b in stuck}))})")
+                f"{names_or_none(enc.names_of_kind('safe'))} (stuck: "
+                f"{names_or_none(sorted({m.pair_token(a, b) for a, b in stuck}))})")
     raise AssertionError("an enumerated product state has a shortest path")
 
 
@@ -484,7 +464,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"spec {spec_path} (sha256 {spec.sha256[:12]}, BMC depth {args.depth})")
     print(format_report(spec_results))
     print(f"robot {args.target} ({robot_cls.__name__}: {len(definition.commands)} commands, "
-          f"custom states: {_names(list(definition.custom_state_names))})")
+          f"custom states: {names_or_none(list(definition.custom_state_names))})")
     print(format_report(robot_results))
     ok = all(r.holds for r in [*spec_results, *robot_results])
     print(f"verify {args.target}: {'ok' if ok else 'FAILED'}")
