@@ -15,9 +15,9 @@ determinism are real z3 queries that catch mutants built without the loader.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import z3
 
@@ -28,6 +28,8 @@ NO_OUTCOME = "(no outcome)"
 """Trace token for a (state, event) pair the spec gives no outcome."""
 
 RUN_CALLBACKS = "run_callbacks"
+
+Key = TypeVar("Key", bound=Hashable)
 
 
 class MissingVocabulary(LookupError):
@@ -376,6 +378,17 @@ class Encoding:
         if result == z3.unknown:
             raise RuntimeError(f"z3 gave up: {solver.reason_unknown()}")
         return solver.model() if result == z3.sat else None
+
+    def unmet(self, paths: Mapping[Key, Unrolling[Any]], goals: Mapping[Key, z3.BoolRef]) -> list[Key]:
+        """The keys whose goal no run of their own path meets, in ``goals`` order.
+
+        The paths must not share variables (distinct tags). One query asks for every
+        goal at once first: the usual case (all met) costs one check, and only a
+        failure pays for a query per goal.
+        """
+        if self.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
+            return []
+        return [k for k in goals if self.solve(paths[k].constraints, goals[k]) is None]
 
     # -- decoding ------------------------------------------------------------------
 

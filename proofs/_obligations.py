@@ -407,10 +407,10 @@ def _all_reachable(enc: Encoding, depth: int) -> Verdict:
     # One unrolling per target, all in one query: the usual case costs one check.
     paths = _reach_paths(enc, "reach", {name: enc.initial for name in enc.states})
     goal = {name: paths[name].end == value for name, value in enc.states.items()}
-    if enc.solve([c for p in paths.values() for c in p.constraints], list(goal.values())) is not None:
+    unreachable = enc.unmet(paths, goal)
+    if not unreachable:
         return True, [], f"every state is reachable from {enc.spec.initial!r}"
-    reachable = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is not None]
-    unreachable = [n for n in enc.states if n not in reachable]
+    reachable = [n for n in enc.states if n not in unreachable]
     return False, [], (f"no trace from {enc.spec.initial!r} reaches {names_or_none(unreachable)} "
                        f"(reachable: {names_or_none(reachable)})")
 
@@ -420,9 +420,9 @@ def _disarmed_reachable(enc: Encoding, depth: int) -> Verdict:
     enc.require_kind("safe")
     paths = _reach_paths(enc, "home", dict(enc.states))
     goal = {name: enc.is_safe(p.end) for name, p in paths.items()}
-    if enc.solve([c for p in paths.values() for c in p.constraints], list(goal.values())) is not None:
+    stuck = enc.unmet(paths, goal)
+    if not stuck:
         return True, [], "every state can return to " + names_or_none(enc.names_of_kind("safe"))
-    stuck = [n for n in enc.states if enc.solve(paths[n].constraints, goal[n]) is None]
     target = enc.states[stuck[0]]
     build = _state_rule(enc, lambda s: s == target, [],
                         lambda s: f"no sequence of events leads from {s!r} to "

@@ -210,9 +210,9 @@ def _custom_reachable(m: RobotModel, depth: int) -> Verdict:
     paths = {t: _op_reach(m, f"reach.{t}", m.op_var(f"reach.{t}.o0")) for t in targets}
     begin = {t: m.enc.any_of(paths[t].states[0] == m.op(r) for r in roots) for t in targets}
     goals = {t: z3.And(begin[t], paths[t].end == m.op(t)) for t in targets}
-    if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
+    stuck = m.enc.unmet(paths, goals)
+    if not stuck:
         return True, [], f"every custom state ({names_or_none(targets)}) is reachable from {where}"
-    stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
     every = _op_reach(m, "all", m.op_var("all.o0"))
     start = m.enc.any_of(every.states[0] == m.op(r) for r in roots)
     reachable = [n for n in m.op_names if m.enc.solve(every.constraints, start, every.end == m.op(n)) is not None]
@@ -232,9 +232,9 @@ def _custom_return(m: RobotModel, depth: int) -> Verdict:
     home = m.op(m.home)
     paths = {t: _op_reach(m, f"back.{t}", m.op(t)) for t in targets}
     goals = {t: paths[t].end == home for t in targets}
-    if m.enc.solve([c for p in paths.values() for c in p.constraints], list(goals.values())) is not None:
+    stuck = m.enc.unmet(paths, goals)
+    if not stuck:
         return True, [], f"every custom state ({names_or_none(targets)}) can return to {m.home!r}"
-    stuck = [t for t in targets if m.enc.solve(paths[t].constraints, goals[t]) is None]
     first = stuck[0]
     found = _shortest_op_path(m, home, lambda o: o == m.op(first))
     trace = found[0] if found is not None else [first]
@@ -325,9 +325,9 @@ def _product_home(m: RobotModel, depth: int) -> Verdict:
     # depth steps are all there are (no bound on the reachable half either).
     exact = f"{len(seen)} reachable product states" + (
         ", all of them" if len(seen) <= depth else f" within depth {depth}")
-    if enc.solve([c for p in back.values() for c in p.constraints], list(goals.values())) is not None:
+    stuck = enc.unmet(back, goals)
+    if not stuck:
         return True, [], f"disarmed is reachable from every reachable product state ({exact})"
-    stuck = [pair for pair in seen if enc.solve(back[pair].constraints, goals[pair]) is None]
     s0, r0 = stuck[0]
     for n in range(depth + 1):
         s, r = path.states[n]
