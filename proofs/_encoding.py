@@ -501,6 +501,16 @@ class Unrolling(Generic[StateT]):
             self.stays.append(stay)
         self.states.append(after)
 
+    def shortest(self, goal: Callable[[int], z3.BoolRef | list[z3.BoolRef]], *extra: z3.BoolRef,
+                 first: int = 0) -> tuple[int, z3.ModelRef] | None:
+        """The fewest steps ``n`` (from ``first`` up to ``len(self)``) after which ``goal(n)``
+        can hold, with a model of those ``n`` steps; None when no prefix meets it."""
+        for n in range(first, len(self) + 1):
+            model = self.enc.solve(self.constraints[:n], goal(n), *extra)
+            if model is not None:
+                return n, model
+        return None
+
     def _state_token(self, model: z3.ModelRef, i: int) -> str:
         raise NotImplementedError
 

@@ -64,16 +64,15 @@ def bmc_armed_after_error(enc: Encoding, depth: int) -> tuple[list[str], str] | 
     # violation pays for the search of the shortest one.
     if enc.solve(path.constraints, enc.any_of(bad)) is None:
         return None
-    for k in range(depth):
-        model = enc.solve(path.constraints[:k + 1], bad[k])
-        if model is None:
-            continue
-        trace = path.decode(model, k + 1)
-        errs = [i for i in range(k + 1) if enc.holds_in(model, enc.is_error(path.states[i]))]
-        last_err = trace[2 * errs[-1]]
-        return trace, (f"reaches armed state {trace[-1]!r} after error state {last_err!r} "
-                       f"with no force_disarm in between ({k + 1} steps)")
-    raise AssertionError("BMC: a violation within the bound has no shortest depth")
+    found = path.shortest(lambda n: bad[n - 1], first=1)  # bad[k]: a violation at state k + 1
+    if found is None:
+        raise AssertionError("BMC: a violation within the bound has no shortest depth")
+    n, model = found
+    trace = path.decode(model, n)
+    errs = [i for i in range(n) if enc.holds_in(model, enc.is_error(path.states[i]))]
+    last_err = trace[2 * errs[-1]]
+    return trace, (f"reaches armed state {trace[-1]!r} after error state {last_err!r} "
+                   f"with no force_disarm in between ({n} steps)")
 
 
 @dataclass(frozen=True)

@@ -190,13 +190,11 @@ def _op_reach(m: RobotModel, tag: str, start: z3.ExprRef) -> OpPath:
 
 
 def _shortest_op_path(m: RobotModel, start: z3.ExprRef, goal: Callable[[z3.ExprRef], z3.BoolRef],
-                      *extra: z3.BoolRef) -> tuple[list[str], z3.ModelRef] | None:
+                      *extra: z3.BoolRef) -> list[str] | None:
+    """The trace of a shortest chain of commands from ``start`` to a state meeting ``goal``."""
     path = _op_reach(m, "short", start)
-    for n in range(len(path.states)):
-        model = m.enc.solve(path.constraints[:n], goal(path.states[n]), *extra)
-        if model is not None:
-            return path.decode(model, n), model
-    return None
+    found = path.shortest(lambda n: goal(path.states[n]), *extra)
+    return None if found is None else path.decode(found[1], found[0])
 
 
 @_obligation("custom_states_reachable", "every custom state is reachable from the initial operational state")
@@ -236,8 +234,7 @@ def _custom_return(m: RobotModel, depth: int) -> Verdict:
     if not stuck:
         return True, [], f"every custom state ({names_or_none(targets)}) can return to {m.home!r}"
     first = stuck[0]
-    found = _shortest_op_path(m, home, lambda o: o == m.op(first))
-    trace = found[0] if found is not None else [first]
+    trace = _shortest_op_path(m, home, lambda o: o == m.op(first)) or [first]
     return False, trace, (
         f"custom state {first!r} has no way back to {m.home!r} (stuck: {names_or_none(stuck)}); "
         f"commands allowed in {first!r}: {_offers(m, first)}")
@@ -252,10 +249,9 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
     kd = m.cmds[d.name]
     start = m.op_var("start")
     begin = m.enc.any_of(start == m.op(n) for n in sorted({m.home, m.arm_landing}))
-    found = _shortest_op_path(m, start, lambda o: z3.Not(m.allowed(kd, o)), begin)
+    trace = _shortest_op_path(m, start, lambda o: z3.Not(m.allowed(kd, o)), begin)
     consequence = "a routed disarm there is refused and escalates to error (disarm_command_failed)"
-    if found is not None:
-        trace, _ = found
+    if trace is not None:
         where = trace[-1]
         return False, trace + [d.name, "rejected:not_allowed"], (
             f"disarm command {d.name!r} is not admitted in {where!r} (allowed: {names_or_none(list(d.allowed_states))}): "
@@ -288,17 +284,17 @@ def _product_no_command(m: RobotModel, depth: int) -> Verdict:
 
     if enc.solve(path.constraints, bad(depth)) is None:
         return True, [], f"no command is admitted in a transient or fault state within {depth} steps"
-    for n in range(depth + 1):
-        model = enc.solve(path.constraints[:n], bad(n))
-        if model is not None:
-            cmd = m.cmd_name(model, k)
-            s, r = path.states[n]
-            where = m.product_token(model, s, r)
-            return False, path.decode(model, n) + [cmd, "admitted"], (
-                f"command {cmd!r} is admitted in {where!r}: its allowed_states include "
-                f"{m.op_name(model, m.exposed(s, r))!r} and the spec admits commands in "
-                f"{enc.state_name(model, s)!r}")
-    raise AssertionError("a counterexample at full depth has a shortest prefix")
+    found = path.shortest(bad)
+    if found is None:
+        raise AssertionError("a counterexample at full depth has a shortest prefix")
+    n, model = found
+    cmd = m.cmd_name(model, k)
+    s, r = path.states[n]
+    where = m.product_token(model, s, r)
+    return False, path.decode(model, n) + [cmd, "admitted"], (
+        f"command {cmd!r} is admitted in {where!r}: its allowed_states include "
+        f"{m.op_name(model, m.exposed(s, r))!r} and the spec admits commands in "
+        f"{enc.state_name(model, s)!r}")
 
 
 @_obligation("disarmed_reachable_from_every_product_state",
@@ -329,16 +325,19 @@ def _product_home(m: RobotModel, depth: int) -> Verdict:
     if not stuck:
         return True, [], f"disarmed is reachable from every reachable product state ({exact})"
     s0, r0 = stuck[0]
-    for n in range(depth + 1):
+
+    def at_stuck(n: int) -> list[z3.BoolRef]:
         s, r = path.states[n]
-        model = enc.solve(path.constraints[:n], s == enc.states[s0], r == m.op(r0))
-        if model is not None:
-            trace = path.decode(model, n)
-            return False, trace, (
-                f"from {trace[-1]!r} no run of events and commands leads to "
-                f"{names_or_none(enc.names_of_kind('safe'))} (stuck: "
-                f"{names_or_none(sorted({m.pair_token(a, b) for a, b in stuck}))})")
-    raise AssertionError("an enumerated product state has a shortest path")
+        return [s == enc.states[s0], r == m.op(r0)]
+
+    found = path.shortest(at_stuck)
+    if found is None:
+        raise AssertionError("an enumerated product state has a shortest path")
+    trace = path.decode(found[1], found[0])
+    return False, trace, (
+        f"from {trace[-1]!r} no run of events and commands leads to "
+        f"{names_or_none(enc.names_of_kind('safe'))} (stuck: "
+        f"{names_or_none(sorted({m.pair_token(a, b) for a, b in stuck}))})")
 
 
 # -- running them ------------------------------------------------------------------------
