@@ -202,6 +202,13 @@ def _rejected(enc: Encoding, depth: int, event: str, where: Callable[[z3.ExprRef
     return _local(enc, depth, build, proved)
 
 
+def _keeps_state(enc: Encoding, depth: int, event: str, expect: str, proved: str) -> Verdict:
+    """``event``, in every state, is a rejection or a self-loop: it changes nothing."""
+    build = _pair_rule(enc, [event], lambda s: enc.true(),
+                       lambda c, s: z3.Or(z3.Not(enc.moves(c)), enc.nxt(c) == s), expect)
+    return _local(enc, depth, build, proved)
+
+
 def _admits_no_command(enc: Encoding, depth: int, role: Callable[[z3.ExprRef], z3.BoolRef],
                        label: str) -> Verdict:
     """No state with ``role`` (a kind, called ``label`` in messages) admits commands."""
@@ -360,10 +367,8 @@ def _only_arm_enters_armed(enc: Encoding, depth: int) -> Verdict:
 @_obligation("routing_arm_failure_unchanged",
              "arm_command_failed leaves the state unchanged (rejection or self-loop)")
 def _routing_arm(enc: Encoding, depth: int) -> Verdict:
-    build = _pair_rule(enc, ["arm_command_failed"], lambda s: enc.true(),
-                       lambda c, s: z3.Or(z3.Not(enc.moves(c)), enc.nxt(c) == s),
-                       "the state unchanged (a rejection or a self-loop)")
-    return _local(enc, depth, build, "a failed arm command never changes the state")
+    return _keeps_state(enc, depth, "arm_command_failed", "the state unchanged (a rejection or a self-loop)",
+                        "a failed arm command never changes the state")
 
 
 @_obligation("routing_disarm_failure_escalates",
@@ -380,10 +385,8 @@ def _routing_disarm(enc: Encoding, depth: int) -> Verdict:
 @_obligation("routing_failure_after_flip_preserves",
              "command_failed_after_flip keeps whatever state the command left")
 def _routing_after_flip(enc: Encoding, depth: int) -> Verdict:
-    build = _pair_rule(enc, ["command_failed_after_flip"], lambda s: enc.true(),
-                       lambda c, s: z3.Or(z3.Not(enc.moves(c)), enc.nxt(c) == s),
-                       "the state preserved (a self-loop or a rejection)")
-    return _local(enc, depth, build, "a command failing after its flip preserves the state")
+    return _keeps_state(enc, depth, "command_failed_after_flip", "the state preserved (a self-loop or a rejection)",
+                        "a command failing after its flip preserves the state")
 
 
 def _reach_length(enc: Encoding) -> int:
