@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Self, TypeVar
 
 import z3
 
@@ -482,6 +482,16 @@ class Unrolling(Generic[StateT]):
 
     def __len__(self) -> int:
         return len(self.states) - 1
+
+    def extend(self) -> None:
+        """Add one step."""
+        raise NotImplementedError
+
+    def unroll(self, steps: int) -> Self:
+        """Add ``steps`` steps; returns the unrolling itself."""
+        for _ in range(steps):
+            self.extend()
+        return self
 
     def _stay_var(self) -> z3.BoolRef | None:
         """The next step's stay Bool, or None without ``allow_stay``."""

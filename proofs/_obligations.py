@@ -396,13 +396,8 @@ def _reach_length(enc: Encoding) -> int:
 
 
 def _reach_paths(enc: Encoding, tag: str, starts: dict[str, z3.ExprRef]) -> dict[str, EdgePath]:
-    paths = {}
-    for name, start in starts.items():
-        path = EdgePath(enc, start, tag=f"{tag}.{name}", allow_stay=True)
-        for _ in range(_reach_length(enc)):
-            path.extend()
-        paths[name] = path
-    return paths
+    return {name: EdgePath(enc, start, tag=f"{tag}.{name}", allow_stay=True).unroll(_reach_length(enc))
+            for name, start in starts.items()}
 
 
 @_obligation("all_states_reachable", "every declared state is reachable from the initial state")

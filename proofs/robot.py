@@ -182,11 +182,8 @@ def _where_spec_admits(m: RobotModel, depth: int) -> Verdict:
 # -- custom states and the disarm command in the armed command graph ---------------------
 
 def _op_reach(m: RobotModel, tag: str, start: z3.ExprRef) -> OpPath:
-    path = OpPath(m, start, tag=tag)
     # |Op| - 1 steps reach every state reachable at all: the search below is exact.
-    for _ in range(max(len(m.op_names) - 1, 0)):
-        path.extend()
-    return path
+    return OpPath(m, start, tag=tag).unroll(max(len(m.op_names) - 1, 0))
 
 
 def _shortest_op_path(m: RobotModel, start: z3.ExprRef, goal: Callable[[z3.ExprRef], z3.BoolRef],
@@ -264,18 +261,11 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
 
 # -- the product: safety state × operational state -------------------------------------
 
-def _product_path(m: RobotModel, tag: str, s0: z3.ExprRef, r0: z3.ExprRef, depth: int) -> ProductPath:
-    path = ProductPath(m, s0, r0, tag=tag)
-    for _ in range(depth):
-        path.extend()
-    return path
-
-
 @_obligation("no_command_admitted_in_disarming_or_error",
              "on every run of safety × operational state, no command is admitted in a transient or fault state")
 def _product_no_command(m: RobotModel, depth: int) -> Verdict:
     enc = m.enc
-    path = _product_path(m, "adm", enc.initial, m.op(m.home), depth)
+    path = ProductPath(m, enc.initial, m.op(m.home), tag="adm").unroll(depth)
     k = m.cmd_var("k")
 
     def bad(i: int) -> z3.BoolRef:
@@ -302,7 +292,7 @@ def _product_no_command(m: RobotModel, depth: int) -> Verdict:
 def _product_home(m: RobotModel, depth: int) -> Verdict:
     enc = m.enc
     enc.require_kind("safe")
-    path = _product_path(m, "prod", enc.initial, m.op(m.home), depth)
+    path = ProductPath(m, enc.initial, m.op(m.home), tag="prod").unroll(depth)
     s_end, r_end = path.end
     # Enumerate the reachable product states: each query asks for one not seen yet.
     seen: list[tuple[str, str]] = []
@@ -314,7 +304,7 @@ def _product_home(m: RobotModel, depth: int) -> Verdict:
         seen.append((enc.state_name(model, s_end), m.op_name(model, r_end)))
     # A run from a reachable state stays among the reachable ones, so len(seen) - 1
     # steps are enough for the way back: that half of the search is exact.
-    back = {pair: _product_path(m, f"home{i}", enc.states[pair[0]], m.op(pair[1]), len(seen) - 1)
+    back = {pair: ProductPath(m, enc.states[pair[0]], m.op(pair[1]), tag=f"home{i}").unroll(len(seen) - 1)
             for i, pair in enumerate(seen)}
     goals = {pair: enc.is_safe(p.end[0]) for pair, p in back.items()}
     # Each BFS layer adds a state until none is new, so n <= depth states found within
