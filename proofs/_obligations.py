@@ -137,16 +137,26 @@ def _local(enc: Encoding, depth: int, build: Build, proved: str) -> Verdict:
 
     # Shortest path from the initial state to *some* violating start (the bound
     # |states| - 1 reaches every reachable state, so the search is exact).
+    found = run_from_initial(enc, max(depth, len(enc.spec.states) - 1), build)
+    if found is not None:
+        return (False, *found)
+    return False, [start_name] + tail, f"{why} ({start_name!r} is unreachable from {enc.spec.initial!r})"
+
+
+def run_from_initial(enc: Encoding, steps: int, build: Build) -> tuple[list[str], str] | None:
+    """The shortest run of at most ``steps`` steps from the initial state into a state
+    where ``build``'s constraint can hold: its trace (``build``'s tail appended) and
+    ``build``'s message; None when there is none."""
     path = EdgePath(enc, enc.initial, tag="w")
-    for k in range(max(depth, len(enc.spec.states) - 1) + 1):
+    for k in range(steps + 1):
         if k:
             path.extend()
         cons_k, decode_k = build(path.end)
         m = enc.solve(path.constraints, cons_k)
         if m is not None:
             tail_k, why_k = decode_k(m)
-            return False, path.decode(m) + tail_k, why_k
-    return False, [start_name] + tail, f"{why} ({start_name!r} is unreachable from {enc.spec.initial!r})"
+            return path.decode(m) + tail_k, why_k
+    return None
 
 
 def _pair_rule(enc: Encoding, events: Sequence[str], where: Callable[[z3.ExprRef], z3.BoolRef],

@@ -40,9 +40,9 @@ import z3
 from beambots.errors import SpecError
 from beambots.spec import Spec, find_spec_file, load_spec
 
-from ._encoding import EdgePath, Encoding
+from ._encoding import Encoding
 from ._obligations import (DEFAULT_DEPTH, ObligationResult, Query, Verdict, check_all, names_or_none, registrar,
-                           timed_result)
+                           run_from_initial, timed_result)
 from ._report import format_report
 from ._robot_model import OpPath, ProductPath, RobotModel
 
@@ -169,13 +169,10 @@ def _where_spec_admits(m: RobotModel, depth: int) -> Verdict:
            f"which the spec says admits no command (admits_commands = false)")
     # The trace: the shortest run of the spec from its initial state into ``st``.
     target = enc.states[st]
-    path = EdgePath(enc, enc.initial, tag="w")
-    for n in range(len(enc.spec.states)):
-        if n:
-            path.extend()
-        found = enc.solve(path.constraints, path.end == target)
-        if found is not None:
-            return False, path.decode(found) + [cmd, "admitted"], why
+    found = run_from_initial(enc, len(enc.spec.states) - 1,
+                             lambda end: (end == target, lambda _: ([cmd, "admitted"], why)))
+    if found is not None:
+        return (False, *found)
     return False, [st, cmd, "admitted"], f"{why} ({st!r} is unreachable from {enc.spec.initial!r})"
 
 
