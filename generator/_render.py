@@ -1,10 +1,10 @@
 """Render a :class:`beambots.spec.Spec` into the files of ``src/beambots/_generated/``.
 
-The renderer takes the neutral model, never the TOML (STYLE.md "Layout"): the loader has
-already rejected every malformed spec, and this module re-checks every name it writes into
-code (defence in depth, DESIGN.md "The spec": identifiers are ``[a-z][a-z0-9_]*``).
+The renderer takes the neutral model, never the TOML: the loader has already rejected
+every malformed spec, and this module re-checks every name it writes into code (defence
+in depth: identifiers are ``[a-z][a-z0-9_]*`` and never a Python keyword).
 
-Determinism (STYLE.md "Generated code"): iteration follows the spec's file order or a
+Determinism: iteration follows the spec's file order or a
 sort, nothing reads the clock, and the only path written is the spec's repository path,
 so the same spec gives the same bytes wherever the checkout lives.
 """
@@ -19,7 +19,7 @@ from pathlib import Path
 import jinja2
 
 from beambots.errors import SpecError
-from beambots.spec import IDENT, Outcome, Spec
+from beambots.spec import EVENT_KINDS, IDENT, STATE_KINDS, Outcome, Spec
 
 __all__ = ["FILES", "REPO_ROOT", "render_all", "spec_label"]
 
@@ -87,6 +87,12 @@ def _pytuple(names: tuple[str, ...]) -> str:
     return f"({items},)" if len(names) == 1 else f"({items})"
 
 
+def _actuple(names: tuple[str, ...]) -> str:
+    """Jinja filter: a tuple of actions as generated Python (``(_A.X, _A.Y)``)."""
+    items = ", ".join(f"_A.{_ident(n).upper()}" for n in names)
+    return f"({items},)" if len(names) == 1 else f"({items})"
+
+
 def _comment(text: str, width: int = 80) -> list[str]:
     """Jinja filter: ``text`` wrapped into comment lines (no line break survives)."""
     if len(text.splitlines()) > 1:
@@ -145,6 +151,7 @@ def _environment() -> jinja2.Environment:
     )
     env.filters["ident"] = _ident
     env.filters["pytuple"] = _pytuple
+    env.filters["actuple"] = _actuple
     env.filters["comment"] = _comment
     env.filters["docstring"] = _docstring
     env.filters["xml_comment"] = _xml_comment
@@ -158,12 +165,18 @@ def _check(spec: Spec) -> None:
     if not _SHA256.match(spec.sha256):
         raise SpecError(f"spec sha256 {spec.sha256!r} is not 64 lowercase hex digits "
                         "(build the Spec with load_spec / loads_spec)", path=spec.source)
-    names = [spec.name, *spec.state_names, *spec.event_names, *spec.codes]
-    names += [a for o in spec.outcomes.values() for a in o.actions]
+    names = [spec.name, *spec.state_names, *spec.event_names, *spec.codes, *spec.action_names,
+             spec.action_order]
     for name in names:
         _ident(name)
     if spec.initial not in spec.state_names:
         raise SpecError(f"initial state {spec.initial!r} is not a declared state", path=spec.source)
+    for s in spec.states:
+        if s.restart_as not in spec.state_names:
+            raise SpecError(f"state {s.name!r} restarts as {s.restart_as!r}, not a declared state",
+                            path=spec.source, key=f"states.{s.name}.restart_as")
+    for kind in (*STATE_KINDS, *EVENT_KINDS):
+        _ident(kind)
     for s in spec.state_names:
         for e in spec.event_names:
             o = spec.outcomes.get((s, e))
@@ -197,6 +210,8 @@ def render_all(spec: Spec) -> dict[str, str]:
         "spec": spec,
         "label": spec_label(spec),
         "rows": rows,
+        "state_kinds": STATE_KINDS,
+        "event_kinds": EVENT_KINDS,
         "transitions": spec.transitions(),
         "width": max(len(e) for e in spec.event_names),
         "self_loops": {s: [o for o in spec.transitions() if o.source == s and o.target == s]

@@ -2,7 +2,7 @@
 
 Files are written only when their content changed, each atomically (a temporary file
 in the same folder, then :func:`os.replace`), so a reader never sees half a module and
-an unchanged spec leaves every mtime alone (STYLE.md "Generated code").
+an unchanged spec leaves every mtime alone.
 """
 
 from __future__ import annotations

@@ -7,12 +7,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_concepts_diagram_is_the_generated_mermaid():
-    mmd = (ROOT / "src/beambots/_generated/safety.mmd").read_text()
+def test_concepts_links_the_generated_machine_instead_of_copying_it():
     doc = (ROOT / "docs/concepts.md").read_text()
-    assert f"```mermaid\n{mmd}```" in doc, (
-        "docs/concepts.md's diagram differs from src/beambots/_generated/safety.mmd: copy the generated "
-        "file into the ```mermaid block")
+    # A hand copy drifts on the next spec change; the page links the generated files.
+    assert "```mermaid" not in doc and "stateDiagram" not in doc
+    for name in ("safety_table.md", "safety.mmd"):
+        link = f"](../src/beambots/_generated/{name})"
+        assert link in doc, f"docs/concepts.md must link {name}"
+        assert (ROOT / "src/beambots/_generated" / name).is_file()
 
 
 def test_readme_starts_with_the_two_commands():

@@ -40,6 +40,65 @@ def test_constants_are_the_spec(spec):
     assert isinstance(gm.ADMITS_COMMANDS, frozenset) and isinstance(gm.TRANSIENT, frozenset)
 
 
+def test_vocabulary_is_the_spec(spec):
+    assert [a.value for a in gm.Action] == list(spec.action_names)
+    assert [c.value for c in gm.RejectCode] == list(spec.codes)
+    assert set(spec.cell_codes) <= set(spec.codes)
+    for kind, states in (("safe", gm.SAFE_STATES), ("operational", gm.OPERATIONAL_STATES),
+                         ("transient", gm.TRANSIENT_STATES), ("fault", gm.FAULT_STATES)):
+        assert states == {gm.SafetyState(s) for s in spec.states_of_kind(kind)}, kind
+        assert isinstance(states, frozenset)
+    for kind, events in (("request", gm.REQUEST_EVENTS), ("outcome", gm.OUTCOME_EVENTS),
+                         ("supervision", gm.SUPERVISION_EVENTS), ("routing", gm.ROUTING_EVENTS)):
+        assert events == {gm.Event(e) for e in spec.events_of_kind(kind)}, kind
+    assert gm.START_STATES == {gm.SafetyState(s.name) for s in spec.states if s.start}
+    assert dict(gm.RESTART_AS) == {gm.SafetyState(s.name): gm.SafetyState(s.restart_as) for s in spec.states}
+    assert gm.ACTION_ORDER == spec.action_order == "listed"
+    with pytest.raises(TypeError):
+        gm.RESTART_AS[gm.SafetyState.ARMED] = gm.SafetyState.DISARMED  # type: ignore[index]
+
+
+def test_the_contract_vocabulary_is_declared():
+    # Names the runtime imports: each must be declared by the spec.
+    for code in ("not_registered", "prearm_failed", "guardian_unavailable", "journal_unavailable", "fleet_estop",
+                 "busy", "stopping", "disarm_failed", "disarm_command_failed", "arm_command_failed",
+                 "not_allowed", "safety_error", "unknown_command", "already_armed", "disarming", "in_error",
+                 "not_in_error", "already_disarmed", "already_disarming", "already_in_error"):
+        assert gm.RejectCode(code).value == code
+    assert gm.START_STATES == {gm.SafetyState.DISARMED, gm.SafetyState.ERROR}
+    assert dict(gm.RESTART_AS) == {gm.SafetyState.DISARMED: gm.SafetyState.DISARMED,
+                                   gm.SafetyState.ARMED: gm.SafetyState.ERROR,
+                                   gm.SafetyState.DISARMING: gm.SafetyState.ERROR,
+                                   gm.SafetyState.ERROR: gm.SafetyState.ERROR}
+
+
+@pytest.mark.parametrize(("state", "target", "actions"), [
+    ("disarmed", "disarmed", ()),
+    ("armed", "disarming", ("cancel_commands", "run_callbacks")),
+    ("disarming", "error", ("run_callbacks",)),
+    ("error", "error", ("run_callbacks",)),
+])
+def test_process_lost_row(state, target, actions):
+    got = gm.step(state, gm.Event.PROCESS_LOST)
+    assert got.target is gm.SafetyState(target) and got.actions == actions and got.reject is None
+    assert all(isinstance(a, gm.Action) for a in got.actions)
+
+
+def test_steps_carry_enums_in_listed_order(spec):
+    for (state, event), o in spec.outcomes.items():
+        got = gm.step(state, event)
+        assert [a.value for a in got.actions] == list(o.actions)  # order kept, never sorted
+        assert got.reject is None or isinstance(got.reject, gm.RejectCode)
+
+
+def test_package_reexports_the_vocabulary():
+    import beambots._generated as pkg
+    for name in ("SafetyState", "Event", "Action", "RejectCode", "SAFE_STATES", "OPERATIONAL_STATES",
+                 "TRANSIENT_STATES", "FAULT_STATES", "REQUEST_EVENTS", "OUTCOME_EVENTS", "SUPERVISION_EVENTS",
+                 "ROUTING_EVENTS", "ADMITS_COMMANDS", "START_STATES", "RESTART_AS", "step", "Step"):
+        assert getattr(pkg, name) is getattr(gm, name), name
+
+
 def test_step_is_the_spec_on_every_pair(spec):
     for state in spec.state_names:
         for event in spec.event_names:
@@ -96,12 +155,14 @@ def test_rendered_table_really_comes_from_the_spec(spec, mutate, run_source):
     mutated = mutate(
         ('arm = { reject = "in_error" }', 'arm = { to = "armed", actions = ["acknowledge"] }'),
         ('disarm = { reject = "already_in_error" }', 'disarm = { reject = "error_is_sticky" }'),
+        ("[codes.in_error]", '[codes.error_is_sticky]\ndoc = "Sticky."\n\n[codes.in_error]'),
     )
     module = run_source(render_all(mutated)["safety_machine.py"], "mutated_machine")
     assert module.SPEC_SHA256 == mutated.sha256 != spec.sha256
     assert module.step("error", "arm") == (module.SafetyState.ARMED, ("acknowledge",), None)
     assert module.step("error", "disarm").reject == "error_is_sticky"
-    assert "error_is_sticky" in module.REJECTION_CODES and "in_error" not in module.REJECTION_CODES
+    assert "error_is_sticky" in module.REJECTION_CODES
+    assert module.RejectCode("error_is_sticky") is module.RejectCode.ERROR_IS_STICKY
     machine = module.SafetyMachine("error")
     machine.fire("arm")
     assert machine.state == "armed"

@@ -116,3 +116,30 @@ def test_free_text_cannot_break_out_of_a_python_docstring(spec_text, run_source)
     module = run_source(_with_machine_doc(spec_text, nasty)["safety_machine.py"], "nasty")
     assert not hasattr(module, "os") and not hasattr(module, "x")
     assert " ".join(nasty.split()) in " ".join(module.__doc__.split())
+
+
+def test_oracle_reserved_names_cover_python_statemachine():
+    # The loader refuses these as state/event names; a new python-statemachine attribute
+    # missing from the list would let a spec break the oracle again.
+    from statemachine import State, StateMachine
+
+    from beambots.spec import ORACLE_RESERVED
+
+    class Probe(StateMachine):
+        validate_disconnected_states = False
+        validate_trap_states = False
+        a = State(initial=True)
+        b = State(final=True)
+        go = a.to(b)
+
+    probe = Probe()
+    public = {n for n in {*dir(Probe), *dir(probe), *vars(probe)} if n[:1].islower()} - {"a", "b", "go"}
+    assert public <= ORACLE_RESERVED, sorted(public - ORACLE_RESERVED)
+
+
+def test_every_state_kind_renders_even_when_empty(mutate, run_source):
+    # No transient state: the per-kind set is empty, and the module still imports.
+    mutated = mutate(('kind = "transient"', 'kind = "fault"'))
+    module = run_source(render_all(mutated)["safety_machine.py"], "no_transient")
+    assert module.TRANSIENT_STATES == frozenset()
+    assert module.SafetyState.DISARMING in module.FAULT_STATES

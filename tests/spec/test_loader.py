@@ -126,3 +126,118 @@ def test_not_toml_and_missing_file(tmp_path):
 def test_admits_commands_must_be_bool():
     e = _err(_mutate('kind = "transient"\nadmits_commands = false', 'kind = "transient"\nadmits_commands = "no"'))
     assert e.key == "states.disarming.admits_commands"
+
+
+# -- the vocabulary the spec declares beyond the table ---------------------------------
+
+def test_real_spec_declares_codes_actions_and_start_data():
+    spec = load_spec(SPEC)
+    assert set(spec.cell_codes) <= set(spec.codes)
+    assert {"not_registered", "prearm_failed", "journal_unavailable", "stopping", "busy"} <= set(spec.codes)
+    assert all(c.doc for c in spec.code_defs) and all(a.doc for a in spec.actions)
+    assert spec.action_names == ("cancel_commands", "run_callbacks", "acknowledge")
+    assert spec.action_order == "listed"
+    assert {s.name: (s.start, s.restart_as) for s in spec.states} == {
+        "disarmed": (True, "disarmed"), "armed": (False, "error"),
+        "disarming": (False, "error"), "error": (True, "error")}
+    assert spec.event("process_lost").kind == "supervision"
+
+
+def _line_of(needle: str, text: str = TEXT) -> int:
+    return next(i for i, line in enumerate(text.splitlines(), 1) if needle in line)
+
+
+def test_undeclared_code_named():
+    e = _err(_mutate('arm = { reject = "in_error" }', 'arm = { reject = "nope_code" }'))
+    assert e.key == "on.error.arm.reject" and "undeclared code 'nope_code'" in str(e)
+    assert "[codes.nope_code]" in str(e) and e.line is not None
+
+
+def test_code_needs_a_doc():
+    e = _err(_mutate('[codes.busy]\ndoc = ', '[codes.busy]\ndocs = '))
+    assert e.key == "codes.busy.docs" and e.line == _line_of("[codes.busy]") + 1
+
+
+def test_undeclared_action_named():
+    e = _err(_mutate('[actions.acknowledge]\ndoc = "Record the operator and the reason of a force_disarm."\n', ""))
+    assert e.key == "on.error.force_disarm.actions" and "unknown action 'acknowledge'" in str(e)
+
+
+def test_action_the_runtime_does_not_implement_refused():
+    e = _err(_mutate("[actions.acknowledge]", '[actions.launch]\ndoc = "x"\n\n[actions.acknowledge]'))
+    assert e.key == "actions.launch" and "the runtime implements only" in str(e)
+
+
+def test_action_order_is_declared_and_known():
+    e = _err(_mutate("action_order = \"listed\"\n", ""))
+    assert e.key == "machine" and "action_order" in str(e)
+    e = _err(_mutate('action_order = "listed"', 'action_order = "shuffled"'))
+    assert e.key == "machine.action_order" and "'shuffled'" in str(e)
+    assert e.line == _line_of("action_order = ")
+
+
+def test_restart_as_must_name_a_start_state():
+    text = TEXT.replace('restart_as = "error"', 'restart_as = "armed"', 1)
+    e = _err(text)
+    assert e.key == "states.armed.restart_as" and "not a start state" in str(e)
+    e = _err(TEXT.replace('restart_as = "error"', 'restart_as = "nowhere"', 1))
+    assert e.key == "states.armed.restart_as" and "unknown restart state 'nowhere'" in str(e)
+
+
+def test_start_and_restart_as_required():
+    e = _err(TEXT.replace("start = false\n", "", 1))
+    assert e.key == "states.armed" and "missing required key 'start'" in str(e)
+    e = _err(TEXT.replace("start = true\n", 'start = "yes"\n', 1))
+    assert e.key == "states.disarmed.start" and "true or false" in str(e)
+
+
+def test_initial_must_be_a_start_state():
+    text = TEXT.replace('start = true\nrestart_as = "disarmed"', 'start = false\nrestart_as = "error"', 1)
+    e = _err(text)
+    assert e.key == "machine.initial" and "not a start state" in str(e)
+
+
+# -- names and text that would break a generated file ----------------------------------
+
+@pytest.mark.parametrize(("old", "new", "key"), [
+    ("[states.disarming]", "[states.class]", "states.class"),
+    ('arm = { reject = "in_error" }', 'arm = { reject = "pass" }', "on.error.arm.reject"),
+    ("[codes.busy]", "[codes.pass]", "codes.pass"),
+    ("[events.escalate]", "[events.import]", "events.import"),
+    ("[actions.acknowledge]", "[actions.def]", "actions.def"),
+])
+def test_python_keywords_refused_naming_the_key(old, new, key):
+    e = _err(_mutate(old, new))
+    assert e.key == key and "Python keyword" in str(e), str(e)
+    assert e.line is not None and str(e).startswith(f"spec/bad.toml:{e.line}: {key}")
+
+
+@pytest.mark.parametrize("name", ["send", "model", "states", "events", "current_state", "on_arm", "before_x",
+                                  "after_disarm", "validate_trap_states"])
+def test_names_that_break_the_oracle_refused(name):
+    e = _err(_mutate("[states.disarming]", f"[states.{name}]"))
+    assert e.key == f"states.{name}" and "oracle" in str(e) or "prefix" in str(e)
+    assert e.line == _line_of("[states.disarming]")
+    e = _err(_mutate("[events.escalate]", f"[events.{name}]"))
+    assert e.key == f"events.{name}" and e.line == _line_of("[events.escalate]")
+
+
+@pytest.mark.parametrize("char", ["\u2028", "\u2029", "\u0085", "\u0007", "\t", "\u202e", "\x1b"])
+@pytest.mark.parametrize("escaped", [False, True])
+def test_doc_text_with_control_or_separator_characters_refused(char, escaped):
+    old = 'doc = "Routing escalates the robot to error."'
+    # Written raw where TOML allows it, or as a TOML escape (which TOML always allows).
+    if not escaped and char in "\u2028\u2029\u0085\t\u202e":
+        written = char
+    else:
+        written = f"\\u{ord(char):04X}"
+    e = _err(_mutate(old, 'doc = "Routing escalates' + written + 'the robot."'))
+    assert e.key == "events.escalate.doc" and f"U+{ord(char):04X}" in str(e), str(e)
+    assert e.line == _line_of(old)
+
+
+def test_rationale_and_code_doc_text_checked_too():
+    e = _err(_mutate('There is always a way back to safe."', 'There is always\u2028a way back to safe."'))
+    assert e.key == "invariants.disarmed_reachable_from_every_state" and "U+2028" in str(e)
+    e = _err(_mutate('doc = "The robot defines no command of that name."', 'doc = "no\u0085command"'))
+    assert e.key == "codes.unknown_command.doc" and "U+0085" in str(e)

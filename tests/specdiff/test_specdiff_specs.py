@@ -13,6 +13,8 @@ from specdiff_helpers import SPEC, edit
 PARKED_STATE = '''[states.parked]
 kind = "safe"
 admits_commands = false
+start = false
+restart_as = "disarmed"
 doc = "Parked for maintenance."
 
 '''
@@ -25,6 +27,7 @@ callbacks_failed = { reject = "no_disarm_in_progress" }
 topology_down = { to = "error", actions = ["run_callbacks"] }
 robot_down = { to = "error", actions = ["run_callbacks"] }
 controller_shutdown = { to = "disarmed" }
+process_lost = { to = "parked" }
 arm_command_failed = { reject = "arm_command_failed" }
 disarm_command_failed = { reject = "already_disarmed" }
 command_failed_after_flip = { to = "parked" }
@@ -33,8 +36,15 @@ escalate = { reject = "already_disarmed" }
 '''
 
 
+PARKED_CODE = '''[codes.parked]
+doc = "The robot is parked."
+
+'''
+
+
 def with_parked(text: str) -> str:
     text = edit(text, "[events.arm]", PARKED_STATE + "[events.arm]")
+    text = edit(text, "[codes.prearm_failed]", PARKED_CODE + "[codes.prearm_failed]")
     text = edit(text, "# Named invariants", PARKED_ROWS + "# Named invariants")
     return edit(text, 'controller_shutdown = { reject = "already_disarmed" }', 'controller_shutdown = { to = "parked" }')
 
@@ -72,8 +82,8 @@ def test_doc_only_edit_is_listed_but_not_semantic(run, spec_text, write):
 def test_added_state_lists_the_state_and_its_row(run, spec_text, write):
     r = run(SPEC, write("parked.toml", with_parked(spec_text)))
     assert r.status == 0, r.out
-    # 1 state + its 12 pairs + the disarmed pair that now reaches it
-    assert "**14 changes, all obligations still hold**" in r.out
+    # 1 state + its 13 pairs + the disarmed pair that now reaches it
+    assert "**15 changes, all obligations still hold**" in r.out
     assert "| state added | `states.parked` | — | `safe, admits no command` |" in r.out
     assert "| rejection added | `on.parked.arm` | — | `reject parked` |" in r.out
     assert "| transition added | `on.parked.controller_shutdown` | — | `→ disarmed` |" in r.out
@@ -168,8 +178,9 @@ def test_removed_event_and_invariant_and_admission_change():
 
 def test_mermaid_lists_a_removed_transition_in_a_note():
     old = loads_spec(SPEC.read_bytes(), source="old")
-    new = loads_spec(edit(SPEC.read_text(), 'callbacks_ok = { to = "disarmed" }',
-                          'callbacks_ok = { reject = "not_now" }'), source="new")
+    text = edit(SPEC.read_text(), 'callbacks_ok = { to = "disarmed" }', 'callbacks_ok = { reject = "not_now" }')
+    text = edit(text, "[codes.not_registered]", '[codes.not_now]\ndoc = "Not now."\n\n[codes.not_registered]')
+    new = loads_spec(text, source="new")
     changes = diff_specs(old, new)
     assert [c.kind for c in changes] == ["transition_to_rejection"]
     mmd = render_mermaid(new, changes)

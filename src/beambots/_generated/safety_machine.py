@@ -1,35 +1,54 @@
-# Generated from spec/safety.toml sha256:1968902fcbac15b1ef05a8975c37e1ca8018b7dee0256df1577577ddeaf2e104 — do not edit
+# Generated from spec/safety.toml sha256:a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669 — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
 
 Every (state, event) pair of the spec is one line of ``_TABLE`` below: a transition
-(``Step.target`` set, ``Step.actions`` to run) or a rejection (``Step.reject``, the
-``SafetyError.code`` the caller gets). Dispatch is two dict lookups on prebuilt,
-immutable ``Step`` objects. This module imports nothing of beambots (DESIGN.md
-"Generated code"); edit the spec and run ``make generate`` instead of editing it.
+(``Step.target`` set, ``Step.actions`` to run, in the order listed) or a rejection
+(``Step.reject``, the ``SafetyError.code`` the caller gets). Dispatch is two dict
+lookups on prebuilt, immutable ``Step`` objects. Beside the table this module holds
+the whole vocabulary the runtime uses: the states, events, actions and caller-visible
+codes as ``str`` enums, the per-kind sets, the states that admit commands, the
+states a robot may start in and the restart rule. It imports nothing of beambots;
+edit the spec and run ``make generate`` instead of editing it.
 """
 
 from __future__ import annotations
 
 import enum
+import types
+from collections.abc import Mapping
 from typing import NamedTuple
 
 __all__ = [
+    "ACTION_ORDER",
     "ADMITS_COMMANDS",
+    "Action",
     "Event",
+    "FAULT_STATES",
     "INITIAL",
+    "OPERATIONAL_STATES",
+    "OUTCOME_EVENTS",
     "REJECTION_CODES",
+    "REQUEST_EVENTS",
+    "RESTART_AS",
+    "ROUTING_EVENTS",
+    "RejectCode",
+    "SAFE_STATES",
     "SPEC_SHA256",
+    "START_STATES",
     "STATE_KIND",
+    "SUPERVISION_EVENTS",
     "SafetyMachine",
     "SafetyState",
     "Step",
     "TRANSIENT",
+    "TRANSIENT_STATES",
+    "UnknownStateOrEvent",
     "step",
 ]
 
-SPEC_SHA256 = "1968902fcbac15b1ef05a8975c37e1ca8018b7dee0256df1577577ddeaf2e104"
+SPEC_SHA256 = "a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669"
 
 
 class SafetyState(str, enum.Enum):
@@ -71,6 +90,8 @@ class Event(str, enum.Enum):
     # supervision: The safety controller is stopping (robot stop, interpreter exit,
     # SIGTERM/SIGINT).
     CONTROLLER_SHUTDOWN = "controller_shutdown"
+    # supervision: The guardian found the robot process gone.
+    PROCESS_LOST = "process_lost"
     # routing: The flagged arm command failed before it flipped the state.
     ARM_COMMAND_FAILED = "arm_command_failed"
     # routing: The flagged disarm command failed before it flipped the state.
@@ -84,7 +105,89 @@ class Event(str, enum.Enum):
         return self.value
 
 
+class Action(str, enum.Enum):
+    """An action a transition performs; a ``str``, so ``Action.RUN_CALLBACKS == "run_callbacks"``."""
+
+    # Cancel the robot's running commands.
+    CANCEL_COMMANDS = "cancel_commands"
+    # Run every registered disarm callback, each with its own timeout.
+    RUN_CALLBACKS = "run_callbacks"
+    # Record the operator and the reason of a force_disarm.
+    ACKNOWLEDGE = "acknowledge"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class RejectCode(str, enum.Enum):
+    """Every code a caller can see (``SafetyError.code``, ``CommandRejected.code``)."""
+
+    # arm: the robot is already armed.
+    ALREADY_ARMED = "already_armed"
+    # The robot is already disarmed: nothing to disarm or escalate.
+    ALREADY_DISARMED = "already_disarmed"
+    # A disarm is already under way.
+    ALREADY_DISARMING = "already_disarming"
+    # The robot is already in error.
+    ALREADY_IN_ERROR = "already_in_error"
+    # A robot of that name is already registered with the safety controller.
+    ALREADY_REGISTERED = "already_registered"
+    # The flagged arm command failed before it flipped the state.
+    ARM_COMMAND_FAILED = "arm_command_failed"
+    # Another request is already doing this (an arm command in flight, a full queue);
+    # try again.
+    BUSY = "busy"
+    # The command was cancelled (a disarm or a stop cancels running commands).
+    COMMAND_CANCELLED = "command_cancelled"
+    # The flagged disarm command failed before it flipped the state: the robot is in
+    # error.
+    DISARM_COMMAND_FAILED = "disarm_command_failed"
+    # At least one disarm callback failed; the robot is in error.
+    DISARM_FAILED = "disarm_failed"
+    # A disarm is under way: no arm and no command until it ends.
+    DISARMING = "disarming"
+    # A fleet emergency stop holds the robot: arm is refused until it is released.
+    FLEET_ESTOP = "fleet_estop"
+    # The guardian process could not be started.
+    GUARDIAN_FAILED = "guardian_failed"
+    # The robot runs with a guardian and no live guardian protects it: arm is refused.
+    GUARDIAN_UNAVAILABLE = "guardian_unavailable"
+    # The robot is in error: an operator must force_disarm first.
+    IN_ERROR = "in_error"
+    # A motion target is not a finite number; the actuator does not move.
+    INVALID_TARGET = "invalid_target"
+    # The journal could not record the arm durably, so the arm is refused.
+    JOURNAL_UNAVAILABLE = "journal_unavailable"
+    # A disarm outcome arrived while no disarm was running.
+    NO_DISARM_IN_PROGRESS = "no_disarm_in_progress"
+    # The command is not allowed in the robot's operational state.
+    NOT_ALLOWED = "not_allowed"
+    # A motion was requested while the robot is not armed; the actuator does not move.
+    NOT_ARMED = "not_armed"
+    # force_disarm acknowledges an error; the robot is not in error.
+    NOT_IN_ERROR = "not_in_error"
+    # No robot of that name is registered with the safety controller.
+    NOT_REGISTERED = "not_registered"
+    # A motion target is outside the actuator's limits; the actuator does not move.
+    OUT_OF_LIMITS = "out_of_limits"
+    # A pre-arm check refused the arm.
+    PREARM_FAILED = "prearm_failed"
+    # The robot is in error: no command is admitted.
+    SAFETY_ERROR = "safety_error"
+    # The robot is stopping: arm is refused and the stop's own disarm is under way.
+    STOPPING = "stopping"
+    # The robot defines no command of that name.
+    UNKNOWN_COMMAND = "unknown_command"
+
+    def __str__(self) -> str:
+        return self.value
+
+
 INITIAL = SafetyState.DISARMED
+
+# How a transition's actions are ordered: "listed" = one after the other, in the order
+# Step.actions lists them.
+ACTION_ORDER = "listed"
 
 # "safe" | "operational" | "transient" | "fault", per state.
 STATE_KIND: dict[SafetyState, str] = {
@@ -100,23 +203,74 @@ ADMITS_COMMANDS: frozenset[SafetyState] = frozenset({
     SafetyState.ARMED,
 })
 
-# States the runtime only passes through: their outcome event decides where they go.
-TRANSIENT: frozenset[SafetyState] = frozenset({
+# States of kind "safe".
+SAFE_STATES: frozenset[SafetyState] = frozenset({
+    SafetyState.DISARMED,
+})
+
+# States of kind "operational".
+OPERATIONAL_STATES: frozenset[SafetyState] = frozenset({
+    SafetyState.ARMED,
+})
+
+# States of kind "transient".
+TRANSIENT_STATES: frozenset[SafetyState] = frozenset({
     SafetyState.DISARMING,
 })
 
-# Every rejection code of the spec (the ``SafetyError.code`` values), sorted.
-REJECTION_CODES: frozenset[str] = frozenset({
-    "already_armed",
-    "already_disarmed",
-    "already_disarming",
-    "already_in_error",
-    "arm_command_failed",
-    "disarming",
-    "in_error",
-    "no_disarm_in_progress",
-    "not_in_error",
+# States of kind "fault".
+FAULT_STATES: frozenset[SafetyState] = frozenset({
+    SafetyState.ERROR,
 })
+
+# States the runtime only passes through: their outcome event decides where they go.
+TRANSIENT = TRANSIENT_STATES
+
+# Events of kind "request".
+REQUEST_EVENTS: frozenset[Event] = frozenset({
+    Event.ARM,
+    Event.DISARM,
+    Event.FORCE_DISARM,
+})
+
+# Events of kind "outcome".
+OUTCOME_EVENTS: frozenset[Event] = frozenset({
+    Event.CALLBACKS_OK,
+    Event.CALLBACKS_FAILED,
+})
+
+# Events of kind "supervision".
+SUPERVISION_EVENTS: frozenset[Event] = frozenset({
+    Event.TOPOLOGY_DOWN,
+    Event.ROBOT_DOWN,
+    Event.CONTROLLER_SHUTDOWN,
+    Event.PROCESS_LOST,
+})
+
+# Events of kind "routing".
+ROUTING_EVENTS: frozenset[Event] = frozenset({
+    Event.ARM_COMMAND_FAILED,
+    Event.DISARM_COMMAND_FAILED,
+    Event.COMMAND_FAILED_AFTER_FLIP,
+    Event.ESCALATE,
+})
+
+# States a robot may be started in (spec `start = true`).
+START_STATES: frozenset[SafetyState] = frozenset({
+    SafetyState.DISARMED,
+    SafetyState.ERROR,
+})
+
+# The journal's last record for a robot (it stopped uncleanly) -> the state it starts in.
+RESTART_AS: Mapping[SafetyState, SafetyState] = types.MappingProxyType({
+    SafetyState.DISARMED: SafetyState.DISARMED,
+    SafetyState.ARMED: SafetyState.ERROR,
+    SafetyState.DISARMING: SafetyState.ERROR,
+    SafetyState.ERROR: SafetyState.ERROR,
+})
+
+# Every code a caller can see, as a set.
+REJECTION_CODES: frozenset[RejectCode] = frozenset(RejectCode)
 
 
 class Step(NamedTuple):
@@ -125,81 +279,87 @@ class Step(NamedTuple):
     Attributes:
         target: the state to commit, or ``None`` when the event is rejected. A target
             equal to the current state is accepted and changes nothing.
-        actions: action names to perform, in order (``run_callbacks``,
-            ``acknowledge``, ``cancel_commands``).
-        reject: the rejection code, or ``None`` for a transition.
+        actions: the :class:`Action` values to perform, in the order listed
+            (:data:`ACTION_ORDER`).
+        reject: the :class:`RejectCode`, or ``None`` for a transition.
     """
 
     target: SafetyState | None
-    actions: tuple[str, ...]
-    reject: str | None
+    actions: tuple[Action, ...]
+    reject: RejectCode | None
 
 
 _S = SafetyState
 _E = Event
+_A = Action
+_R = RejectCode
 
 # The transition relation: one (state, event) pair per line, in spec order.
 # Step(target, actions, reject); a rejection has no target and names its code.
 _TABLE: dict[SafetyState, dict[Event, Step]] = {
     _S.DISARMED: {
         _E.ARM:                       Step(_S.ARMED, (), None),  # disarmed -arm-> armed
-        _E.DISARM:                    Step(None, (), "already_disarmed"),  # disarmed -disarm-> rejected: already_disarmed
-        _E.FORCE_DISARM:              Step(None, (), "not_in_error"),  # disarmed -force_disarm-> rejected: not_in_error
-        _E.CALLBACKS_OK:              Step(None, (), "no_disarm_in_progress"),  # disarmed -callbacks_ok-> rejected: no_disarm_in_progress
-        _E.CALLBACKS_FAILED:          Step(None, (), "no_disarm_in_progress"),  # disarmed -callbacks_failed-> rejected: no_disarm_in_progress
-        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, ("run_callbacks",), None),  # disarmed -topology_down-> error
-        _E.ROBOT_DOWN:                Step(_S.ERROR, ("run_callbacks",), None),  # disarmed -robot_down-> error
-        _E.CONTROLLER_SHUTDOWN:       Step(None, (), "already_disarmed"),  # disarmed -controller_shutdown-> rejected: already_disarmed
-        _E.ARM_COMMAND_FAILED:        Step(None, (), "arm_command_failed"),  # disarmed -arm_command_failed-> rejected: arm_command_failed
-        _E.DISARM_COMMAND_FAILED:     Step(None, (), "already_disarmed"),  # disarmed -disarm_command_failed-> rejected: already_disarmed
+        _E.DISARM:                    Step(None, (), _R.ALREADY_DISARMED),  # disarmed -disarm-> rejected
+        _E.FORCE_DISARM:              Step(None, (), _R.NOT_IN_ERROR),  # disarmed -force_disarm-> rejected
+        _E.CALLBACKS_OK:              Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # disarmed -callbacks_ok-> rejected
+        _E.CALLBACKS_FAILED:          Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # disarmed -callbacks_failed-> rejected
+        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # disarmed -topology_down-> error
+        _E.ROBOT_DOWN:                Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # disarmed -robot_down-> error
+        _E.CONTROLLER_SHUTDOWN:       Step(None, (), _R.ALREADY_DISARMED),  # disarmed -controller_shutdown-> rejected
+        _E.PROCESS_LOST:              Step(_S.DISARMED, (), None),  # disarmed -process_lost-> disarmed (self-loop: accepted, no change)
+        _E.ARM_COMMAND_FAILED:        Step(None, (), _R.ARM_COMMAND_FAILED),  # disarmed -arm_command_failed-> rejected
+        _E.DISARM_COMMAND_FAILED:     Step(None, (), _R.ALREADY_DISARMED),  # disarmed -disarm_command_failed-> rejected
         _E.COMMAND_FAILED_AFTER_FLIP: Step(_S.DISARMED, (), None),  # disarmed -command_failed_after_flip-> disarmed (self-loop: accepted, no change)
-        _E.ESCALATE:                  Step(None, (), "already_disarmed"),  # disarmed -escalate-> rejected: already_disarmed
+        _E.ESCALATE:                  Step(None, (), _R.ALREADY_DISARMED),  # disarmed -escalate-> rejected
     },
     _S.ARMED: {
-        _E.ARM:                       Step(None, (), "already_armed"),  # armed -arm-> rejected: already_armed
-        _E.DISARM:                    Step(_S.DISARMING, ("cancel_commands", "run_callbacks"), None),  # armed -disarm-> disarming
-        _E.FORCE_DISARM:              Step(None, (), "not_in_error"),  # armed -force_disarm-> rejected: not_in_error
-        _E.CALLBACKS_OK:              Step(None, (), "no_disarm_in_progress"),  # armed -callbacks_ok-> rejected: no_disarm_in_progress
-        _E.CALLBACKS_FAILED:          Step(None, (), "no_disarm_in_progress"),  # armed -callbacks_failed-> rejected: no_disarm_in_progress
-        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, ("cancel_commands", "run_callbacks"), None),  # armed -topology_down-> error
-        _E.ROBOT_DOWN:                Step(_S.ERROR, ("cancel_commands", "run_callbacks"), None),  # armed -robot_down-> error
-        _E.CONTROLLER_SHUTDOWN:       Step(_S.DISARMING, ("cancel_commands", "run_callbacks"), None),  # armed -controller_shutdown-> disarming
-        _E.ARM_COMMAND_FAILED:        Step(None, (), "arm_command_failed"),  # armed -arm_command_failed-> rejected: arm_command_failed
-        _E.DISARM_COMMAND_FAILED:     Step(_S.ERROR, ("cancel_commands", "run_callbacks"), None),  # armed -disarm_command_failed-> error
+        _E.ARM:                       Step(None, (), _R.ALREADY_ARMED),  # armed -arm-> rejected
+        _E.DISARM:                    Step(_S.DISARMING, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -disarm-> disarming
+        _E.FORCE_DISARM:              Step(None, (), _R.NOT_IN_ERROR),  # armed -force_disarm-> rejected
+        _E.CALLBACKS_OK:              Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # armed -callbacks_ok-> rejected
+        _E.CALLBACKS_FAILED:          Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # armed -callbacks_failed-> rejected
+        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -topology_down-> error
+        _E.ROBOT_DOWN:                Step(_S.ERROR, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -robot_down-> error
+        _E.CONTROLLER_SHUTDOWN:       Step(_S.DISARMING, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -controller_shutdown-> disarming
+        _E.PROCESS_LOST:              Step(_S.DISARMING, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -process_lost-> disarming
+        _E.ARM_COMMAND_FAILED:        Step(None, (), _R.ARM_COMMAND_FAILED),  # armed -arm_command_failed-> rejected
+        _E.DISARM_COMMAND_FAILED:     Step(_S.ERROR, (_A.CANCEL_COMMANDS, _A.RUN_CALLBACKS), None),  # armed -disarm_command_failed-> error
         _E.COMMAND_FAILED_AFTER_FLIP: Step(_S.ARMED, (), None),  # armed -command_failed_after_flip-> armed (self-loop: accepted, no change)
-        _E.ESCALATE:                  Step(_S.ERROR, ("cancel_commands",), None),  # armed -escalate-> error
+        _E.ESCALATE:                  Step(_S.ERROR, (_A.CANCEL_COMMANDS,), None),  # armed -escalate-> error
     },
     _S.DISARMING: {
-        _E.ARM:                       Step(None, (), "disarming"),  # disarming -arm-> rejected: disarming
-        _E.DISARM:                    Step(None, (), "already_disarming"),  # disarming -disarm-> rejected: already_disarming
-        _E.FORCE_DISARM:              Step(None, (), "not_in_error"),  # disarming -force_disarm-> rejected: not_in_error
+        _E.ARM:                       Step(None, (), _R.DISARMING),  # disarming -arm-> rejected
+        _E.DISARM:                    Step(None, (), _R.ALREADY_DISARMING),  # disarming -disarm-> rejected
+        _E.FORCE_DISARM:              Step(None, (), _R.NOT_IN_ERROR),  # disarming -force_disarm-> rejected
         _E.CALLBACKS_OK:              Step(_S.DISARMED, (), None),  # disarming -callbacks_ok-> disarmed
         _E.CALLBACKS_FAILED:          Step(_S.ERROR, (), None),  # disarming -callbacks_failed-> error
-        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, ("run_callbacks",), None),  # disarming -topology_down-> error
-        _E.ROBOT_DOWN:                Step(_S.ERROR, ("run_callbacks",), None),  # disarming -robot_down-> error
-        _E.CONTROLLER_SHUTDOWN:       Step(None, (), "already_disarming"),  # disarming -controller_shutdown-> rejected: already_disarming
-        _E.ARM_COMMAND_FAILED:        Step(None, (), "arm_command_failed"),  # disarming -arm_command_failed-> rejected: arm_command_failed
+        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # disarming -topology_down-> error
+        _E.ROBOT_DOWN:                Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # disarming -robot_down-> error
+        _E.CONTROLLER_SHUTDOWN:       Step(None, (), _R.ALREADY_DISARMING),  # disarming -controller_shutdown-> rejected
+        _E.PROCESS_LOST:              Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # disarming -process_lost-> error
+        _E.ARM_COMMAND_FAILED:        Step(None, (), _R.ARM_COMMAND_FAILED),  # disarming -arm_command_failed-> rejected
         _E.DISARM_COMMAND_FAILED:     Step(_S.ERROR, (), None),  # disarming -disarm_command_failed-> error
         _E.COMMAND_FAILED_AFTER_FLIP: Step(_S.DISARMING, (), None),  # disarming -command_failed_after_flip-> disarming (self-loop: accepted, no change)
         _E.ESCALATE:                  Step(_S.ERROR, (), None),  # disarming -escalate-> error
     },
     _S.ERROR: {
-        _E.ARM:                       Step(None, (), "in_error"),  # error -arm-> rejected: in_error
-        _E.DISARM:                    Step(None, (), "already_in_error"),  # error -disarm-> rejected: already_in_error
-        _E.FORCE_DISARM:              Step(_S.DISARMED, ("acknowledge",), None),  # error -force_disarm-> disarmed
-        _E.CALLBACKS_OK:              Step(None, (), "no_disarm_in_progress"),  # error -callbacks_ok-> rejected: no_disarm_in_progress
-        _E.CALLBACKS_FAILED:          Step(None, (), "no_disarm_in_progress"),  # error -callbacks_failed-> rejected: no_disarm_in_progress
-        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, ("run_callbacks",), None),  # error -topology_down-> error (self-loop: accepted, no change)
-        _E.ROBOT_DOWN:                Step(_S.ERROR, ("run_callbacks",), None),  # error -robot_down-> error (self-loop: accepted, no change)
-        _E.CONTROLLER_SHUTDOWN:       Step(None, (), "already_in_error"),  # error -controller_shutdown-> rejected: already_in_error
-        _E.ARM_COMMAND_FAILED:        Step(None, (), "arm_command_failed"),  # error -arm_command_failed-> rejected: arm_command_failed
+        _E.ARM:                       Step(None, (), _R.IN_ERROR),  # error -arm-> rejected
+        _E.DISARM:                    Step(None, (), _R.ALREADY_IN_ERROR),  # error -disarm-> rejected
+        _E.FORCE_DISARM:              Step(_S.DISARMED, (_A.ACKNOWLEDGE,), None),  # error -force_disarm-> disarmed
+        _E.CALLBACKS_OK:              Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # error -callbacks_ok-> rejected
+        _E.CALLBACKS_FAILED:          Step(None, (), _R.NO_DISARM_IN_PROGRESS),  # error -callbacks_failed-> rejected
+        _E.TOPOLOGY_DOWN:             Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # error -topology_down-> error (self-loop: accepted, no change)
+        _E.ROBOT_DOWN:                Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # error -robot_down-> error (self-loop: accepted, no change)
+        _E.CONTROLLER_SHUTDOWN:       Step(None, (), _R.ALREADY_IN_ERROR),  # error -controller_shutdown-> rejected
+        _E.PROCESS_LOST:              Step(_S.ERROR, (_A.RUN_CALLBACKS,), None),  # error -process_lost-> error (self-loop: accepted, no change)
+        _E.ARM_COMMAND_FAILED:        Step(None, (), _R.ARM_COMMAND_FAILED),  # error -arm_command_failed-> rejected
         _E.DISARM_COMMAND_FAILED:     Step(_S.ERROR, (), None),  # error -disarm_command_failed-> error (self-loop: accepted, no change)
         _E.COMMAND_FAILED_AFTER_FLIP: Step(_S.ERROR, (), None),  # error -command_failed_after_flip-> error (self-loop: accepted, no change)
         _E.ESCALATE:                  Step(_S.ERROR, (), None),  # error -escalate-> error (self-loop: accepted, no change)
     },
 }
 
-del _S, _E
+del _S, _E, _A, _R
 
 
 class UnknownStateOrEvent(KeyError, ValueError):

@@ -1,9 +1,9 @@
-# Generated from spec/safety.toml sha256:1968902fcbac15b1ef05a8975c37e1ca8018b7dee0256df1577577ddeaf2e104 — do not edit
+# Generated from spec/safety.toml sha256:a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669 — do not edit
 """The `safety` machine as a python-statemachine class: a test oracle only.
 
 Differential tests drive :class:`SafetyOracle` and the table-driven
 ``safety_machine.SafetyMachine`` with the same event traces and compare states and
-accept/reject decisions (DESIGN.md "Generated code"). The runtime never imports this
+accept/reject decisions (docs/generator.md). The runtime never imports this
 module; it needs the ``python-statemachine`` package (3.x, a dev dependency).
 
 ``StateMachine`` refuses an event with no transition from the current state by
@@ -18,7 +18,7 @@ from statemachine.exceptions import TransitionNotAllowed
 
 __all__ = ["SPEC_SHA256", "SafetyOracle", "TransitionNotAllowed"]
 
-SPEC_SHA256 = "1968902fcbac15b1ef05a8975c37e1ca8018b7dee0256df1577577ddeaf2e104"
+SPEC_SHA256 = "a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669"
 
 
 class SafetyOracle(StateMachine):
@@ -71,6 +71,13 @@ class SafetyOracle(StateMachine):
     # controller_shutdown: rejected in disarmed, disarming, error
     controller_shutdown = (
         armed.to(disarming)
+    )
+    # process_lost: rejected in no state
+    process_lost = (
+        disarmed.to(disarmed)
+        | armed.to(disarming)
+        | disarming.to(error)
+        | error.to(error)
     )
     # arm_command_failed: rejected in every state, so it declares no transition
     # disarm_command_failed: rejected in disarmed

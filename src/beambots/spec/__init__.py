@@ -5,10 +5,14 @@ z3 and ``generator/`` renders it with jinja2; neither reads the TOML itself.
 """
 
 from ._loader import IDENT as IDENT
+from ._loader import ORACLE_RESERVED as ORACLE_RESERVED
 from ._loader import find_spec_file as find_spec_file
 from ._loader import load_spec as load_spec
 from ._loader import loads_spec as loads_spec
+from ._model import ACTION_ORDERS as ACTION_ORDERS
 from ._model import ACTIONS as ACTIONS
+from ._model import ActionDef as ActionDef
+from ._model import CodeDef as CodeDef
 from ._model import EVENT_KINDS as EVENT_KINDS
 from ._model import STATE_KINDS as STATE_KINDS
 from ._model import EventDef as EventDef
@@ -17,5 +21,6 @@ from ._model import Outcome as Outcome
 from ._model import Spec as Spec
 from ._model import StateDef as StateDef
 
-__all__ = ["IDENT", "find_spec_file", "load_spec", "loads_spec", "ACTIONS", "EVENT_KINDS", "STATE_KINDS",
-           "EventDef", "Invariant", "Outcome", "Spec", "StateDef"]
+__all__ = ["IDENT", "ORACLE_RESERVED", "find_spec_file", "load_spec", "loads_spec", "ACTION_ORDERS", "ACTIONS",
+           "EVENT_KINDS", "STATE_KINDS", "ActionDef", "CodeDef", "EventDef", "Invariant", "Outcome", "Spec",
+           "StateDef"]
