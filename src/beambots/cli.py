@@ -134,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=cmd_diagram)
 
     from . import _cli_ops, specdiff
+    from .fleet import _cli as fleet_cli
 
     dm = sub.add_parser("demo", help="run the simulated arm end to end, narrated (under a minute)",
                         description="A simulated 3-servo Dynamixel arm with a watchdog, the guardian and the "
@@ -143,6 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     specdiff.add_parser(sub)
     _cli_ops.add_commands(sub)  # status, arm, disarm, force-disarm, journal, guardian
+    fleet_cli.add_parser(sub)  # fleet status | estop | release | arm | disarm | force-disarm
     return p
 
 

@@ -26,6 +26,7 @@ from typing import Any, ClassVar, NoReturn
 
 from .. import operator as _operator
 from .. import safety as _safety
+from ..fleet import _hook as _fleet
 from .._generated.safety_machine import step as _machine_step
 from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
 from ..pubsub import PubSub
@@ -225,6 +226,9 @@ class Robot:
             # Offer the robot on the operator socket (beambots status / force-disarm);
             # an unsafe runtime folder refuses the start rather than run unreachable.
             _operator.enroll(robot)
+            # The fleet link (when Settings.fleet or BEAMBOTS_FLEET_URL names one) runs on
+            # its own threads and connects in the background: the start never waits on it.
+            robot.fleet_link = _fleet.attach(robot)
         except BaseException:
             robot._teardown(disarm=True)
             raise
@@ -251,6 +255,7 @@ class Robot:
         self._root: Supervisor | None = None
         self._topology: tuple[Supervisor, threading.Event] | None = None
         self._guardian: Any = None
+        self.fleet_link: Any = None
         runner = None
         validator = None
         journal = None
@@ -737,6 +742,9 @@ class Robot:
                 ctl.stop_robot(self.name, cause="shutdown")
             except SafetyError as exc:
                 log.error("robot %s: disarm on stop: %s", self.name, exc)
+        # After the disarm, so the fleet sees the final state, then OFFLINE.
+        _fleet.detach(self.fleet_link)
+        self.fleet_link = None
         with self._lock:
             for handle, _ in self._running.values():
                 handle.cancel()

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import DefinitionError
+from ..fleet._config import Fleet
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,9 @@ class Settings:
             within ``root_max_seconds``; past that the root fails, the robot is
             disarmed into error and forgotten (``robot_down``).
         root_max_seconds: the sliding window for the root's budget.
+        fleet: the robot's fleet (:class:`beambots.fleet.Fleet`): MQTT broker, VDA 5050
+            identity, deadman. None: the robot joins ``BEAMBOTS_FLEET_URL`` if set, else
+            no fleet and no network.
     """
 
     topology_max_restarts: int = 3
@@ -38,6 +42,7 @@ class Settings:
     component_shutdown_timeout: float = 2.0
     root_max_restarts: int = 3
     root_max_seconds: float = 5.0
+    fleet: Fleet | None = None
 
     def __post_init__(self) -> None:
         for name in ("topology_max_restarts", "root_max_restarts"):
@@ -51,5 +56,7 @@ class Settings:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
         if not isinstance(self.guardian, bool):
             raise DefinitionError(f"Settings: guardian must be True or False, got {self.guardian!r}")
+        if self.fleet is not None and not isinstance(self.fleet, Fleet):
+            raise DefinitionError(f"Settings: fleet must be a beambots.fleet.Fleet or None, got {self.fleet!r}")
         if self.journal is not None and not isinstance(self.journal, str):
             raise DefinitionError(f"Settings: journal must be a path string or None, got {self.journal!r}")

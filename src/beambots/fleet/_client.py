@@ -1,0 +1,337 @@
+"""The operator's side of the fleet: see every robot, e-stop and release, command one.
+
+A :class:`FleetClient` keeps one MQTT connection and a live picture of the fleet from
+the retained ``connection`` and ``state`` messages of every robot. Waiting is on a
+condition that every received message notifies, never on sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+from .._generated.safety_machine import SafetyState
+from . import _messages as m
+from ._config import check_level, parse_url
+from ._mqtt import VERSION, FleetUnavailable, Topics, is_failure, make_client, reason_text
+
+__all__ = ["FleetClient", "RobotView", "ActionFailed"]
+
+
+class ActionFailed(FleetUnavailable):
+    """An instant action ended FAILED (``code`` is the robot's result code)."""
+
+
+@dataclass
+class RobotView:
+    """What the fleet last heard of one robot.
+
+    Attributes:
+        manufacturer, serial: its VDA 5050 identity.
+        connection: last ``connectionState`` (``ONLINE``, ``OFFLINE``, ``CONNECTION_BROKEN``) or None.
+        state: its last ``state`` message (a dict) or None.
+    """
+
+    manufacturer: str
+    serial: str
+    connection: str | None = None
+    state: dict[str, Any] | None = None
+    history: list[str] = field(default_factory=list)
+
+    @property
+    def key(self) -> str:
+        return f"{self.manufacturer}/{self.serial}"
+
+    @property
+    def safety_state(self) -> str | None:
+        b = (self.state or {}).get("beambots") or {}
+        return b.get("safetyState")
+
+    @property
+    def held(self) -> bool:
+        return ((self.state or {}).get("safetyState") or {}).get("activeEmergencyStop") == "REMOTE"
+
+    def age(self, now: float | None = None) -> float | None:
+        """Seconds since the last state's timestamp (its wall clock), None if none."""
+        ts = (self.state or {}).get("timestamp")
+        if not isinstance(ts, str):
+            return None
+        try:
+            t = datetime.fromisoformat(ts.replace("Z", "+00:00")).timestamp()
+        except ValueError:
+            return None
+        return max(0.0, (time.time() if now is None else now) - t)
+
+    def action(self, action_id: str) -> dict[str, Any] | None:
+        for a in (self.state or {}).get("instantActionStates", []):
+            if a.get("actionId") == action_id:
+                return a
+        return None
+
+
+class FleetClient:
+    """An operator's connection to the fleet (``with FleetClient(url) as fleet:``).
+
+    Args:
+        url: the broker (``mqtt[s]://[user:password@]host[:port]``).
+        interface: VDA 5050 interfaceName of the fleet.
+        username, password: when not in the URL.
+        ca_file: CA of the broker's certificate (mqtts).
+        timeout: seconds to connect and see the retained picture.
+    """
+
+    def __init__(self, url: str, *, interface: str = "uagv", username: str | None = None,
+                 password: str | None = None, ca_file: str | None = None, timeout: float = 10.0) -> None:
+        self.address = parse_url(url, "fleet URL")
+        check_level(interface, "fleet interface")
+        self.topics = Topics(interface)
+        self.timeout = timeout
+        self._probe_topic = f"{interface}/v3/beambots/probe"
+        self._nonce = uuid.uuid4().hex
+        self._headers: dict[str, m.Headers] = {}
+        self._cond = threading.Condition()
+        self._robots: dict[tuple[str, str], RobotView] = {}
+        self._connect_result: Any = None
+        self._synced = False
+        self._estop: dict[str, Any] | None = None
+        self.received = 0
+        user = self.address.username or username
+        pw = self.address.password if self.address.password is not None else password
+        self._client = make_client(f"beambots-operator-{self._nonce[:12]}", self.address, username=user,
+                                   password=pw, ca_file=ca_file)
+        self._client.on_connect = self._on_connect
+        self._client.on_message = self._on_message
+        self._client.on_disconnect = self._on_disconnect
+
+    # ------------------------------------------------------------- lifecycle
+    def connect(self) -> FleetClient:
+        """Connect and wait until every retained robot message has arrived.
+
+        Raises:
+            FleetUnavailable: ``unreachable``, ``refused`` (credentials) or ``timeout``.
+        """
+        try:
+            self._client.connect(self.address.host, self.address.port, keepalive=10)
+        except OSError as exc:
+            raise FleetUnavailable("unreachable", f"cannot reach the broker at {self.address}: {exc}") from None
+        self._client.loop_start()
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._connect_result is not None, self.timeout):
+                self.close()
+                raise FleetUnavailable("timeout", f"no answer from the broker at {self.address} within "
+                                       f"{self.timeout:g} s")
+            if is_failure(self._connect_result):
+                result = self._connect_result
+                self.close()
+                raise FleetUnavailable("refused", f"the broker at {self.address} refused the connection: "
+                                       f"{reason_text(result)}")
+        self._client.subscribe([(self.topics.every("connection"), 1), (self.topics.every("state"), 0),
+                                (self.topics.estop, 1), (self._probe_topic, 1)])
+        # The broker sends a subscription's retained messages before anything published
+        # after it: once our own probe comes back, the retained picture is complete.
+        self._client.publish(self._probe_topic, self._nonce.encode(), qos=1)
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._synced, self.timeout):
+                self.close()
+                raise FleetUnavailable("timeout", f"the broker at {self.address} did not echo our probe within "
+                                       f"{self.timeout:g} s (does this account may read and write "
+                                       f"{self._probe_topic}?)")
+        return self
+
+    def close(self) -> None:
+        self._client.disconnect()
+        self._client.loop_stop()
+
+    def __enter__(self) -> FleetClient:
+        return self.connect()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --------------------------------------------------------- network thread
+    def _on_connect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any) -> None:
+        with self._cond:
+            self._connect_result = reason
+            self._cond.notify_all()
+
+    def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any) -> None:
+        with self._cond:
+            if self._connect_result is None:
+                self._connect_result = reason if is_failure(reason) else "disconnected"
+            self._cond.notify_all()
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        with self._cond:
+            self.received += 1
+            try:
+                self._take(msg.topic, msg.payload)
+            finally:
+                self._cond.notify_all()
+
+    def _take(self, topic: str, payload: bytes) -> None:
+        if topic == self._probe_topic:
+            if payload == self._nonce.encode():
+                self._synced = True
+            return
+        if topic == self.topics.estop:
+            try:
+                _, actions = m.parse_instant_actions(payload, manufacturer=None, serial=None,
+                                                     known=(m.FLEET_ESTOP, m.FLEET_RELEASE))
+            except m.MessageError:
+                self._estop = None
+                return
+            good = [a for a in actions if a.error is None]
+            self._estop = None if not good or good[-1].action_type != m.FLEET_ESTOP else dict(good[-1].parameters)
+            return
+        where = self.topics.split(topic)
+        if where is None or not payload:
+            return
+        manufacturer, serial, kind = where
+        try:
+            body = json.loads(payload)
+        except ValueError:
+            return  # not ours to judge; a robot's state that is not JSON shows as no state
+        if not isinstance(body, dict):
+            return
+        view = self._robots.setdefault((manufacturer, serial), RobotView(manufacturer, serial))
+        if kind == "connection":
+            cs = body.get("connectionState")
+            if isinstance(cs, str) and cs != view.connection:
+                view.history.append(cs)
+                view.connection = cs
+        elif kind == "state":
+            view.state = body
+
+    # ------------------------------------------------------------------ reads
+    def robots(self) -> list[RobotView]:
+        """Every robot seen (retained or live), sorted by manufacturer/serial."""
+        with self._cond:
+            return [self._copy(v) for _, v in sorted(self._robots.items())]
+
+    @staticmethod
+    def _copy(v: RobotView) -> RobotView:
+        return RobotView(v.manufacturer, v.serial, v.connection, v.state, list(v.history))
+
+    @property
+    def estop_held(self) -> dict[str, Any] | None:
+        """The retained fleet e-stop's parameters while it is held, else None."""
+        with self._cond:
+            return dict(self._estop) if self._estop else None
+
+    def find(self, robot: str) -> RobotView:
+        """The robot named ``serial`` or ``manufacturer/serial``.
+
+        Raises:
+            LookupError: unknown or ambiguous (the message lists the fleet).
+        """
+        with self._cond:
+            if "/" in robot:
+                man, _, ser = robot.partition("/")
+                hits = [v for k, v in self._robots.items() if k == (man, ser)]
+            else:
+                hits = [v for k, v in self._robots.items() if k[1] == robot]
+            known = ", ".join(f"{a}/{b}" for a, b in sorted(self._robots)) or "none"
+        if not hits:
+            raise LookupError(f"no robot {robot!r} in the fleet (known: {known})")
+        if len(hits) > 1:
+            raise LookupError(f"{robot!r} is ambiguous: {', '.join(v.key for v in hits)}; give manufacturer/serial")
+        return self._copy(hits[0])
+
+    def wait_until(self, predicate: Callable[[list[RobotView]], bool], timeout: float | None = None) -> bool:
+        """Wait until ``predicate(robots())`` holds (checked on every message)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate([self._copy(v) for _, v in sorted(self._robots.items())]),
+                                       self.timeout if timeout is None else timeout)
+
+    # ---------------------------------------------------------------- commands
+    def _header(self, manufacturer: str, serial: str, topic: str) -> dict[str, Any]:
+        h = self._headers.setdefault(f"{manufacturer}/{serial}", m.Headers(manufacturer, serial))
+        return h.take(topic)
+
+    def send_actions(self, robot: str, actions: list[dict[str, Any]]) -> RobotView:
+        """Publish an instantActions message (already built actions) to one robot."""
+        view = self.find(robot)
+        msg = m.instant_actions(self._header(view.manufacturer, view.serial, "instantActions"), actions)
+        info = self._client.publish(self.topics.robot(view.manufacturer, view.serial, "instantActions"),
+                                    m.encode(msg), qos=0)
+        info.wait_for_publish(self.timeout)
+        return view
+
+    def send_raw(self, robot: str, payload: bytes) -> None:
+        """Publish ``payload`` as-is on a robot's instantActions topic (for tests of refusals)."""
+        view = self.find(robot)
+        self._client.publish(self.topics.robot(view.manufacturer, view.serial, "instantActions"),
+                             payload, qos=0).wait_for_publish(self.timeout)
+
+    def act(self, robot: str, action_type: str, *, timeout: float | None = None, **parameters: str) -> dict[str, Any]:
+        """Run one instant action on ``robot`` and wait for FINISHED or FAILED.
+
+        Returns:
+            Its actionState (``actionStatus`` FINISHED).
+
+        Raises:
+            ActionFailed: FAILED (``code`` is the robot's ``actionResult``).
+            FleetUnavailable: ``timeout`` (no final state in time).
+            LookupError: unknown robot.
+        """
+        action_id = uuid.uuid4().hex
+        view = self.send_actions(robot, [m.action(action_type, action_id, **parameters)])
+        key = (view.manufacturer, view.serial)
+        final = (m.FINISHED, m.FAILED)
+
+        def done(_: Any) -> bool:
+            a = self._robots[key].action(action_id)
+            return a is not None and a.get("actionStatus") in final
+
+        if not self.wait_until(done, timeout):
+            raise FleetUnavailable("timeout", f"robot {view.key}: no final state for {action_type} "
+                                   f"(actionId {action_id}) within {self.timeout if timeout is None else timeout:g} s")
+        a = self.find(view.key).action(action_id) or {}
+        if a.get("actionStatus") == m.FAILED:
+            raise ActionFailed(str(a.get("actionResult")), f"robot {view.key}: {action_type} failed: "
+                               f"{a.get('resultDescription') or a.get('actionResult')}")
+        return a
+
+    def _publish_estop(self, action_type: str, **parameters: str) -> None:
+        msg = m.instant_actions({"headerId": self._estop_header(), "timestamp": m.timestamp(),
+                                 "version": VERSION, "manufacturer": "*", "serialNumber": "*"},
+                                [m.action(action_type, uuid.uuid4().hex, **parameters)])
+        info = self._client.publish(self.topics.estop, m.encode(msg), qos=1, retain=True)
+        info.wait_for_publish(self.timeout)
+
+    def _estop_header(self) -> int:
+        h = self._headers.setdefault("*", m.Headers("*", "*"))
+        return int(h.take("estop")["headerId"])
+
+    def estop(self, *, operator: str, reason: str = "", wait: float | None = None) -> list[RobotView]:
+        """Hold the fleet e-stop (retained): every robot disarms and refuses arm.
+
+        Returns:
+            The ONLINE robots that did NOT confirm within ``wait`` seconds (held and
+            neither armed nor disarming); empty when all did. ``wait=0`` does not wait.
+        """
+        self._publish_estop(m.FLEET_ESTOP, operator=operator, reason=reason)
+        return self._unconfirmed(lambda v: v.held and v.safety_state not in _LIVE, wait)
+
+    def release(self, *, operator: str, reason: str, wait: float | None = None) -> list[RobotView]:
+        """Release the fleet e-stop. Returns the ONLINE robots still reporting held."""
+        self._publish_estop(m.FLEET_RELEASE, operator=operator, reason=reason)
+        return self._unconfirmed(lambda v: not v.held, wait)
+
+    def _unconfirmed(self, ok: Callable[[RobotView], bool], wait: float | None) -> list[RobotView]:
+        def pending(views: list[RobotView]) -> list[RobotView]:
+            return [v for v in views if v.connection == m.ONLINE and not ok(v)]
+
+        if wait != 0:
+            self.wait_until(lambda views: not pending(views), wait)
+        return pending(self.robots())
+
+
+# States in which a robot's hardware may still be live (not yet made safe).
+_LIVE = frozenset({str(SafetyState.ARMED), str(SafetyState.DISARMING)})

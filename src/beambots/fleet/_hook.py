@@ -1,0 +1,36 @@
+"""The one place a robot's fleet link is started and stopped (called by ``Robot``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ._config import Fleet, from_environment
+
+__all__ = ["attach", "detach"]
+
+
+def attach(robot: Any) -> Any:
+    """Start ``robot``'s fleet link if it has a fleet (settings, else the environment).
+
+    Returns:
+        The running :class:`~beambots.fleet.FleetLink`, or None (no fleet: no network).
+
+    Raises:
+        DefinitionError: ``BEAMBOTS_FLEET_URL`` (or a sibling variable) is malformed.
+        FleetUnavailable: ``missing_extra`` (paho-mqtt is not installed).
+    """
+    fleet: Fleet | None = getattr(robot.settings, "fleet", None) or from_environment()
+    if fleet is None:
+        return None
+    from .. import operator as _operator
+    from ._link import FleetLink
+
+    link = FleetLink(robot, fleet, guardian_health=lambda: _operator.robot_status(robot).get("guardian"))
+    link.start()
+    return link
+
+
+def detach(link: Any) -> None:
+    """Stop a link made by :func:`attach` (None: nothing to do)."""
+    if link is not None:
+        link.close()
