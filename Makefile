@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 
-.PHONY: venv verify generate test test-fast demo bench spec-diff clean
+.PHONY: venv verify generate test test-fast demo fleet-demo bench spec-diff clean
 
 # The environment is (re)built when missing or when pyproject.toml changes.
 $(STAMP): pyproject.toml
@@ -30,6 +30,10 @@ test: $(STAMP)
 ## demo: the simulated robot, end to end
 demo: $(STAMP)
 	$(BIN)/beambots demo
+
+## fleet-demo: Mosquitto and five simulated robot processes: arm, fleet e-stop, SIGKILL, release
+fleet-demo: $(STAMP)
+	$(BIN)/python -m beambots.fleet.demo
 
 ## bench: every benchmark under bench/ (figures and ratios; not tests)
 bench: $(STAMP)

@@ -243,6 +243,23 @@ class FleetClient:
             raise LookupError(f"{robot!r} is ambiguous: {', '.join(v.key for v in hits)}; give manufacturer/serial")
         return self._copy(hits[0])
 
+    def wait_for(self, robot: str, timeout: float | None = None) -> RobotView:
+        """Wait until ``robot`` is known and has published a state; returns its view.
+
+        Raises:
+            LookupError: not seen within ``timeout``.
+        """
+        def seen(_: Any) -> bool:
+            try:
+                return self.find(robot).state is not None
+            except LookupError:
+                return False
+
+        if not self.wait_until(seen, timeout):
+            self.find(robot)  # raises with the fleet listed
+            raise LookupError(f"robot {robot!r} has published no state yet")
+        return self.find(robot)
+
     def wait_until(self, predicate: Callable[[list[RobotView]], bool], timeout: float | None = None) -> bool:
         """Wait until ``predicate(robots())`` holds (checked on every message)."""
         with self._cond:

@@ -85,6 +85,7 @@ class FleetLink:
         self._headers = m.Headers(self.manufacturer, self.serial)
         self._events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self._lock = threading.Lock()  # guards the small records below, never held while calling out
+        self._publish_lock = threading.Lock()  # builds and sends one state message at a time
         self._hold: dict[str, Any] | None = None
         self._actions: collections.OrderedDict[str, m.ActionRecord] = collections.OrderedDict()
         self._seen: collections.OrderedDict[str, None] = collections.OrderedDict()
@@ -92,6 +93,7 @@ class FleetLink:
         self._msg_errors: collections.deque[dict[str, Any]] = collections.deque(maxlen=KEEP_ERRORS)
         self._running: set[threading.Thread] = set()
         self._connected = threading.Event()
+        self._online = threading.Event()  # the broker acknowledged our ONLINE
         self._connected_since: str | None = None
         self._down_since: float | None = clock()  # not connected yet counts as down
         self._deadman_running = False  # a deadman disarm is in flight
@@ -118,7 +120,7 @@ class FleetLink:
         ctl = self.robot.safety_controller
         ctl.add_arm_gate(self.robot.name, self)
         ps = self.robot.pubsub
-        self._subs = [ps.subscribe_callback(("state_machine",), lambda msg: self._events.put(("publish", None))),
+        self._subs = [ps.subscribe_callback(("state_machine",), self._on_transition),
                       ps.subscribe_callback(("safety", "error"), self._on_hardware_error)]
         self._thread.start()
         a = self.fleet.address
@@ -167,7 +169,8 @@ class FleetLink:
         return self._connected.is_set()
 
     def wait_connected(self, timeout: float | None = None) -> bool:
-        return self._connected.wait(timeout)
+        """Wait until the broker acknowledged this connection's ONLINE (True) or ``timeout``."""
+        return self._online.wait(timeout)
 
     @property
     def hold(self) -> dict[str, Any] | None:
@@ -230,6 +233,13 @@ class FleetLink:
             self._events.put(("publish", None))
 
     # ------------------------------------------------ pubsub callbacks (dispatcher)
+    def _on_transition(self, msg: Any) -> None:
+        if getattr(msg.payload, "to_state", None) == SafetyState.ARMED:
+            with self._lock:
+                # Arming means someone judged the robot fit: earlier warnings are history.
+                self._hw_errors.clear()
+        self._events.put(("publish", None))
+
     def _on_hardware_error(self, msg: Any) -> None:
         p = msg.payload
         with self._lock:
@@ -269,14 +279,24 @@ class FleetLink:
                     self._down_since = None
                     self._connected_since = m.timestamp()
                 self._connected.set()
-                self._client.publish(self._t["connection"], m.encode(m.connection(
+                info = self._client.publish(self._t["connection"], m.encode(m.connection(
                     self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
+                self._publish_state()
+                last_state = self._clock()
+                try:
+                    # Only the connect waits (one round trip), so that "online" means the
+                    # broker holds our ONLINE: nothing else on this thread waits on it.
+                    info.wait_for_publish(self.fleet.keepalive * 2)
+                except (RuntimeError, ValueError) as exc:
+                    log.info("robot %s: ONLINE not confirmed: %s", self.robot.name, exc)
+                if info.is_published():
+                    self._online.set()
                 log.info("robot %s: fleet link up (%s)", self.robot.name, self.fleet.address)
-                publish = True
             elif kind == "disconnected":
                 if self._connected.is_set():
                     log.warning("robot %s: fleet link lost (%s)", self.robot.name, arg)
                 self._connected.clear()
+                self._online.clear()
                 with self._lock:
                     if self._down_since is None:
                         self._down_since = self._clock()
@@ -401,7 +421,8 @@ class FleetLink:
         """Body of an action thread: the safety API, exactly as any caller uses it."""
         assert a.action_id is not None
         self._record(a.action_id, a.action_type, m.RUNNING)
-        self._events.put(("publish", None))
+        # Published here, before the action runs, so RUNNING is seen even when it ends at once.
+        self._publish_state()
         robot = self.robot
         try:
             if a.action_type == m.ARM:
@@ -464,17 +485,16 @@ class FleetLink:
         with self._lock:
             actions = list(self._actions.values())
             hw = list(self._hw_errors)
-            if snap.safety_state == SafetyState.ARMED:
-                # Arming means someone judged the robot fit: earlier warnings are history.
-                self._hw_errors.clear()
-                hw = []
             msgs = list(self._msg_errors)
         return m.state(self._headers.take("state"), snap, actions, hw, msgs)
 
     def _publish_state(self) -> None:
         # Retained (beyond VDA 5050, which asks it only of connection and factsheet) so
         # `beambots fleet status` sees every robot's last state and its age at once.
-        self._client.publish(self._t["state"], m.encode(self.state_message()), qos=0, retain=True)
+        # One at a time: a state's headerId order is its content's order.
+        with self._publish_lock:
+            if self._connected.is_set():
+                self._client.publish(self._t["state"], m.encode(self.state_message()), qos=0, retain=True)
 
     def _publish_factsheet(self) -> None:
         cls = type(self.robot)

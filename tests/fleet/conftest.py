@@ -1,0 +1,235 @@
+"""Fleet fixtures: a real Mosquitto per test, a recorder that validates every message
+published on it against the VDA 5050 schemas, in-process and subprocess robots."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+import paho.mqtt.client as mqtt
+import pytest
+
+from beambots import Actuator, Joint, Link, Robot, Settings
+from beambots.fleet import Fleet, FleetClient, LocalBroker
+from beambots.fleet._broker import find_mosquitto
+
+SCHEMAS = Path(__file__).with_name("vda5050")
+WAIT = 30.0  # a bound for a loaded machine, never a timing claim
+TIMESTAMP = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z")
+
+if find_mosquitto() is None and os.environ.get("CI"):
+    raise RuntimeError("mosquitto is not installed; .ci/run installs it (fleet tests must run in CI)")
+
+
+def _validator(name: str) -> jsonschema.protocols.Validator:
+    schema = json.loads((SCHEMAS / f"{name}.schema").read_text())
+    cls = jsonschema.validators.validator_for(schema)
+    return cls(schema, format_checker=cls.FORMAT_CHECKER)
+
+
+VALIDATORS = {n: _validator(n) for n in ("connection", "state", "instantActions", "factsheet")}
+
+
+def validate(topic_kind: str, msg: dict[str, Any]) -> None:
+    """Validate one message against its VDA 5050 schema, and the header's timestamp form."""
+    VALIDATORS[topic_kind].validate(msg)
+    assert TIMESTAMP.fullmatch(msg["timestamp"]), msg["timestamp"]
+
+
+class Recorder:
+    """Subscribes to everything of the fleet and keeps every message, in order."""
+
+    def __init__(self, broker: LocalBroker, user: str | None = None) -> None:
+        self.messages: list[tuple[str, dict[str, Any] | bytes, bool]] = []
+        self.cond = threading.Condition()
+        self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=f"recorder-{id(self)}")
+        if user is not None:
+            self.client.username_pw_set(user, broker.users[user])
+        if broker.tls:
+            self.client.tls_set(ca_certs=broker.ca_file)
+        self.client.on_message = self._on_message
+        subscribed = threading.Event()
+        self.client.on_subscribe = lambda *a: subscribed.set()
+        self.client.on_connect = lambda c, *a: c.subscribe(f"{broker.interface}/#", qos=1)
+        self.client.connect(broker.host, broker.port)
+        self.client.loop_start()
+        assert subscribed.wait(WAIT), "recorder did not subscribe"
+
+    def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
+        try:
+            body: dict[str, Any] | bytes = json.loads(msg.payload)
+        except ValueError:
+            body = msg.payload
+        with self.cond:
+            self.messages.append((msg.topic, body, bool(msg.retain)))
+            self.cond.notify_all()
+
+    def of(self, serial: str, kind: str) -> list[dict[str, Any]]:
+        with self.cond:
+            return [b for t, b, _ in self.messages if t.endswith(f"/{serial}/{kind}") and isinstance(b, dict)]
+
+    def wait(self, pred: Callable[[], bool], timeout: float = WAIT) -> bool:
+        with self.cond:
+            return self.cond.wait_for(pred, timeout)
+
+    def wait_state(self, serial: str, pred: Callable[[dict[str, Any]], bool], timeout: float = WAIT) -> dict[str, Any]:
+        found: list[dict[str, Any]] = []
+
+        def check() -> bool:
+            for t, b, _ in reversed(self.messages):
+                if t.endswith(f"/{serial}/state") and isinstance(b, dict):
+                    if pred(b):
+                        found.append(b)
+                        return True
+                    return False
+            return False
+
+        assert self.wait(check, timeout), f"no state of {serial} matched; last: {self.of(serial, 'state')[-1:]}"
+        return found[0]
+
+    def close(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+
+    def check_all(self) -> int:
+        """Every robot message validates; headerIds of each robot topic count up by one."""
+        last: dict[str, int] = {}
+        n = 0
+        with self.cond:
+            msgs = list(self.messages)
+        for topic, body, retained in msgs:
+            kind = topic.rsplit("/", 1)[-1]
+            if topic.endswith("/beambots/estop"):
+                kind = "instantActions"  # the fleet e-stop is an instantActions message to all
+            elif kind not in VALIDATORS or topic.count("/") != 4:
+                continue
+            if not isinstance(body, dict):
+                continue
+            if kind == "instantActions" and body.get("_raw_test"):
+                continue
+            validate(kind, body)
+            n += 1
+            if kind in ("state", "factsheet") and not retained:
+                prev = last.get(topic)
+                if prev is not None:
+                    assert body["headerId"] == prev + 1, (topic, prev, body["headerId"])
+                last[topic] = body["headerId"]
+        return n
+
+
+@pytest.fixture
+def broker() -> Any:
+    with LocalBroker() as b:
+        rec = Recorder(b)
+        b.recorder = rec
+        yield b
+        rec.close()
+        rec.check_all()
+
+
+class _Servo(Actuator):
+    def start(self, ctx: Any) -> None:
+        ctx.register_disarm({"path": "/".join(ctx.path)})
+
+    @staticmethod
+    def disarm(opts: Any) -> None:
+        return None
+
+
+def fleet_robot(fleet: Fleet, base: type[Robot] | None = None, **attrs: Any) -> type[Robot]:
+    """A robot class whose settings carry ``fleet`` (the URL is known only at run time)."""
+    ns: dict[str, Any] = {"settings": Settings(fleet=fleet),
+                          "topology": Link("base", Joint("j1", Actuator("servo", _Servo)))}
+    ns.update(attrs)
+    return type("FleetTestRobot", (base or Robot,), ns)
+
+
+@pytest.fixture
+def start_robot() -> Any:
+    started: list[Robot] = []
+
+    def start(fleet: Fleet, name: str, **attrs: Any) -> Robot:
+        r = fleet_robot(fleet, **attrs).start(name=name)
+        started.append(r)
+        return r
+
+    yield start
+    for r in started:
+        r.stop()
+
+
+class SimProcess:
+    """``python -m beambots.fleet._sim`` as a real subprocess; its lines in a queue."""
+
+    def __init__(self, url: str, serial: str, *extra: str, wait_ready: bool = True) -> None:
+        self.serial = serial
+        self.proc = subprocess.Popen([sys.executable, "-m", "beambots.fleet._sim", "--url", url, "--serial", serial,
+                                      *extra], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        if wait_ready:
+            line = self.next_line()
+            assert line == f"ready {serial}", line
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.strip())
+        self.lines.put("")
+
+    def next_line(self, timeout: float = WAIT) -> str:
+        return self.lines.get(timeout=timeout)
+
+    def callbacks(self, n: int) -> list[str]:
+        got = []
+        while len(got) < n:
+            line = self.next_line()
+            assert line, "robot process ended"
+            if line.startswith("callback "):
+                got.append(line)
+        return got
+
+    def stop(self) -> None:
+        if self.proc.poll() is None and self.proc.stdin is not None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(WAIT)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(WAIT)
+
+    def kill(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
+@pytest.fixture
+def sims() -> Any:
+    made: list[SimProcess] = []
+
+    def start(url: str, serial: str, *extra: str) -> SimProcess:
+        s = SimProcess(url, serial, *extra)
+        made.append(s)
+        return s
+
+    yield start
+    for s in made:
+        s.stop()
+
+
+@pytest.fixture
+def operator_client(broker: LocalBroker) -> Any:
+    with FleetClient(broker.url) as c:
+        yield c
