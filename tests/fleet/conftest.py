@@ -136,6 +136,31 @@ def broker() -> Any:
         rec.check_all()
 
 
+USERS = {"sec1": "pw-sec1", "sec2": "pw-sec2", "op": "pw-op"}
+
+
+@pytest.fixture
+def secure_broker_factory() -> Any:
+    """``make(tls=None | (cert, key), ca_file=None)``: a broker with the documented
+    password file and ACL (robots sec1, sec2; operator op), recorded as op."""
+    made: list[tuple[LocalBroker, Recorder]] = []
+
+    def make(tls: tuple[str, str] | None = None, ca_file: str | None = None) -> LocalBroker:
+        b = LocalBroker(users=USERS, operators=("op",), tls=tls)
+        b.ca_file = ca_file
+        b.start()
+        rec = Recorder(b, user="op")
+        b.recorder = rec
+        made.append((b, rec))
+        return b
+
+    yield make
+    for b, rec in made:
+        rec.close()
+        b.stop()
+        rec.check_all()
+
+
 class _Servo(Actuator):
     def start(self, ctx: Any) -> None:
         ctx.register_disarm({"path": "/".join(ctx.path)})
@@ -209,10 +234,14 @@ class SimProcess:
                 self.proc.kill()
                 self.proc.wait()
         self._reader.join(WAIT)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
 
     def kill(self) -> None:
         self.proc.kill()
         self.proc.wait()
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
 
 
 @pytest.fixture

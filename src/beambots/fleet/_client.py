@@ -116,32 +116,39 @@ class FleetClient:
         Raises:
             FleetUnavailable: ``unreachable``, ``refused`` (credentials) or ``timeout``.
         """
+        failed = None
         try:
             self._client.connect(self.address.host, self.address.port, keepalive=10)
         except OSError as exc:
-            raise FleetUnavailable("unreachable", f"cannot reach the broker at {self.address}: {exc}") from None
+            failed = f"cannot reach the broker at {self.address}: {exc}"
+        if failed is not None:
+            # Raised outside the handler: the failed socket (a TLS handshake's) must not
+            # live on in the traceback.
+            raise FleetUnavailable("unreachable", failed)
         self._client.loop_start()
+        # Never close() while holding the condition: paho's thread needs it to finish.
         with self._cond:
-            if not self._cond.wait_for(lambda: self._connect_result is not None, self.timeout):
-                self.close()
-                raise FleetUnavailable("timeout", f"no answer from the broker at {self.address} within "
-                                       f"{self.timeout:g} s")
-            if is_failure(self._connect_result):
-                result = self._connect_result
-                self.close()
-                raise FleetUnavailable("refused", f"the broker at {self.address} refused the connection: "
-                                       f"{reason_text(result)}")
+            answered = self._cond.wait_for(lambda: self._connect_result is not None, self.timeout)
+            result = self._connect_result
+        if not answered:
+            self.close()
+            raise FleetUnavailable("timeout", f"no answer from the broker at {self.address} within "
+                                   f"{self.timeout:g} s")
+        if is_failure(result) or result == "disconnected":
+            self.close()
+            raise FleetUnavailable("refused", f"the broker at {self.address} refused the connection: "
+                                   f"{reason_text(result)}")
         self._client.subscribe([(self.topics.every("connection"), 1), (self.topics.every("state"), 0),
                                 (self.topics.estop, 1), (self._probe_topic, 1)])
         # The broker sends a subscription's retained messages before anything published
         # after it: once our own probe comes back, the retained picture is complete.
         self._client.publish(self._probe_topic, self._nonce.encode(), qos=1)
         with self._cond:
-            if not self._cond.wait_for(lambda: self._synced, self.timeout):
-                self.close()
-                raise FleetUnavailable("timeout", f"the broker at {self.address} did not echo our probe within "
-                                       f"{self.timeout:g} s (does this account may read and write "
-                                       f"{self._probe_topic}?)")
+            synced = self._cond.wait_for(lambda: self._synced, self.timeout)
+        if not synced:
+            self.close()
+            raise FleetUnavailable("timeout", f"the broker at {self.address} did not echo our probe within "
+                                   f"{self.timeout:g} s (may this account read and write {self._probe_topic}?)")
         return self
 
     def close(self) -> None:
