@@ -91,7 +91,7 @@ def _client(args: argparse.Namespace) -> FleetClient:
     if not url:
         raise _Fail(2, f"no broker: give --url mqtt://host:1883 or set {ENV_URL}")
     ca = args.ca_file or os.environ.get(ENV_CA_FILE) or None
-    return FleetClient(url, interface=args.interface, ca_file=ca, timeout=args.timeout).connect()
+    return FleetClient(url, interface=args.interface, ca_file=ca, timeout=args.timeout)  # `with` connects
 
 
 def _status(args: argparse.Namespace) -> int:

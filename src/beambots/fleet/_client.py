@@ -115,7 +115,11 @@ class FleetClient:
 
         Raises:
             FleetUnavailable: ``unreachable``, ``refused`` (credentials) or ``timeout``.
+            RuntimeError: already connected (a second connection would have the
+                same client id, and the broker would drop the first).
         """
+        if self._connect_result is not None:
+            raise RuntimeError("FleetClient.connect(): already connected (use it once, or `with` alone)")
         failed = None
         try:
             self._client.connect(self.address.host, self.address.port, keepalive=10)
