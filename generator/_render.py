@@ -25,6 +25,7 @@ __all__ = ["FILES", "REPO_ROOT", "render_all", "spec_label"]
 
 #: The checkout this generator lives in (``generator/`` sits beside ``src/`` and ``spec/``).
 REPO_ROOT = Path(__file__).resolve().parent.parent
+_IN_CHECKOUT = (REPO_ROOT / "pyproject.toml").is_file()
 
 #: Output file name -> template name, in the order files are rendered and reported.
 FILES: dict[str, str] = {
@@ -60,6 +61,10 @@ def spec_label(spec: Spec) -> str:
     else:
         path = Path(source)
         try:
+            if not _IN_CHECKOUT:
+                # Installed (REPO_ROOT is site-packages): the shipped spec lives in
+                # beambots/_spec/, but its generated code names it as the checkout did.
+                raise ValueError(source)
             label = path.resolve().relative_to(REPO_ROOT).as_posix()
         except ValueError:
             label = f"spec/{path.name}"

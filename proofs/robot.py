@@ -38,7 +38,8 @@ from typing import Any
 import z3
 
 from beambots.errors import SpecError
-from beambots.spec import Spec, find_spec_file, load_spec
+from beambots._resources import default_spec, warn_if_not_installed
+from beambots.spec import Spec, load_spec
 
 from ._encoding import Encoding
 from ._obligations import (DEFAULT_DEPTH, ObligationResult, Query, Verdict, check_all, names_or_none, registrar,
@@ -367,25 +368,11 @@ class _BadInput(Exception):
     """A target or spec ``main`` cannot use; the message names it (exit 2)."""
 
 
-def find_spec(start: Path | None = None) -> Path | None:
-    """The spec a robot is proved against when none is given.
-
-    ``spec/safety.toml`` in ``start`` (default: the current folder) or the nearest
-    folder above it; else the repository's own (an editable install keeps ``proofs/``
-    beside ``spec/``); None when neither exists.
-    """
-    found = find_spec_file(start)
-    if found is not None:
-        return found
-    repo = Path(__file__).resolve().parent.parent / "spec" / "safety.toml"
-    return repo if repo.is_file() else None
-
-
-def _find_spec() -> Path:
-    found = find_spec()
-    if found is None:
-        raise _BadInput(f"no spec/safety.toml in {Path.cwd()} or above (give --spec PATH)")
-    return found
+def find_spec(start: Path | None = None) -> Path:
+    """The spec a robot is proved against when none is given: ``spec/safety.toml`` of the
+    checkout around ``start`` (default: the current folder), else the spec the installed
+    runtime executes (shipped as package data)."""
+    return default_spec(start)
 
 
 def _load_robot(target: str) -> tuple[type, Any]:
@@ -438,10 +425,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--depth must be at least 1, got {args.depth}")
     try:
         robot_cls, definition = _load_robot(args.target)
-        spec_path = Path(args.spec) if args.spec else _find_spec()
+        spec_path = Path(args.spec) if args.spec else find_spec()
         if not spec_path.is_file():
             raise _BadInput(f"spec file {str(spec_path)!r} does not exist")
         spec = load_spec(spec_path)
+        if args.spec:
+            warn_if_not_installed(spec_path, spec.sha256)
         spec_results = check_all(spec, depth=args.depth)
         robot_results = check_robot(definition, spec, depth=args.depth)
     except (_BadInput, SpecError) as exc:

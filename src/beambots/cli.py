@@ -16,26 +16,33 @@ from pathlib import Path
 
 from .errors import BeambotsError, SpecError
 
-DEFAULT_SPEC = Path("spec") / "safety.toml"
-
-
 def _spec_path(arg: str | None) -> Path:
-    from .spec import find_spec_file
+    """The spec a command works on: ``arg``, else the checkout's ``spec/safety.toml``
+    around the current folder, else the spec the installed runtime executes."""
+    from ._resources import default_spec
 
-    if arg:
-        return Path(arg)
-    found = find_spec_file()
-    if found is None:
-        raise SpecError(f"no {DEFAULT_SPEC} here or in any parent folder; pass the spec path",
-                        path=str(DEFAULT_SPEC))
-    return found
+    return Path(arg) if arg else default_spec()
+
+
+def _warn_if_not_installed(spec_path: Path, sha256: str) -> None:
+    from ._resources import warn_if_not_installed
+
+    warn_if_not_installed(spec_path, sha256)
+
+
+def _installed_sha256() -> str:
+    from ._resources import installed_spec_sha256
+
+    return installed_spec_sha256()
 
 
 def _generated_dir(spec_path: Path) -> Path:
-    return spec_path.resolve().parent.parent / "src" / "beambots" / "_generated"
+    from ._resources import generated_dir_for
+
+    return generated_dir_for(spec_path)
 
 
-def _need(module: str, extra: str = "dev"):
+def _need(module: str, extra: str = "proofs"):
     import importlib
 
     try:
@@ -58,6 +65,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
     spec_path = _spec_path(args.target)
     t0 = time.perf_counter()
     spec = load_spec(spec_path)
+    if args.target:
+        _warn_if_not_installed(spec_path, spec.sha256)
     print(f"spec {spec_path}: {len(spec.states)} states, {len(spec.events)} events, "
           f"{len(spec.outcomes)} pairs, {len(spec.invariants)} invariants (sha256:{spec.sha256[:12]})")
     results = proofs.check_all(spec, depth=args.depth)
@@ -97,8 +106,16 @@ def cmd_generate(args: argparse.Namespace) -> int:
 def cmd_diagram(args: argparse.Namespace) -> int:
     from .spec import load_spec
 
+    spec_path = _spec_path(args.spec)
+    spec = load_spec(spec_path)
+    if args.spec:
+        _warn_if_not_installed(spec_path, spec.sha256)
+    shipped = _generated_dir(spec_path) / "safety.mmd"
+    if shipped.is_file() and spec.sha256 == _installed_sha256():
+        # The diagram of the spec the runtime executes ships with it: no jinja2 needed.
+        sys.stdout.write(shipped.read_text(encoding="utf-8"))
+        return 0
     generator = _need("beambots_generator")
-    spec = load_spec(_spec_path(args.spec))
     sys.stdout.write(generator.render_all(spec)["safety.mmd"])
     return 0
 
@@ -109,9 +126,19 @@ def _demo_main() -> int:
     return run()
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("beambots")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="beambots", description="beambots: the safety layer for Python robots. "
                                 "Exit codes: 0 ok, 1 a check failed or the safety system refused, 2 bad input.")
+    p.add_argument("--version", action="version", version=f"beambots {_version()}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     v = sub.add_parser("verify", help="prove the spec (or a robot definition), score mutants, check drift",

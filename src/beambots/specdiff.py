@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import BeambotsError, SpecError
-from .spec import Outcome, Spec, find_spec_file, load_spec, loads_spec
+from .spec import Outcome, Spec, load_spec, loads_spec
 
 __all__ = [
     "JSON_FORMAT", "SpecDiffError", "Side", "Change", "ObligationStatus", "ObligationDelta",
@@ -738,9 +738,7 @@ def _robot_obligations(old: Side, new: Side, depth: int,
     here = Path(cwd) if cwd is not None else Path.cwd()
     # The working tree's spec when there is one, else the spec beambots was built from
     # (the robot proofs' own rule, so verify and spec-diff check against the same file).
-    spec_path = find_spec_file(here) or robot_proofs.find_spec(here)
-    if spec_path is None:
-        return None, "robot proofs not run: no spec/safety.toml in this folder or above"
+    spec_path = robot_proofs.find_spec(here)
     spec = load_spec(spec_path)
     return (check(old.robot, spec, depth=depth), check(new.robot, spec, depth=depth)), ""
 
