@@ -120,10 +120,10 @@ def cmd_diagram(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demo_main() -> int:
+def _demo_main(args: argparse.Namespace) -> int:
     from .demo import run
 
-    return run()
+    return run(keep=args.keep)
 
 
 def _version() -> str:
@@ -166,7 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
                         description="A simulated 3-servo Dynamixel arm with a watchdog, the guardian and the "
                         "journal: arm, a command, a hardware error, a transient and a persistent crash, "
                         "force-disarm, re-arm, and SIGKILL of the robot process while armed.")
-    dm.set_defaults(func=lambda args: _demo_main())
+    dm.add_argument("--keep", action="store_true", help="keep the journal and the robot log afterwards")
+    dm.set_defaults(func=_demo_main)
 
     specdiff.add_parser(sub)
     _cli_ops.add_commands(sub)  # status, arm, disarm, force-disarm, journal, guardian

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ import pytest
 @pytest.mark.slow
 def test_demo_runs_end_to_end():
     exe = Path(sys.executable).with_name("beambots")
+    before = set(Path(tempfile.gettempdir()).glob("beambots-demo-*"))
     r = subprocess.run([str(exe), "demo"], capture_output=True, text=True, timeout=120)
     out = r.stdout
     assert r.returncode == 0, out + r.stderr
@@ -26,7 +28,7 @@ def test_demo_runs_end_to_end():
         "state error → disarmed  (cause: api)",
         "guardian turned torque off",
         "watchdog cut actuator power",
-        "transition    armed → disarmed (guardian)",
+        "transition    armed → disarmed (cause: guardian)",
         "would start in disarmed (cause guardian)",
         "demo: all 10 steps did what the spec says",
     ]
@@ -35,3 +37,10 @@ def test_demo_runs_end_to_end():
         found = out.find(line, pos)
         assert found >= 0, f"narration lacks (in order) {line!r}:\n{out}"
         pos = found
+    # Told for a newcomer: no raw reprs, each transition under the step that made it.
+    assert "ChildRestarted(" not in out and "SupervisorStopped(" not in out, out
+    step7 = out.index("── step 7")
+    assert out.index("state error → disarmed", step7) < out.index("── step 8"), out
+    assert " 1 pulses" not in out
+    # Nothing left behind on success.
+    assert set(Path(tempfile.gettempdir()).glob("beambots-demo-*")) <= before

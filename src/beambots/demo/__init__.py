@@ -15,6 +15,7 @@ import argparse
 import json
 import os
 import queue
+import shutil
 import signal
 import subprocess
 import sys
@@ -44,6 +45,9 @@ class _Narrator:
         self.steps = 0
         self.transitions: list[dict[str, Any]] = []
         self.seen = 0  # transitions already matched by expect_state
+        # Supervision events of a crash loop arrive by the dozen; while ``tally`` is a
+        # Counter they are counted and told as one summary instead of line by line.
+        self.tally: Counter[str] | None = None
 
     def expect_state(self, to_state: str, what: str) -> dict[str, Any]:
         """The next transition into ``to_state`` (it may already have been narrated)."""
@@ -59,6 +63,29 @@ class _Narrator:
             self.expect(lambda e: e["event"] == "transition", what)
             found = pending()
         return found
+
+    def _supervision(self, e: dict[str, Any]) -> None:
+        who = _component_name(e.get("supervisor", "?"))
+        if e["kind"] == "ChildRestarted":
+            line = (f"the {who} supervisor restarted {_component_name(e['child'])} "
+                    f"({_REASONS.get(e['reason'], e['reason'])}; restart {e['restart_count']} of the "
+                    f"{e['max_restarts']} it allows in {e['window_seconds']:g} s)")
+            key = f"{who} restarted {_component_name(e['child'])}"
+        elif e["kind"] == "SupervisorStopped" and not e.get("normal", True):
+            line = f"the {who} supervisor gave up: its restart budget is spent (last error: {e.get('error')})"
+            key = f"{who} gave up"
+        else:
+            return  # an orderly stop of a subtree while its parent restarts it
+        if self.tally is None:
+            self.say(line)
+        else:
+            self.tally[key] += 1
+
+    def summarise_supervision(self) -> None:
+        """Tell what the counted supervision events add up to, then narrate normally again."""
+        counts, self.tally = self.tally or Counter(), None
+        for key, n in counts.items():
+            self.say(f"  {key}: {_times(n)}")
 
     def say(self, text: str) -> None:
         self.out.write(f"[{time.monotonic() - self.t0:6.2f} s] {text}\n")
@@ -90,8 +117,8 @@ class _Narrator:
             self.say(f"state {e['from_state']} → {e['to_state']}  (cause: {e['cause']})")
         elif kind == "hardware_error":
             self.say(f"hardware error published on safety/error from {e['path']}: {e['error']}")
-        elif kind == "supervisor" and e["kind"] in ("ChildRestarted", "SupervisorStopped"):
-            self.say(f"supervisor: {e['detail']}")
+        elif kind == "supervisor":
+            self._supervision(e)
         elif kind == "noise":
             self.say(f"(robot said: {e['line']})")
 
@@ -119,17 +146,40 @@ class _Narrator:
         return self.expect(lambda e: e["event"] == "reply" and e["op"] == op, f"the reply to {op!r}")
 
 
+_REASONS = {"exception": "it raised", "start_failed": "it failed to start",
+            "reached_max_restart_intensity": "it gave up"}
+
+
+def _component_name(supervisor: str) -> str:
+    """``link:base/shoulder`` → ``base/shoulder``; ``robot:demo_arm`` → ``demo_arm (root)``."""
+    kind, _, name = supervisor.partition(":")
+    if not name:
+        return supervisor
+    return f"{name} (root)" if kind == "robot" else name
+
+
+def _times(n: int) -> str:
+    return "once" if n == 1 else f"{n} times"
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
 def _check(cond: bool, message: str) -> None:
     if not cond:
         raise DemoFailed(message)
 
 
-def run(out: Any = sys.stdout) -> int:
+def run(out: Any = sys.stdout, *, keep: bool = False) -> int:
+    """Run the demo; its temporary folder (journal, robot log) is removed on success
+    unless ``keep``, and always kept when a step fails, so the log can be read."""
     from ..journal import Journal
     from ..testing import SimulatedDynamixelBus, SimulatedWatchdog
     from ._robot import ROBOT_NAME
 
     n = _Narrator(out)
+    ok = False
     tmp = tempfile.mkdtemp(prefix="beambots-demo-")
     journal = os.path.join(tmp, "journal.db")
     log_path = os.path.join(tmp, "robot.log")
@@ -154,7 +204,7 @@ def run(out: Any = sys.stdout) -> int:
             _check(e["cause"] == "command", f"a routed arm has cause command, got {e['cause']}")
             _check(wd.wait_for_enabled(True, 5), "the heartbeat's enable line never came up")
             n.say(f"armed in {r['ms']:.1f} ms; operational state {r['operational']}; watchdog enabled, "
-                  f"{wd.pulses} pulses so far")
+                  f"{_plural(wd.pulses, 'pulse')} so far")
 
             n.step("run a command: `wave` moves every joint (per-actuator checks allow it: armed, in limits)")
             r = n.request("wave", amplitude=0.5)
@@ -179,8 +229,11 @@ def run(out: Any = sys.stdout) -> int:
             n.step("a persistent fault: the encoder crashes on every start until the topology budget "
                    "(2 restarts) is spent")
             t = time.monotonic()
+            n.tally = Counter()
             n.request("crash_forever")
             e = n.expect_state("error", "the topology failure to park the robot in error")
+            n.say("what the supervision tree did, in short:")
+            n.summarise_supervision()
             _check(e["cause"] == "topology_failure", f"expected cause topology_failure, got {e['cause']}")
             _check(bus.wait_for(lambda: not any(s.torque_enabled for s in bus.servos.values()), 5),
                    "torque was not turned off by the disarm callbacks")
@@ -198,6 +251,7 @@ def run(out: Any = sys.stdout) -> int:
             n.step("the operator acknowledges with force_disarm")
             r = n.request("force_disarm", operator="demo-operator", reason="encoder cable reseated")
             _check(r["ok"] and r["state"] == "disarmed", f"force_disarm failed: {r.get('error')}")
+            n.expect_state("disarmed", "the acknowledged transition to disarmed")
             n.say(f"{r['state']} (recorded operator demo-operator, reason 'encoder cable reseated')")
 
             n.step("re-arm and move again")
@@ -233,15 +287,15 @@ def run(out: Any = sys.stdout) -> int:
             counts = Counter(r.kind for r in recs)
             n.say(f"{len(recs)} records: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
             for rec in recs:
-                if rec.kind in ("transition", "guardian", "force_disarm"):
-                    f = rec.fields
-                    what = (f"{f.get('from_state')} → {f.get('to_state')} ({f.get('cause')})"
-                            if rec.kind == "transition" else json.dumps(f, default=str)[:100])
+                what = _journal_line(rec.kind, rec.fields)
+                if what:
                     n.out.write(f"           #{rec.id:<3} {rec.kind:<13} {what}\n")
             _check(any(r.kind == "guardian" for r in recs), "the journal has no record of the guardian's disarm")
             n.say(f"a restart of {ROBOT_NAME} would start in {start_state[0]} (cause {start_state[1]})")
             n.out.write(f"\ndemo: all {n.steps} steps did what the spec says in "
-                        f"{time.monotonic() - n.t0:.1f} s (robot and guardian log: {log_path})\n")
+                        f"{time.monotonic() - n.t0:.1f} s"
+                        + (f" (journal and robot log kept in {tmp})\n" if keep else "\n"))
+            ok = True
             return 0
         except DemoFailed as exc:
             n.out.write(f"\ndemo FAILED at step {n.steps}: {exc}\n(robot and guardian log: {log_path})\n")
@@ -250,9 +304,30 @@ def run(out: Any = sys.stdout) -> int:
             if n.proc is not None and n.proc.poll() is None:
                 n.proc.kill()
                 n.proc.wait(10)
+            if ok and not keep:
+                shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _journal_line(kind: str, f: dict[str, Any]) -> str | None:
+    """One journal record in words, for the records a newcomer should read."""
+    if kind == "transition":
+        return f"{f.get('from_state')} → {f.get('to_state')} (cause: {f.get('cause')})"
+    if kind == "force_disarm":
+        return f"acknowledged by {f.get('operator')}: {f.get('reason')!r}"
+    if kind == "guardian":
+        bits = [str(f.get("event", "?")).replace("_", " ")]
+        if f.get("reason"):
+            bits.append(f"({str(f['reason']).replace('_', ' ')})")
+        if f.get("state"):
+            bits.append(f"while {f['state']}")
+        if f.get("pid"):
+            bits.append(f"pid {f['pid']}")
+        return " ".join(bits)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``beambots demo``."""
-    argparse.ArgumentParser(prog="beambots demo", description=__doc__.split("\n\n")[0]).parse_args(argv)
-    return run()
+    p = argparse.ArgumentParser(prog="beambots demo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--keep", action="store_true", help="keep the journal and the robot log afterwards")
+    return run(keep=p.parse_args(argv).keep)

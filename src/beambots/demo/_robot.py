@@ -95,6 +95,20 @@ def make_robot(bus_port: str, watchdog_port: str, journal: str, window: float) -
 _out = threading.Lock()
 
 
+def _supervisor_fields(payload: Any) -> dict[str, Any]:
+    """A supervision event as plain fields the narrator can phrase (no reprs)."""
+    fields = {k: getattr(payload, k) for k in ("supervisor", "child", "reason", "restart_count",
+                                               "max_restarts", "window_seconds", "normal")
+              if hasattr(payload, k)}
+    exc = getattr(payload, "exc", None)
+    if exc is not None:
+        root = exc
+        while root.__cause__ is not None:  # the component's own error, not the wrapper's
+            root = root.__cause__
+        fields["error"] = str(root)
+    return fields
+
+
 def emit(**msg: Any) -> None:
     with _out:
         sys.stdout.write(json.dumps(msg, default=str) + "\n")
@@ -111,7 +125,7 @@ def serve(argv: list[str]) -> int:
     robot.pubsub.subscribe_callback(("safety", "error"), lambda m: emit(
         event="hardware_error", path="/".join(m.payload.path), error=str(m.payload.error), t=m.monotonic))
     robot.pubsub.subscribe_callback(("supervisor",), lambda m: emit(
-        event="supervisor", kind=type(m.payload).__name__, detail=repr(m.payload), t=m.monotonic))
+        event="supervisor", kind=type(m.payload).__name__, t=m.monotonic, **_supervisor_fields(m.payload)))
     g = robot._guardian
     emit(event="ready", pid=__import__("os").getpid(), guardian_pid=getattr(g, "guardian_pid", None),
          state=str(safety.state(robot)))
