@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 from safety_helpers import SPEC_PATH, Disarming
@@ -31,3 +32,20 @@ def disarmings() -> Iterator[list[Disarming]]:
     for d in made:
         d.blocker.release.set()
         d.thread.join(60)
+
+
+@pytest.fixture
+def start() -> Iterator[Callable[..., Any]]:
+    """``start(RobotClass)``: the robot started on its own controller, stopped after."""
+    controller = SafetyController(install_shutdown_hooks=False)
+    robots: list[Any] = []
+
+    def _start(cls: Any, **kw: Any) -> Any:
+        r = cls.start(safety_controller=controller, **kw)
+        robots.append(r)
+        return r
+
+    yield _start
+    for r in reversed(robots):
+        r.stop()
+    controller.shutdown()

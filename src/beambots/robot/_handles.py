@@ -26,6 +26,7 @@ class CommandHandle:
         self.flipped = False      # the handler flipped the safety state
         self.abandoned = False    # the routed caller gave up: a later arm must not happen
         self.superseded: BaseException | None = None  # another request was already doing it
+        self.refused: BaseException | None = None  # the flip itself was refused (gate, pre-arm, machine)
 
     def _finish(self, value: Any = None, exc: BaseException | None = None) -> None:
         self._value, self._exc = value, exc

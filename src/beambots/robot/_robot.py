@@ -119,6 +119,8 @@ class _DirectSafety:
             except SafetyError as exc:
                 if exc.code == "already_armed":
                     h.superseded = exc  # another arm got there first: not this command's failure
+                else:
+                    h.refused = exc  # a gate, a pre-arm check or the machine said no: the caller gets that code
                 raise
             h.flipped = True
 
@@ -680,6 +682,8 @@ class Robot:
                 handle.cancel()
             if handle.superseded is not None:
                 raise handle.superseded from exc
+            if handle.refused is not None and not handle.flipped:
+                raise handle.refused from exc
             if not handle.flipped:
                 self._routing_failed(before_flip, cmd, exc, "failed before the flip")
             ctl.fire_routing(self.name, "command_failed_after_flip", cause="command", reason=exc)

@@ -30,10 +30,12 @@ from ._executor import DisarmReport as DisarmReport
 from ._executor import Entry as Entry
 from ._executor import Runner as Runner
 from ._executor import ThreadExecutor as ThreadExecutor
+from ._gates import ArmGate as ArmGate
+from ._gates import Blocker as Blocker
 
 __all__ = [
     "SafetyState", "SafetyController", "ThreadExecutor", "Runner", "Entry", "CallbackResult",
-    "DisarmReport", "CAUSES", "ROUTING_EVENTS", "default_controller",
+    "DisarmReport", "CAUSES", "ROUTING_EVENTS", "ArmGate", "Blocker", "default_controller",
     "arm", "disarm", "force_disarm", "state", "is_armed", "in_error", "is_disarming",
     "register", "report_error", "arm_blockers",
 ]

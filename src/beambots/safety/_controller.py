@@ -28,12 +28,13 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from beambots._generated.safety_machine import TRANSIENT, Event, SafetyState, step
+from beambots._generated.safety_machine import TRANSIENT, Event, RejectCode, SafetyState, step
 from beambots.errors import DisarmFailed, SafetyError
 from beambots.pubsub import DisarmCompleted, HardwareError, PubSub, Transition
 
 from . import _shutdown
 from ._executor import DisarmReport, Entry, Runner, ThreadExecutor
+from ._gates import ArmGate, Blocker
 from ._registry import Registry, Validator
 
 __all__ = ["SafetyController", "CAUSES", "ROUTING_EVENTS"]
@@ -58,7 +59,7 @@ class _Robot:
 
     __slots__ = ("name", "state", "lock", "owner", "driver", "registry", "pubsub", "timeout", "router",
                  "runner", "journal", "causes", "acknowledged", "run_id", "run_done",
-                 "last_report", "leaving")
+                 "last_report", "leaving", "gates")
 
     def __init__(self, name: str, state: SafetyState, pubsub: PubSub, timeout: float,
                  router: Any, runner: Runner, journal: Any, validator: Validator | None,
@@ -84,6 +85,8 @@ class _Robot:
         # cancel_commands action) until its target is committed: the robot still reads
         # armed meanwhile, but must admit no new command (see leaving_armed()).
         self.leaving = False
+        # Replaced, never mutated, so an arm reads it without a lock.
+        self.gates: tuple[ArmGate, ...] = ()
 
 
 _SHARED: list[ThreadExecutor] = []
@@ -282,16 +285,38 @@ class SafetyController:
     def arm_blockers(self, robot: Any) -> list[str]:
         """Every reason an arm would be refused now.
 
-        The machine's rejection code for ``arm`` in the current state, then whatever
-        the router's optional ``prearm_blockers()`` reports (pre-arm checks).
+        The machine's rejection code for ``arm`` in the current state, then every arm
+        gate's blocker reasons, then whatever the router's optional
+        ``prearm_blockers()`` reports (pre-arm checks).
         """
         rec = self._rec(robot)
         out: list[str] = []
         st = step(rec.state, Event.ARM)
         if st.reject is not None:
             out.append(st.reject)
+        out.extend(b.reason for b in self._gate_blockers(rec))
         out.extend(self._prearm_blockers(rec))
         return out
+
+    def add_arm_gate(self, robot: Any, gate: ArmGate) -> None:
+        """Let ``gate`` refuse every later arm of the robot (see :class:`ArmGate`).
+
+        Raises:
+            TypeError: ``gate`` has no ``arm_blockers`` method.
+            SafetyError: ``not_registered``.
+        """
+        if not isinstance(gate, ArmGate):
+            raise TypeError(f"arm gate must implement arm_blockers() -> Sequence[Blocker], got {gate!r}")
+        rec = self._rec(robot)
+        with rec.lock:
+            if gate not in rec.gates:
+                rec.gates = (*rec.gates, gate)
+
+    def remove_arm_gate(self, robot: Any, gate: ArmGate) -> None:
+        """Stop asking ``gate`` (no error if it was not added)."""
+        rec = self._rec(robot)
+        with rec.lock:
+            rec.gates = tuple(g for g in rec.gates if g is not gate)
 
     # -- registry -----------------------------------------------------------
     def register(self, robot: Any, path: tuple[str, ...], disarm: Callable[[Mapping[str, Any]], object],
@@ -355,6 +380,8 @@ class SafetyController:
         rec = self._rec(robot)
         router = rec.router
         if not direct and router is not None and getattr(router, "has_arm_command", False):
+            if step(rec.state, Event.ARM).reject is None:
+                self._raise_gate_blockers(rec)
             router.route_arm(timeout)
             return
         self.flip_arm(rec.name, cause=cause)
@@ -369,6 +396,7 @@ class SafetyController:
         rec = self._rec(robot)
         _check_cause(cause)
         if step(rec.state, Event.ARM).reject is None:
+            self._raise_gate_blockers(rec)
             # Pre-arm checks run outside the write lock: they call into the robot
             # layer, which must never wait on a lock we hold.
             blockers = self._prearm_blockers(rec)
@@ -545,6 +573,10 @@ class SafetyController:
                         f"{src.value} ({st.reject})", robot=rec.name, reason=reason)
                 target = st.target
                 assert target is not None
+                if event is Event.ARM:
+                    # Again under the write lock: a gate that closed while an arm
+                    # command worked still stops the flip.
+                    self._raise_gate_blockers(rec)
                 actions = st.actions
                 if "cancel_commands" in actions:
                     if src is _ARMED and target is not _ARMED:
@@ -672,6 +704,26 @@ class SafetyController:
             return [str(b) for b in check()]
         except Exception as exc:
             return [f"pre-arm check raised {type(exc).__name__}: {exc}"]
+
+    @staticmethod
+    def _gate_blockers(rec: _Robot) -> list[Blocker]:
+        out: list[Blocker] = []
+        for gate in rec.gates:
+            try:
+                out.extend(gate.arm_blockers())
+            except Exception as exc:
+                # A gate that cannot answer refuses: an arm is never granted in doubt.
+                out.append(Blocker(RejectCode.PREARM_FAILED,
+                                   f"arm gate {gate!r} raised {type(exc).__name__}: {exc}"))
+        return out
+
+    def _raise_gate_blockers(self, rec: _Robot) -> None:
+        blockers = self._gate_blockers(rec)
+        if blockers:
+            first = blockers[0]
+            raise SafetyError(first.code, f"robot {rec.name!r}: cannot arm: "
+                              f"{'; '.join(b.reason for b in blockers)}", robot=rec.name,
+                              reason=[b.reason for b in blockers])
 
     def _journal(self, rec: _Robot, kind: str, **fields: Any) -> None:
         if rec.journal is None:
