@@ -175,6 +175,12 @@ def _check(spec: Spec) -> None:
         if s.restart_as not in spec.state_names:
             raise SpecError(f"state {s.name!r} restarts as {s.restart_as!r}, not a declared state",
                             path=spec.source, key=f"states.{s.name}.restart_as")
+    for s in spec.states:
+        if (s.command_reject is None) != s.admits_commands:
+            raise SpecError(f"state {s.name!r}: command_reject must be set exactly when it admits no command",
+                            path=spec.source, key=f"states.{s.name}.command_reject")
+        if s.command_reject is not None:
+            _ident(s.command_reject)
     for kind in (*STATE_KINDS, *EVENT_KINDS):
         _ident(kind)
     for s in spec.state_names:

@@ -54,6 +54,9 @@ def test_vocabulary_is_the_spec(spec):
     assert gm.START_STATES == {gm.SafetyState(s.name) for s in spec.states if s.start}
     assert dict(gm.RESTART_AS) == {gm.SafetyState(s.name): gm.SafetyState(s.restart_as) for s in spec.states}
     assert gm.ACTION_ORDER == spec.action_order == "listed"
+    assert dict(gm.COMMAND_REJECT) == {gm.SafetyState(s.name): gm.RejectCode(s.command_reject)
+                                       for s in spec.states if not s.admits_commands}
+    assert set(gm.COMMAND_REJECT) == set(gm.SafetyState) - gm.ADMITS_COMMANDS
     with pytest.raises(TypeError):
         gm.RESTART_AS[gm.SafetyState.ARMED] = gm.SafetyState.DISARMED  # type: ignore[index]
 
@@ -177,7 +180,7 @@ def test_rendered_table_really_comes_from_the_spec(spec, mutate, run_source):
 def test_rendered_constants_follow_the_spec(mutate, run_source):
     mutated = mutate(
         ('initial = "disarmed"', 'initial = "error"'),
-        ('kind = "fault"\nadmits_commands = false', 'kind = "fault"\nadmits_commands = true'),
+        ('kind = "fault"\nadmits_commands = false\ncommand_reject = "safety_error"', 'kind = "fault"\nadmits_commands = true'),
     )
     module = run_source(render_all(mutated)["safety_machine.py"], "initial_error")
     assert module.INITIAL is module.SafetyState.ERROR

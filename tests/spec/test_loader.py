@@ -241,3 +241,15 @@ def test_rationale_and_code_doc_text_checked_too():
     assert e.key == "invariants.disarmed_reachable_from_every_state" and "U+2028" in str(e)
     e = _err(_mutate('doc = "The robot defines no command of that name."', 'doc = "no\u0085command"'))
     assert e.key == "codes.unknown_command.doc" and "U+0085" in str(e)
+
+
+def test_command_reject_set_exactly_when_commands_are_refused():
+    assert {s.name: s.command_reject for s in load_spec(SPEC).states} == {
+        "disarmed": None, "armed": None, "disarming": "disarming", "error": "safety_error"}
+    e = _err(_mutate('command_reject = "disarming"\n', ""))
+    assert e.key == "states.disarming" and "command_reject" in str(e)
+    e = _err(_mutate('kind = "safe"\nadmits_commands = true\n', 'kind = "safe"\nadmits_commands = true\n'
+                     'command_reject = "busy"\n'))
+    assert e.key == "states.disarmed.command_reject" and "admits commands" in str(e)
+    e = _err(_mutate('command_reject = "disarming"', 'command_reject = "nope"'))
+    assert e.key == "states.disarming.command_reject" and "undeclared code 'nope'" in str(e)

@@ -13,6 +13,7 @@ from specdiff_helpers import SPEC, edit
 PARKED_STATE = '''[states.parked]
 kind = "safe"
 admits_commands = false
+command_reject = "parked"
 start = false
 restart_as = "disarmed"
 doc = "Parked for maintenance."
@@ -168,7 +169,7 @@ def test_removed_event_and_invariant_and_admission_change():
     old = loads_spec(SPEC.read_bytes(), source="old")
     text = SPEC.read_text()
     text = edit(text, 'no_command_in_error = "A robot in error admits no command until acknowledged."\n', "")
-    text = edit(text, '[states.error]\nkind = "fault"\nadmits_commands = false',
+    text = edit(text, '[states.error]\nkind = "fault"\nadmits_commands = false\ncommand_reject = "safety_error"',
                 '[states.error]\nkind = "fault"\nadmits_commands = true')
     new = loads_spec(text, source="new")
     kinds = {(c.kind, c.key) for c in diff_specs(old, new)}

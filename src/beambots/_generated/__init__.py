@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669 — do not edit
+# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
 """Code and documents generated from the safety spec by ``generator/``.
 
 Every file in this folder is generator output (``make generate``); ``make verify``
@@ -14,6 +14,7 @@ pulls in the oracle's dependency.
 
 from .safety_machine import ACTION_ORDER as ACTION_ORDER
 from .safety_machine import ADMITS_COMMANDS as ADMITS_COMMANDS
+from .safety_machine import COMMAND_REJECT as COMMAND_REJECT
 from .safety_machine import FAULT_STATES as FAULT_STATES
 from .safety_machine import INITIAL as INITIAL
 from .safety_machine import OPERATIONAL_STATES as OPERATIONAL_STATES

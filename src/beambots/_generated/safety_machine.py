@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669 — do not edit
+# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -23,6 +23,7 @@ from typing import NamedTuple
 __all__ = [
     "ACTION_ORDER",
     "ADMITS_COMMANDS",
+    "COMMAND_REJECT",
     "Action",
     "Event",
     "FAULT_STATES",
@@ -48,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669"
+SPEC_SHA256 = "3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa"
 
 
 class SafetyState(str, enum.Enum):
@@ -201,6 +202,12 @@ STATE_KIND: dict[SafetyState, str] = {
 ADMITS_COMMANDS: frozenset[SafetyState] = frozenset({
     SafetyState.DISARMED,
     SafetyState.ARMED,
+})
+
+# The code ``robot.execute`` refuses with, per state that admits no command.
+COMMAND_REJECT: Mapping[SafetyState, RejectCode] = types.MappingProxyType({
+    SafetyState.DISARMING: RejectCode.DISARMING,
+    SafetyState.ERROR: RejectCode.SAFETY_ERROR,
 })
 
 # States of kind "safe".

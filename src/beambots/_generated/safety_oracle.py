@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669 — do not edit
+# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
 """The `safety` machine as a python-statemachine class: a test oracle only.
 
 Differential tests drive :class:`SafetyOracle` and the table-driven
@@ -18,7 +18,7 @@ from statemachine.exceptions import TransitionNotAllowed
 
 __all__ = ["SPEC_SHA256", "SafetyOracle", "TransitionNotAllowed"]
 
-SPEC_SHA256 = "a440b8977a3ea307fe04f7c9a368f84227f17cdb78de0b971d40c4d2996c3669"
+SPEC_SHA256 = "3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa"
 
 
 class SafetyOracle(StateMachine):

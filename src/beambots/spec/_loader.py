@@ -37,7 +37,7 @@ from ._model import (
 IDENT = re.compile(r"[a-z][a-z0-9_]*\Z")
 _TOP_KEYS = {"machine", "states", "events", "on", "actions", "codes", "invariants"}
 _MACHINE_KEYS = {"name", "initial", "doc", "action_order"}
-_STATE_KEYS = {"kind", "admits_commands", "start", "restart_as", "doc"}
+_STATE_KEYS = {"kind", "admits_commands", "start", "restart_as", "command_reject", "doc"}
 _EVENT_KEYS = {"kind", "doc"}
 _OUTCOME_KEYS = {"to", "actions", "reject"}
 _DOC_KEYS = {"doc"}
@@ -229,8 +229,17 @@ def loads_spec(data: bytes | str, *, source: str = "<spec>") -> Spec:
         admits = ctx.bool(sval["admits_commands"], f"{key}.admits_commands")
         start = ctx.bool(sval["start"], f"{key}.start")
         restart_as = ctx.ident(sval["restart_as"], f"{key}.restart_as", "restart state")
+        command_reject = None
+        if admits and "command_reject" in sval:
+            raise ctx.fail(f"{key}.command_reject", "a state that admits commands refuses none: "
+                           "drop command_reject or set admits_commands = false")
+        if not admits:
+            if "command_reject" not in sval:
+                raise ctx.fail(key, "missing required key 'command_reject' (the code robot.execute "
+                               "refuses with in a state that admits no command)")
+            command_reject = ctx.ident(sval["command_reject"], f"{key}.command_reject", "code")
         states.append(StateDef(sname, kind, admits, ctx.string(sval.get("doc", ""), f"{key}.doc"),
-                               start=start, restart_as=restart_as))
+                               start=start, restart_as=restart_as, command_reject=command_reject))
     if not states:
         raise ctx.fail("states", "declares no state")
     state_names = [s.name for s in states]
@@ -258,6 +267,10 @@ def loads_spec(data: bytes | str, *, source: str = "<spec>") -> Spec:
     action_names = [a.name for a in actions_decl]
     code_defs = [CodeDef(n, d) for n, d in ctx.docs(doc, "codes", "code")]
     code_names = {c.name for c in code_defs}
+    for s in states:
+        if s.command_reject is not None and s.command_reject not in code_names:
+            raise ctx.fail(f"states.{s.name}.command_reject", f"undeclared code {s.command_reject!r}: "
+                           f"declare it with a doc in [codes.{s.command_reject}]")
 
     events: list[EventDef] = []
     for ename, evalue in ctx.table(doc["events"], "events").items():

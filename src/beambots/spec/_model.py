@@ -26,6 +26,8 @@ class StateDef:
         restart_as: the state a robot starts in when the journal's last record for it
             is this state (the process stopped uncleanly); ``""`` only in models built
             by hand, never from the loader.
+        command_reject: the code ``robot.execute`` refuses with in this state (set
+            exactly when ``admits_commands`` is false).
     """
 
     name: str
@@ -34,6 +36,7 @@ class StateDef:
     doc: str = ""
     start: bool = False
     restart_as: str = ""
+    command_reject: str | None = None
 
 
 @dataclass(frozen=True)
