@@ -25,6 +25,7 @@ __all__ = ["FILES", "REPO_ROOT", "render_all", "spec_label"]
 
 #: The checkout this generator lives in (``generator/`` sits beside ``src/`` and ``spec/``).
 REPO_ROOT = Path(__file__).resolve().parent.parent
+_IN_CHECKOUT = (REPO_ROOT / "pyproject.toml").is_file()
 
 #: Output file name -> template name, in the order files are rendered and reported.
 FILES: dict[str, str] = {
@@ -60,6 +61,10 @@ def spec_label(spec: Spec) -> str:
     else:
         path = Path(source)
         try:
+            if not _IN_CHECKOUT:
+                # Installed (REPO_ROOT is site-packages): the shipped spec lives in
+                # beambots/_spec/, but its generated code names it as the checkout did.
+                raise ValueError(source)
             label = path.resolve().relative_to(REPO_ROOT).as_posix()
         except ValueError:
             label = f"spec/{path.name}"
@@ -175,6 +180,12 @@ def _check(spec: Spec) -> None:
         if s.restart_as not in spec.state_names:
             raise SpecError(f"state {s.name!r} restarts as {s.restart_as!r}, not a declared state",
                             path=spec.source, key=f"states.{s.name}.restart_as")
+    for s in spec.states:
+        if (s.command_reject is None) != s.admits_commands:
+            raise SpecError(f"state {s.name!r}: command_reject must be set exactly when it admits no command",
+                            path=spec.source, key=f"states.{s.name}.command_reject")
+        if s.command_reject is not None:
+            _ident(s.command_reject)
     for kind in (*STATE_KINDS, *EVENT_KINDS):
         _ident(kind)
     for s in spec.state_names:
