@@ -5,10 +5,7 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import re
-import subprocess
-import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -21,6 +18,7 @@ import pytest
 from beambots import Actuator, Joint, Link, Robot, Settings
 from beambots.fleet import Fleet, FleetClient, LocalBroker
 from beambots.fleet._broker import find_mosquitto
+from beambots.fleet._sim import SimProcess
 
 SCHEMAS = Path(__file__).with_name("vda5050")
 WAIT = 30.0  # a bound for a loaded machine, never a timing claim
@@ -190,58 +188,6 @@ def start_robot() -> Any:
     yield start
     for r in started:
         r.stop()
-
-
-class SimProcess:
-    """``python -m beambots.fleet._sim`` as a real subprocess; its lines in a queue."""
-
-    def __init__(self, url: str, serial: str, *extra: str, wait_ready: bool = True) -> None:
-        self.serial = serial
-        self.proc = subprocess.Popen([sys.executable, "-m", "beambots.fleet._sim", "--url", url, "--serial", serial,
-                                      *extra], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.DEVNULL, text=True)
-        self.lines: queue.Queue[str] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-        if wait_ready:
-            line = self.next_line()
-            assert line == f"ready {serial}", line
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line.strip())
-        self.lines.put("")
-
-    def next_line(self, timeout: float = WAIT) -> str:
-        return self.lines.get(timeout=timeout)
-
-    def callbacks(self, n: int) -> list[str]:
-        got = []
-        while len(got) < n:
-            line = self.next_line()
-            assert line, "robot process ended"
-            if line.startswith("callback "):
-                got.append(line)
-        return got
-
-    def stop(self) -> None:
-        if self.proc.poll() is None and self.proc.stdin is not None:
-            self.proc.stdin.close()
-            try:
-                self.proc.wait(WAIT)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._reader.join(WAIT)
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-
-    def kill(self) -> None:
-        self.proc.kill()
-        self.proc.wait()
-        if self.proc.stdin is not None:
-            self.proc.stdin.close()
 
 
 @pytest.fixture

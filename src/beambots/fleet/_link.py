@@ -97,6 +97,7 @@ class FleetLink:
         self._connected_since: str | None = None
         self._down_since: float | None = clock()  # not connected yet counts as down
         self._deadman_running = False  # a deadman disarm is in flight
+        self._last_seen: tuple[Any, Any] = (None, None)  # (state, causes) last read
         self.deadman_disarms = 0
         self.estop_disarms = 0
         self._closing = False
@@ -234,7 +235,14 @@ class FleetLink:
 
     # ------------------------------------------------ pubsub callbacks (dispatcher)
     def _on_transition(self, msg: Any) -> None:
-        if getattr(msg.payload, "to_state", None) == SafetyState.ARMED:
+        to_state = getattr(msg.payload, "to_state", None)
+        if to_state is not None:
+            try:
+                causes = self.robot.safety_controller.last_causes(self.robot.name)
+            except SafetyError:
+                causes = self._last_seen[1]
+            self._last_seen = (to_state, causes)
+        if to_state == SafetyState.ARMED:
             with self._lock:
                 # Arming means someone judged the robot fit: earlier warnings are history.
                 self._hw_errors.clear()
@@ -471,8 +479,11 @@ class FleetLink:
         try:
             st = ctl.state(self.robot.name)
             causes = ctl.last_causes(self.robot.name)
+            self._last_seen = (st, causes)
         except SafetyError:
-            st, causes = None, None
+            # Forgotten by the controller (the robot is stopping): the last state we read
+            # is the truth of the final message.
+            st, causes = self._last_seen
         return m.Snapshot(
             safety_state=str(st) if st is not None else "unknown",
             operational_state=self._operational_state(),

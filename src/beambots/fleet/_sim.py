@@ -10,6 +10,8 @@ connected; stops in order (final state, OFFLINE) when its standard input closes.
 from __future__ import annotations
 
 import argparse
+import queue
+import subprocess
 import sys
 import threading
 import time
@@ -70,6 +72,83 @@ def main(argv: list[str] | None = None) -> int:
         robot.stop()
     say("stopped", a.serial)
     return 0
+
+
+class SimProcess:
+    """A simulated robot as a real subprocess; its output lines in a queue.
+
+    Args:
+        url: the broker (credentials in it if the broker wants them).
+        serial: its serial number (and robot name).
+        extra: more arguments (``--deadman 2``...).
+        wait_ready: wait for its ``ready`` line (its ONLINE acknowledged).
+        ready_timeout: bound of that wait.
+    """
+
+    def __init__(self, url: str, serial: str, *extra: str, wait_ready: bool = True,
+                 ready_timeout: float = 60.0, env: dict[str, str] | None = None) -> None:
+        self.serial = serial
+        self.proc = subprocess.Popen([sys.executable, "-m", "beambots.fleet._sim", "--url", url, "--serial", serial,
+                                      *extra], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True, env=env)
+        self.lines: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, name=f"sim-reader:{serial}", daemon=True)
+        self._reader.start()
+        if wait_ready:
+            line = self.next_line(ready_timeout)
+            if line != f"ready {serial}":
+                self.kill()
+                raise RuntimeError(f"simulated robot {serial} did not come up: {line!r}")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.strip())
+        self.lines.put("")  # end of output
+
+    def next_line(self, timeout: float = 60.0) -> str:
+        """The next line ('' once the process ended). Raises queue.Empty on timeout."""
+        return self.lines.get(timeout=timeout)
+
+    def callbacks(self, n: int, timeout: float = 60.0) -> list[tuple[str, int]]:
+        """The next ``n`` disarm-callback starts: (path, CLOCK_MONOTONIC ns)."""
+        got: list[tuple[str, int]] = []
+        while len(got) < n:
+            line = self.next_line(timeout)
+            if not line:
+                raise RuntimeError(f"simulated robot {self.serial} ended")
+            if line.startswith("callback "):
+                _, _, path, ns = line.split()
+                got.append((path, int(ns)))
+        return got
+
+    def stop(self, timeout: float = 60.0) -> None:
+        """Orderly: close its stdin (it stops its robot: final state, OFFLINE)."""
+        if self.proc.poll() is None and self.proc.stdin is not None:
+            self.proc.stdin.close()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._close()
+
+    def kill(self) -> None:
+        """SIGKILL: no goodbye; the broker publishes its last will."""
+        self.proc.kill()
+        self.proc.wait()
+        self._close()
+
+    def _close(self) -> None:
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            self.proc.stdin.close()
+        self._reader.join(10.0)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 if __name__ == "__main__":

@@ -1,0 +1,16 @@
+"""``make fleet-demo`` runs end to end (its own broker and five robot processes)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+
+def test_fleet_demo_runs() -> None:
+    r = subprocess.run([sys.executable, "-m", "beambots.fleet.demo"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    assert "all 5 robots held and disarmed" in out
+    assert "[code: fleet_estop]" in out
+    assert "arm-5   disarmed   CONNECTION_BROKEN" in out
+    assert out.count("OFFLINE") == 4
