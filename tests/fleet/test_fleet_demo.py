@@ -13,4 +13,4 @@ def test_fleet_demo_runs() -> None:
     assert "all 5 robots held and disarmed" in out
     assert "[code: fleet_estop]" in out
     assert "arm-5   disarmed   CONNECTION_BROKEN" in out
-    assert out.count("OFFLINE") == 4
+    assert out.count(" OFFLINE ") == 4  # table rows: the four robots that stopped in order
