@@ -271,7 +271,9 @@ class FleetLink:
         last_op: object = None
         while True:
             now = self._clock()
-            wait = min(OP_POLL, max(0.0, last_state + self.fleet.state_interval - now))
+            wait = OP_POLL
+            if self._connected.is_set():  # no state is sent while cut off: no need to wake for one
+                wait = min(wait, max(0.0, last_state + self.fleet.state_interval - now))
             due = self._deadman_due()
             if due is not None and due > now:
                 wait = min(wait, due - now)  # wake exactly when the deadman expires

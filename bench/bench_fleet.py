@@ -1,0 +1,171 @@
+"""Fleet figures: 50 robot processes on this machine, one Mosquitto.
+
+A script, not a test: prints figures and the goals they are held to, asserts nothing.
+Each robot is ``python -m beambots.fleet._sim`` (two simulated servos whose disarm
+callbacks print their CLOCK_MONOTONIC start, which is system-wide on Linux, so it
+compares with the moment this script sent the e-stop).
+
+1. State rate: every robot publishes a state at least every ``--state-interval``
+   seconds; the rate this script receives per robot over a quiet window.
+2. Fleet e-stop → every robot's disarm callbacks started, over ``--estops`` e-stops
+   (arm all, e-stop, wait for all held, release). Goal: p99 of the LAST robot <= 50 ms.
+   Same-run baseline: the same e-stop sent robot by robot through the operator sockets
+   (``disarm`` requests one after the other, as a script calling ``beambots disarm``
+   for each robot would).
+3. Deadman: arm all, SIGKILL the broker; each robot's disarm callbacks start after
+   ``--deadman`` seconds. Goal: within deadman + 50 ms.
+
+Usage: nice .venv/bin/python bench/bench_fleet.py [--robots 50] [--estops 20] [--deadman 1.0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import paho.mqtt.client as mqtt
+
+from beambots import operator as op
+from beambots.fleet import FleetClient, LocalBroker
+from beambots.fleet import _messages as m
+from beambots.fleet._sim import SimProcess
+
+WAIT = 120.0
+
+
+def pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))]
+
+
+def ms(ns: float) -> str:
+    return f"{ns / 1e6:.1f} ms"
+
+
+def arm_all(fleet: FleetClient, names: list[str]) -> None:
+    for n in names:
+        fleet.send_actions(n, [m.action(m.ARM, f"arm-{n}-{time.monotonic_ns()}")])
+    if not fleet.wait_until(lambda vs: all(v.safety_state == "armed" for v in vs if v.serial in names), WAIT):
+        raise RuntimeError("not every robot armed")
+
+
+def first_callbacks(sims: list[SimProcess]) -> list[int]:
+    """Each robot's first disarm-callback start (ns) of its next disarm (2 callbacks)."""
+    return [min(ns for _, ns in s.callbacks(2, WAIT)) for s in sims]
+
+
+class StateCounter:
+    def __init__(self, broker: LocalBroker) -> None:
+        self.counts: dict[str, int] = {}
+        self.lock = threading.Lock()
+        self.c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="bench-counter")
+        self.c.on_message = self._on
+        up = threading.Event()
+        self.c.on_subscribe = lambda *a: up.set()
+        self.c.on_connect = lambda c, *a: c.subscribe("uagv/v3/+/+/state")
+        self.c.connect(broker.host, broker.port)
+        self.c.loop_start()
+        up.wait(WAIT)
+
+    def _on(self, client: object, userdata: object, msg: mqtt.MQTTMessage) -> None:
+        if msg.retain:
+            return
+        with self.lock:
+            self.counts[msg.topic] = self.counts.get(msg.topic, 0) + 1
+
+    def window(self, seconds: float) -> list[float]:
+        with self.lock:
+            self.counts.clear()
+        time.sleep(seconds)  # a measurement window, not a wait for an event
+        with self.lock:
+            return [n / seconds for n in self.counts.values()]
+
+    def close(self) -> None:
+        self.c.disconnect()
+        self.c.loop_stop()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--robots", type=int, default=50)
+    p.add_argument("--estops", type=int, default=20)
+    p.add_argument("--deadman", type=float, default=1.0)
+    p.add_argument("--state-interval", type=float, default=1.0)
+    a = p.parse_args()
+    runtime = Path(tempfile.mkdtemp(prefix="beambots-bench-fleet-"))
+    runtime.chmod(0o700)
+    env = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime))
+    names = [f"bench-{i:02d}" for i in range(a.robots)]
+    with LocalBroker() as broker:
+        t = time.monotonic()
+        sims = [SimProcess(broker.url, n, "--deadman", str(a.deadman), "--state-interval", str(a.state_interval),
+                           wait_ready=False, env=env) for n in names]
+        for s in sims:
+            line = s.next_line(WAIT)
+            if line != f"ready {s.serial}":
+                raise RuntimeError(f"{s.serial}: {line!r}")
+        print(f"{a.robots} robot processes online in {time.monotonic() - t:.1f} s (broker pid {broker.pid})")
+        try:
+            with FleetClient(broker.url, timeout=WAIT) as fleet:
+                for n in names:
+                    fleet.wait_for(n, WAIT)
+                counter = StateCounter(broker)
+                rates = counter.window(max(5.0, 5 * a.state_interval))
+                counter.close()
+                print(f"\n1. state rate per robot (periodic, every {a.state_interval:g} s; VDA 5050 asks >= 1/30 s): "
+                      f"min {min(rates):.2f}/s, median {statistics.median(rates):.2f}/s over {len(rates)} robots")
+
+                by_pid = {s.pid: s for s in sims}
+                sockets = {by_pid[pid].serial: path for pid, path in op.find_sockets(runtime) if pid in by_pid}
+                fleet_last: list[float] = []
+                fleet_each: list[float] = []
+                sock_last: list[float] = []
+                sock_each: list[float] = []
+                for i in range(a.estops):
+                    # Interleaved, so both paths see the same machine load.
+                    arm_all(fleet, names)
+                    t0 = time.monotonic_ns()
+                    fleet.estop(operator="bench", reason=f"e-stop {i}", wait=0)
+                    starts = first_callbacks(sims)
+                    fleet_each += [s - t0 for s in starts]
+                    fleet_last.append(max(starts) - t0)
+                    fleet.wait_until(lambda vs: all(v.held and v.safety_state == "disarmed" for v in vs), WAIT)
+                    fleet.release(operator="bench", reason="next round", wait=WAIT)
+                    arm_all(fleet, names)
+                    t0 = time.monotonic_ns()
+                    for n in names:
+                        op.request(sockets[n], {"op": "disarm", "robot": n}, timeout=WAIT)
+                    starts = first_callbacks(sims)
+                    sock_each += [s - t0 for s in starts]
+                    sock_last.append(max(starts) - t0)
+                print(f"\n2. e-stop -> disarm callbacks started, {a.estops} e-stops x {a.robots} robots "
+                      f"(goal: last robot p99 <= 50 ms)")
+                print("   path                                  last robot p50 / p99        each robot p50 / p99")
+                print(f"   fleet e-stop (one retained message)   {ms(pct(fleet_last, 50)):>9} / {ms(pct(fleet_last, 99)):>9}"
+                      f"      {ms(pct(fleet_each, 50)):>9} / {ms(pct(fleet_each, 99)):>9}")
+                print(f"   operator sockets, robot by robot      {ms(pct(sock_last, 50)):>9} / {ms(pct(sock_last, 99)):>9}"
+                      f"      {ms(pct(sock_each, 50)):>9} / {ms(pct(sock_each, 99)):>9}")
+
+                arm_all(fleet, names)
+            t0 = time.monotonic_ns()
+            broker.kill()
+            starts = first_callbacks(sims)
+            late = [(s - t0) / 1e6 - a.deadman * 1000 for s in starts]
+            print(f"\n3. deadman {a.deadman:g} s, broker SIGKILLed (goal: within deadman + 50 ms): "
+                  f"after the deadman p50 {pct(late, 50):+.1f} ms, p99 {pct(late, 99):+.1f} ms, "
+                  f"max {max(late):+.1f} ms over {len(late)} robots")
+        finally:
+            for s in sims:
+                s.kill()
+    for f in runtime.iterdir():
+        f.unlink()
+    runtime.rmdir()
+
+
+if __name__ == "__main__":
+    main()
