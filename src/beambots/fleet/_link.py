@@ -3,14 +3,15 @@
 Threads (each owned and joined by :meth:`FleetLink.close`):
 
 * paho's network thread (``loop_start``): connects, reconnects, receives. Its
-  callbacks only record and enqueue; the one thing they do at once is set the fleet
-  e-stop hold, so an arm racing the e-stop is refused at its flip (the ArmGate).
-* ``beambots-fleet:<robot>``: publishes (connection, state, factsheet), runs the
-  deadman clock and starts the e-stop's disarm; it learns of the robot through the
-  robot's pub/sub subscriptions (``("state_machine",)``, ``("safety", "error")``).
-* one short-lived thread per running instant action (arm, disarm, forceDisarm and the
-  e-stop's disarm block for as long as the safety API does), at most
-  :data:`MAX_RUNNING` at once.
+  callbacks only record and enqueue, except for the fleet e-stop: it sets the hold at
+  once (so an arm racing the e-stop is refused at its flip, through the ArmGate) and
+  starts the e-stop's disarm thread itself.
+* ``beambots-fleet:<robot>``: publishes (connection, state, factsheet), parses instant
+  actions and runs the deadman clock; it learns of the robot through the robot's
+  pub/sub subscriptions (``("state_machine",)``, ``("safety", "error")``).
+* one short-lived thread per running instant action and per e-stop or deadman disarm
+  (they block for as long as the safety API does), at most :data:`MAX_RUNNING` actions
+  at once.
 
 The safety controller never waits on any of them: they call its public API like any
 other caller, and a dead broker only means messages are not sent.
@@ -94,6 +95,8 @@ class FleetLink:
         self._running: set[threading.Thread] = set()
         self._connected = threading.Event()
         self._online = threading.Event()  # the broker acknowledged our ONLINE
+        self._online_lock = threading.Lock()
+        self._online_mid: int | None = None
         self._connected_since: str | None = None
         self._down_since: float | None = clock()  # not connected yet counts as down
         self._deadman_running = False  # a deadman disarm is in flight
@@ -113,6 +116,7 @@ class FleetLink:
         self._client.on_connect = self._on_connect
         self._client.on_disconnect = self._on_disconnect
         self._client.on_message = self._on_message
+        self._client.on_publish = self._on_publish
         self._thread = threading.Thread(target=self._loop, name=f"beambots-fleet:{robot.name}", daemon=True)
 
     # ------------------------------------------------------------- lifecycle
@@ -159,6 +163,10 @@ class FleetLink:
                 log.info("robot %s: OFFLINE not confirmed by the broker: %s", self.robot.name, exc)
         self._client.disconnect()
         self._client.loop_stop()
+        with self._lock:  # an e-stop may have started a disarm while we were closing
+            late = list(self._running)
+        for t in late:
+            t.join(max(0.1, deadline - time.monotonic()))
         try:
             self.robot.safety_controller.remove_arm_gate(self.robot.name, self)
         except SafetyError:
@@ -199,6 +207,11 @@ class FleetLink:
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any) -> None:
         self._events.put(("disconnected", reason_text(reason)))
 
+    def _on_publish(self, client: Any, userdata: Any, mid: int, reason: Any, properties: Any) -> None:
+        with self._online_lock:
+            if mid == self._online_mid and self._connected.is_set():
+                self._online.set()
+
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         if msg.topic == self.topics.estop:
             self._on_estop(msg.payload)
@@ -225,7 +238,9 @@ class FleetLink:
         if last.action_type == m.FLEET_ESTOP:
             self._hold = {"operator": last.parameters["operator"], "reason": str(last.parameters.get("reason", "")),
                           "actionId": last.action_id, "since": m.timestamp()}
-            self._events.put(("estop", last.action_id))
+            # The disarm starts from here too: the link thread may be busy publishing.
+            self._spawn(f"estop:{last.action_id}", self._disarm, ESTOP_CAUSE, self._hold)
+            self._events.put(("publish", None))
         else:
             was, self._hold = self._hold, None
             if was is not None:
@@ -289,18 +304,16 @@ class FleetLink:
                     self._down_since = None
                     self._connected_since = m.timestamp()
                 self._connected.set()
-                info = self._client.publish(self._t["connection"], m.encode(m.connection(
-                    self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
+                with self._online_lock:
+                    # "Online" once the broker acknowledged our ONLINE (on_publish, paho's
+                    # thread); this thread never waits for it.
+                    info = self._client.publish(self._t["connection"], m.encode(m.connection(
+                        self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
+                    self._online_mid = info.mid
+                    if info.is_published():
+                        self._online.set()
                 self._publish_state()
                 last_state = self._clock()
-                try:
-                    # Only the connect waits (one round trip), so that "online" means the
-                    # broker holds our ONLINE: nothing else on this thread waits on it.
-                    info.wait_for_publish(self.fleet.keepalive * 2)
-                except (RuntimeError, ValueError) as exc:
-                    log.info("robot %s: ONLINE not confirmed: %s", self.robot.name, exc)
-                if info.is_published():
-                    self._online.set()
                 log.info("robot %s: fleet link up (%s)", self.robot.name, self.fleet.address)
             elif kind == "disconnected":
                 if self._connected.is_set():
@@ -310,9 +323,6 @@ class FleetLink:
                 with self._lock:
                     if self._down_since is None:
                         self._down_since = self._clock()
-            elif kind == "estop":
-                publish = True
-                self._spawn(f"estop:{arg}", self._disarm, ESTOP_CAUSE, self._hold)
             elif kind == "actions":
                 publish = self._handle_actions(arg)
             elif kind == "message_error":
