@@ -176,35 +176,36 @@ def fleet_robot(fleet: Fleet, base: type[Robot] | None = None, **attrs: Any) -> 
     return type("FleetTestRobot", (base or Robot,), ns)
 
 
-@pytest.fixture
-def start_robot() -> Any:
-    started: list[Robot] = []
+def _started(make: Callable[..., Any], stop: Callable[[Any], None]) -> Any:
+    """A fixture body: ``make(...)`` things, stop every one of them at teardown."""
+    made: list[Any] = []
 
-    def start(fleet: Fleet, name: str, **attrs: Any) -> Robot:
-        r = fleet_robot(fleet, **attrs).start(name=name)
-        started.append(r)
-        return r
+    def start(*args: Any, **kw: Any) -> Any:
+        made.append(make(*args, **kw))
+        return made[-1]
 
     yield start
-    for r in started:
-        r.stop()
+    for thing in made:
+        stop(thing)
+
+
+@pytest.fixture
+def start_robot() -> Any:
+    """``start(fleet, name, **class_attrs)``: a fleet robot in this process."""
+    yield from _started(lambda fleet, name, **attrs: fleet_robot(fleet, **attrs).start(name=name),
+                        lambda r: r.stop())
 
 
 @pytest.fixture
 def sims() -> Any:
-    made: list[SimProcess] = []
-
-    def start(url: str, serial: str, *extra: str) -> SimProcess:
-        s = SimProcess(url, serial, *extra)
-        made.append(s)
-        return s
-
-    yield start
-    for s in made:
-        s.stop()
+    """``start(url, serial, *args)``: a simulated robot as its own process."""
+    yield from _started(SimProcess, lambda s: s.stop())
 
 
-@pytest.fixture
-def operator_client(broker: LocalBroker) -> Any:
-    with FleetClient(broker.url) as c:
-        yield c
+def refused(fleet: FleetClient, robot: str, action_type: str, **parameters: str) -> str:
+    """Run an action that must fail; return the robot's failure code."""
+    from beambots.fleet._client import ActionFailed
+
+    with pytest.raises(ActionFailed) as e:
+        fleet.act(robot, action_type, **parameters)
+    return e.value.code

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from conftest import WAIT
+from conftest import WAIT, refused
 
 from beambots import safety
 from beambots.fleet import Fleet, FleetClient
 from beambots.fleet import _messages as m
-from beambots.fleet._client import ActionFailed
 
 
 def test_estop_disarms_every_robot_and_holds_them_until_release(broker: Any, sims: Any) -> None:
@@ -25,22 +24,12 @@ def test_estop_disarms_every_robot_and_holds_them_until_release(broker: Any, sim
             assert v.held and v.safety_state == "disarmed"
             assert v.state["beambots"]["lastCauses"]["disarm"] == "fleet_estop"
             assert v.state["beambots"]["fleetEstop"]["operator"] == "ann"
-        try:
-            fleet.act("r0", m.ARM)
-        except ActionFailed as exc:
-            assert exc.code == "fleet_estop"
-        else:
-            raise AssertionError("a held robot must refuse arm")
+        assert refused(fleet, "r0", m.ARM) == "fleet_estop", "a held robot must refuse arm"
         # A robot that connects while the e-stop is held is held too (retained).
         late = sims(broker.url, "late")
         v = fleet.wait_for("late")
         assert fleet.wait_until(lambda vs: any(x.serial == "late" and x.held for x in vs))
-        try:
-            fleet.act("late", m.ARM)
-        except ActionFailed as exc:
-            assert exc.code == "fleet_estop"
-        else:
-            raise AssertionError("a robot joining a held fleet must be held")
+        assert refused(fleet, "late", m.ARM) == "fleet_estop", "a robot joining a held fleet must be held"
         assert fleet.release(operator="ann", reason="cell clear", wait=WAIT) == []
         for serial in ("r0", "late"):
             fleet.act(serial, m.ARM)

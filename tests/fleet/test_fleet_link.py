@@ -7,12 +7,11 @@ import json
 import threading
 from typing import Any
 
-from conftest import WAIT
+from conftest import WAIT, refused
 
 from beambots import Command, CommandHandler, safety
 from beambots.fleet import Fleet, FleetClient
 from beambots.fleet import _messages as m
-from beambots.fleet._client import ActionFailed
 
 
 def _fleet(broker: Any, serial: str, **kw: Any) -> Fleet:
@@ -32,7 +31,9 @@ def test_connection_state_and_factsheet_follow_the_standard(broker: Any, start_r
         fleet.wait_for(robot.name)
         a = fleet.act("arm-1", m.ARM)
         assert a["actionResult"] == "ok"
-        st = rec.wait_state("arm-1", lambda s: s["beambots"]["safetyState"] == "armed")
+        # The recorder is another subscriber: it may lag the client; wait for it too.
+        st = rec.wait_state("arm-1", lambda s: _actions(s, a["actionId"]) == [m.FINISHED])
+        assert st["beambots"]["safetyState"] == "armed"
         assert st["beambots"]["lastCauses"]["arm"] == "api"
         # Every status of the action was published, in order.
         seen = [x for s in rec.of("arm-1", "state") for x in _actions(s, a["actionId"])]
@@ -69,20 +70,10 @@ def test_error_state_is_fatal_and_force_disarm_needs_operator_and_reason(broker:
     with FleetClient(broker.url) as fleet:
         fleet.wait_for(robot.name)
         fleet.act("arm-2", m.ARM)
-        try:
-            fleet.act("arm-2", m.DISARM)
-        except ActionFailed as exc:
-            assert exc.code == "disarm_failed"
-        else:
-            raise AssertionError("a failing callback must fail the disarm action")
+        assert refused(fleet, "arm-2", m.DISARM) == "disarm_failed", "a failing callback must fail the disarm action"
         st = rec.wait_state("arm-2", lambda s: s["beambots"]["safetyState"] == "error")
         assert [e["errorLevel"] for e in st["errors"] if e["errorType"] == "beambots.safetyError"] == ["FATAL"]
-        try:
-            fleet.act("arm-2", m.FORCE_DISARM, operator="ann")
-        except ActionFailed as exc:
-            assert exc.code == m.MISSING_PARAMETER
-        else:
-            raise AssertionError("forceDisarm without a reason must fail")
+        assert refused(fleet, "arm-2", m.FORCE_DISARM, operator="ann") == m.MISSING_PARAMETER, "forceDisarm without a reason must fail"
         assert safety.state(robot) == "error"
         fleet.act("arm-2", m.FORCE_DISARM, operator="ann", reason="brake replaced")
         st = rec.wait_state("arm-2", lambda s: s["beambots"]["safetyState"] == "disarmed")
@@ -124,8 +115,9 @@ def test_malformed_and_unknown_actions_fail_without_changing_state(broker: Any, 
             "actions": [{"actionId": "b1", "actionType": m.ARM, "blockingType": "SOFT"},
                         m.action("beambots.selfDestruct", "b2"), {"actionType": m.ARM},
                         m.action(m.FORCE_DISARM, "b3")]}).encode())
-        fleet.act("arm-4", m.STATE_REQUEST)  # the link is alive and answers
+        done = fleet.act("arm-4", m.STATE_REQUEST)  # the link is alive and answers
         st = fleet.find("arm-4").state
+        rec.wait_state("arm-4", lambda s: _actions(s, done["actionId"]) == [m.FINISHED])
         assert _actions(st, "b1") == [m.FAILED] and _actions(st, "b2") == [m.FAILED] and _actions(st, "b3") == [m.FAILED]
         by_id = {a["actionId"]: a for a in st["instantActionStates"]}
         assert by_id["b2"]["actionResult"] == m.UNKNOWN_ACTION

@@ -19,7 +19,7 @@ from typing import Any
 from .._generated.safety_machine import SafetyState
 from . import _messages as m
 from ._config import check_level, parse_url
-from ._mqtt import VERSION, FleetUnavailable, Topics, is_failure, make_client, reason_text
+from ._mqtt import VERSION, FleetUnavailable, Topics, is_failure, make_client, reason_text, stop_client
 
 __all__ = ["FleetClient", "RobotView", "ActionFailed"]
 
@@ -156,8 +156,7 @@ class FleetClient:
         return self
 
     def close(self) -> None:
-        self._client.disconnect()
-        self._client.loop_stop()
+        stop_client(self._client)
 
     def __enter__(self) -> FleetClient:
         return self.connect()

@@ -20,6 +20,7 @@ other caller, and a dead broker only means messages are not sent.
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import queue
 import threading
@@ -33,7 +34,7 @@ from ..errors import DisarmFailed, SafetyError
 from ..safety import Blocker
 from . import _messages as m
 from ._config import Fleet
-from ._mqtt import Topics, is_failure, make_client, reason_text
+from ._mqtt import Topics, is_failure, make_client, reason_text, stop_client
 
 __all__ = ["FleetLink", "FleetRobot", "ESTOP_CAUSE", "LINK_LOST_CAUSE"]
 
@@ -161,8 +162,7 @@ class FleetLink:
                 info.wait_for_publish(max(0.1, deadline - time.monotonic()))
             except (RuntimeError, ValueError) as exc:
                 log.info("robot %s: OFFLINE not confirmed by the broker: %s", self.robot.name, exc)
-        self._client.disconnect()
-        self._client.loop_stop()
+        stop_client(self._client)
         with self._lock:  # an e-stop may have started a disarm while we were closing
             late = list(self._running)
         for t in late:
@@ -527,11 +527,7 @@ class FleetLink:
         self._client.publish(self._t["factsheet"], m.encode(msg), qos=0, retain=True)
 
 
+
 def _jsonable(value: Any) -> Any:
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, set, frozenset)):
-        return [_jsonable(v) for v in value]
-    return str(value)
+    """JSON-ready copy: what JSON cannot carry (enums, paths, errors) as its str()."""
+    return json.loads(json.dumps(value, default=str))

@@ -12,7 +12,7 @@ from typing import Any
 from ..errors import BeambotsError
 from ._config import BrokerAddress
 
-__all__ = ["FleetUnavailable", "make_client", "Topics", "MAJOR", "VERSION"]
+__all__ = ["FleetUnavailable", "make_client", "stop_client", "Topics", "MAJOR", "VERSION"]
 
 MAJOR = "v3"        # VDA 5050 topic level "majorVersion"
 VERSION = "3.0.0"   # VDA 5050 header "version"
@@ -57,6 +57,19 @@ def make_client(client_id: str, address: BrokerAddress, *, username: str | None,
         ctx = ssl.create_default_context(cafile=ca_file)
         client.tls_set_context(ctx)
     return client
+
+
+def stop_client(client: Any) -> None:
+    """Disconnect, join paho's network thread and close its sockets now.
+
+    paho-mqtt 2.x leaves the socket pair that wakes its thread to ``Client.__del__``;
+    our clients sit in reference cycles (their callbacks are bound methods), so that
+    would wait for the garbage collector and warn (ResourceWarning). paho has no public
+    close, hence its own reset method.
+    """
+    client.disconnect()
+    client.loop_stop()
+    client._reset_sockets()
 
 
 def reason_text(reason: Any) -> str:
