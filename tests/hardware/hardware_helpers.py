@@ -27,12 +27,20 @@ class FakeSafety:
         return self.state == "armed"
 
 
+class FakeSettings:
+    # Generous: the simulators share two loaded cores, so tests use long reply
+    # timeouts, and the bus refuses ids x reply_timeout beyond 80% of this.
+    disarm_timeout = 30.0
+
+
 class FakeRobot:
     def __init__(self, name: str = "bot") -> None:
         self.name = name
+        self.settings = FakeSettings()
         self.safety = FakeSafety()
         self.pubsub = PubSub()
         self.controllers: dict[str, Any] = {}
+        self.components: dict[tuple[str, ...], Any] = {}
         self.registrations: dict[tuple[str, ...], tuple[Any, Any]] = {}
         self.errors: list[tuple[tuple[str, ...], object]] = []
         self.emergencies: list[tuple[str, object]] = []
@@ -40,6 +48,9 @@ class FakeRobot:
 
     def controller(self, name: str) -> Any:
         return self.controllers[name]
+
+    def component(self, path: tuple[str, ...]) -> Any:
+        return self.components[path]
 
     def emergency_disarm(self, *, cause: str = "estop", reason: object = None) -> None:
         self.emergencies.append((cause, reason))
@@ -64,6 +75,7 @@ def start_component(robot: FakeRobot, component: Any, path: tuple[str, ...], joi
     ctx = ComponentContext(options=options, path=path, robot=robot, stopping=threading.Event(),
                            component=component, joint=joint)
     component.start(ctx)
+    robot.components[path] = component
     if path[0] == "controller":
         robot.controllers[path[1]] = component
     return ctx

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from beambots import Actuator, Controller, Joint, Link, Robot, SafetyController, Sensor, safety
+from beambots import Actuator, Controller, Joint, Link, Robot, SafetyController, Sensor, Settings, safety
 from beambots.hardware import MotionRefused
 from beambots.hardware.dynamixel import DynamixelBus, Servo
 from beambots.hardware.estop import EStop
@@ -36,6 +36,7 @@ def controller():
 def test_dead_actuator_thread_still_disarmed_through_its_bus_controller(controller):
     with SimulatedDynamixelBus(ids=[1, 2]) as sim:
         class Arm(Robot):
+            settings = Settings(disarm_timeout=30.0)   # long reply timeouts on a loaded machine
             controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1, 2], reply_timeout=5.0)]
             topology = Link("base", Joint("j1", Actuator("servo", CrashingServo, bus="bus", id=1),
                                           Link("l1"), limits={"lower": -1, "upper": 1}))
@@ -56,6 +57,7 @@ def test_dead_actuator_thread_still_disarmed_through_its_bus_controller(controll
 def test_estop_press_disarms_a_running_robot(controller):
     with SimulatedDynamixelBus(ids=[1]) as sim, SimulatedEStop(period=0.02) as box:
         class Arm(Robot):
+            settings = Settings(disarm_timeout=30.0)   # long reply timeouts on a loaded machine
             controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1], reply_timeout=5.0)]
             sensors = [Sensor("estop", EStop, port=box.port, line="bytes", window=5.0)]
             topology = Link("base", Joint("j1", Actuator("servo", Servo, bus="bus", id=1), Link("l1")))

@@ -110,8 +110,10 @@ def test_bus_registers_one_json_disarm_for_all_ids(family, robot):
         start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1, 2], reply_timeout=RT)
         disarm, registered = robot.registrations[("controller", "bus")]
         assert disarm is bus_cls.disarm
+        model = str(sim_cls.MODEL)
         assert json.loads(json.dumps(registered)) == {"port": sim.port, "baudrate": bus.baudrate,
-                                                      "ids": [1, 2], "reply_timeout": RT}
+                                                      "ids": [1, 2], "reply_timeout": RT, "broadcast": True,
+                                                      "budget": 24.0, "models": {"1": int(model), "2": int(model)}}
         assert len(robot.registrations) == 1
         bus._ser.close()
 
@@ -212,8 +214,8 @@ def test_disarm_during_move_leaves_torque_off(rig, robot):
 
     def write_then_disarm(servo_id, address, data):
         real_write(servo_id, address, data)
-        if address == bus.goal_address:
-            robot.safety.state = "disarming"
+        if address == bus.table(servo_id).torque and data == b"\x01":
+            robot.safety.state = "disarming"   # the disarm began as torque came on
     bus.write = write_then_disarm
     servo.move_to(0.25)
     assert not sim.servos[1].torque_enabled

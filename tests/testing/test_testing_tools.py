@@ -77,7 +77,7 @@ def test_simulator_answers_ping_and_stops_its_thread(sim_cls, proto):
 def test_simulator_reports_errors_in_the_status_byte():
     with bt.SimulatedDynamixelBus(ids=[1]) as sim, serial.serial_for_url(sim.port, timeout=5) as ser:
         from beambots.hardware._serialbus import transact
-        st = transact(ser, dxl.PROTOCOL, dxl.read_packet(1, 250, 10), 1, 5.0)
+        st = transact(ser, dxl.PROTOCOL, dxl.read_packet(1, dxl.X_SERIES.size - 5, 10), 1, 5.0)
         assert st.error == 7     # access error: past the end of the control table
         st = transact(ser, dxl.PROTOCOL, dxl.instruction_packet(1, 0x7F), 1, 5.0)
         assert st.error == 2     # instruction error

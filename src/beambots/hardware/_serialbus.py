@@ -5,9 +5,10 @@ build instruction packets and how to parse a byte stream into packets. This
 module builds the rest on it, once:
 
 * :func:`transact` writes one instruction and waits for the matching status packet;
-* :func:`disarm_bus` is the stateless disarm both ``disarm(opts)`` delegate to: open
-  the port afresh, torque off for every id in ONE sync write, then confirm by
-  reading the torque register back from each id;
+* :func:`disarm_bus` is the stateless disarm every ``disarm(opts)`` delegates to: open
+  the port afresh, a broadcast torque-off (reaches servos nobody listed), torque off
+  for every listed id in ONE sync write per control table, then confirm by reading
+  the torque register back from each id (see "What disarm confirms" in docs/hardware.md);
 * :class:`SerialServoBus` is the bus-owner ``Controller`` (it owns the port and
   registers one disarm for all its servos) and :class:`BusServo` the ``Actuator``
   that moves one servo through it.
@@ -15,10 +16,11 @@ module builds the rest on it, once:
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, NamedTuple
 
@@ -29,8 +31,10 @@ from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import guard_target, still_armed
 from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
-__all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Protocol",
-           "PacketReader", "sync_write_params", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
+__all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Table", "Protocol",
+           "PacketReader", "describe_bits", "sync_write_params", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
+
+log = logging.getLogger("beambots.hardware")
 
 
 class Packet(NamedTuple):
@@ -112,19 +116,55 @@ def sync_write_params(head: bytes, length: int, items: Mapping[int, bytes]) -> b
 
 
 @dataclass(frozen=True)
+class Table:
+    """The registers of one servo model's control table that the drivers use.
+
+    ``size`` is the length of the table (the simulators refuse access past it, as
+    the servos do); ``goal_width`` the bytes of the goal/present position words.
+    """
+
+    name: str
+    torque: int
+    goal: int
+    present: int
+    goal_width: int
+    size: int
+
+
+@dataclass(frozen=True)
 class Protocol:
-    """A servo family's wire format, as the shared code needs it."""
+    """A servo family's wire format and control tables, as the shared code needs it."""
 
     family: str                     # "dynamixel" / "feetech", used in messages
     max_id: int                     # highest unicast id
-    torque_address: int             # torque-enable register (1 byte)
+    broadcast_id: int               # every servo acts, none replies
+    tables: Mapping[int, Table]     # model number -> its table
+    default_model: int              # the table assumed before the servo said its model
+    model_address: int              # 2-byte model number register
     default_baudrate: int
-    ping: Any                       # (id) -> bytes
-    read: Any                       # (id, address, length) -> bytes
-    write: Any                      # (id, address, data) -> bytes
-    sync_write: Any                 # (address, length, {id: data}) -> bytes
-    reader: Any                     # () -> PacketReader
-    to_status: Any                  # (Packet) -> Status
+    ping: Callable[[int], bytes]
+    read: Callable[[int, int, int], bytes]
+    write: Callable[[int, int, bytes], bytes]
+    sync_write: Callable[[int, int, Mapping[int, bytes]], bytes]
+    reader: Callable[[], PacketReader]
+    to_status: Callable[[Packet], Status]
+    # Error-byte bits that report the servo's own condition (overheat, overload,
+    # low voltage): the reply's data is still valid, and such a servo usually
+    # dropped torque itself. The other bits mean the request failed (no data).
+    alert_mask: int
+    describe_error: Callable[[int], str]   # "0x81 (alert, result fail)"
+    model_byteorder: str = "little"
+    any_model: Table | None = None   # a family whose models all share one table
+
+    def table(self, model: int) -> Table | None:
+        """The control table of ``model``; None for a model this driver does not know."""
+        return self.tables.get(model, self.any_model)
+
+
+def describe_bits(error: int, names: Mapping[int, str]) -> str:
+    """An error byte whose bits each name a condition: ``0x05 (voltage, overheat)``."""
+    found = [n for bit, n in sorted(names.items()) if error & bit]
+    return f"0x{error:02x} ({', '.join(found) or 'unknown'})"
 
 
 def transact(ser: Any, protocol: Protocol, packet: bytes, expect_id: int, timeout: float) -> Status:
@@ -138,12 +178,20 @@ def transact(ser: Any, protocol: Protocol, packet: bytes, expect_id: int, timeou
     ser.reset_input_buffer()
     ser.write(packet)
     ser.flush()
-    return read_status(ser, protocol, expect_id, timeout)
+    return read_status(ser, protocol, expect_id, timeout, sent=packet)
 
 
-def read_status(ser: Any, protocol: Protocol, expect_id: int, timeout: float) -> Status:
-    """Read until a status packet from ``expect_id`` arrives (see :func:`transact`)."""
+def read_status(ser: Any, protocol: Protocol, expect_id: int, timeout: float, *,
+                sent: bytes | None = None) -> Status:
+    """Read until a status packet from ``expect_id`` arrives (see :func:`transact`).
+
+    One-wire adapters with TX and RX tied (half-duplex buses) hand our own packet
+    back before the servo's reply: the first packet identical to ``sent`` is that
+    echo and is skipped. (A reply identical to the instruction would be skipped too
+    and end in NoReply: a failure, never a false confirmation.)
+    """
     reader = protocol.reader()
+    echo = _decode_one(protocol, sent) if sent is not None else None
     deadline = time.monotonic() + timeout
     corrupt: CorruptPacket | None = None
     while True:
@@ -157,27 +205,109 @@ def read_status(ser: Any, protocol: Protocol, expect_id: int, timeout: float) ->
         for item in reader.feed(data):
             if isinstance(item, CorruptPacket):
                 corrupt = item
+            elif echo is not None and item == echo:
+                echo = None
             elif item.id == expect_id:
                 return protocol.to_status(item)
+
+
+def _decode_one(protocol: Protocol, packet: bytes) -> Packet | None:
+    out = protocol.reader().feed(packet)
+    return out[0] if len(out) == 1 and isinstance(out[0], Packet) else None
 
 
 # -- the stateless disarm --------------------------------------------------------------
 
 DEFAULT_REPLY_TIMEOUT = 0.1   # s per id for the read-back; at 57600 baud a reply takes ~2 ms
+DEFAULT_BUDGET = 4.0          # s for the whole read-back: 80% of the default 5 s callback timeout
+_DISARM_KEYS = ("port", "baudrate", "ids", "reply_timeout", "models", "broadcast", "budget", "power_sense")
 
 
-def check_disarm_opts(protocol: Protocol, opts: Any) -> tuple[str, int, list[int], float]:
+@dataclass(frozen=True)
+class DisarmPlan:
+    """Checked disarm opts (see :func:`check_disarm_opts`)."""
+
+    port: str
+    baudrate: int
+    ids: list[int]
+    reply_timeout: float
+    models: dict[int, int]          # id -> model number (its control table)
+    broadcast: bool
+    budget: float
+    power_sense: Mapping[str, Any] | None
+
+    def tables(self, protocol: Protocol) -> dict[Table, list[int]]:
+        """The listed ids grouped by control table, in id order."""
+        out: dict[Table, list[int]] = {}
+        for i in self.ids:
+            table = protocol.table(self.models[i])
+            assert table is not None   # check_disarm_opts refused unknown models
+            out.setdefault(table, []).append(i)
+        return out
+
+    def opts(self) -> dict[str, Any]:
+        """The JSON opts that describe this plan (model keys as strings)."""
+        out: dict[str, Any] = {"port": self.port, "baudrate": self.baudrate, "ids": list(self.ids),
+                               "reply_timeout": self.reply_timeout,
+                               "models": {str(i): m for i, m in self.models.items()},
+                               "broadcast": self.broadcast, "budget": self.budget}
+        if self.power_sense is not None:
+            out["power_sense"] = dict(self.power_sense)
+        return out
+
+
+def check_disarm_opts(protocol: Protocol, opts: Any) -> DisarmPlan:
     """Validate disarm opts; raise ValueError naming the bad key and the expected form."""
+    from .estop import check_contact   # the power-sense input is an e-stop style contact
+
     if not isinstance(opts, Mapping):
         raise ValueError(f"{protocol.family} disarm opts must be a mapping with port, baudrate, ids; "
                          f"got {type(opts).__name__}")
     where = f"{protocol.family} disarm opts"
-    reject_unknown(opts, ("port", "baudrate", "ids", "reply_timeout"), where, what="key(s)")
+    reject_unknown(opts, _DISARM_KEYS, where, what="key(s)")
     port = check_port(opts.get("port"), where)
     baud = check_baudrate(opts.get("baudrate", protocol.default_baudrate), where)
     ids = check_ids(protocol, opts.get("ids"))
     rt = check_seconds("reply_timeout", opts.get("reply_timeout", DEFAULT_REPLY_TIMEOUT), where)
-    return port, baud, ids, rt
+    budget = check_seconds("budget", opts.get("budget", DEFAULT_BUDGET), where)
+    models = check_models(protocol, opts.get("models"), ids, where)
+    broadcast = opts.get("broadcast", True)
+    if not isinstance(broadcast, bool):
+        raise ValueError(f"{where}: broadcast must be true or false, got {broadcast!r}")
+    plan = DisarmPlan(port, baud, ids, rt, models, broadcast, budget,
+                      None if opts.get("power_sense") is None else check_contact(opts["power_sense"], where))
+    if broadcast and len(plan.tables(protocol)) > 1:
+        # A broadcast torque-off at one model's address lands in an unrelated
+        # register of the other models on the bus.
+        names = sorted(t.name for t in plan.tables(protocol))
+        raise ValueError(f"{where}: ids use different control tables ({', '.join(names)}); a broadcast "
+                         f"torque-off would write an unrelated register on some of them: set "
+                         f"broadcast=False (only the listed ids are turned off) or put each model on its own bus")
+    return plan
+
+
+def check_models(protocol: Protocol, models: Any, ids: list[int], where: str) -> dict[int, int]:
+    """``{id: model}`` for every id (keys may be JSON strings); unknown models are refused."""
+    if models is None:
+        models = {}
+    if not isinstance(models, Mapping):
+        raise ValueError(f"{where}: models must map servo id to model number, got {models!r}")
+    out: dict[int, int] = {}
+    for key, model in models.items():
+        try:
+            i = int(key)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: models key {key!r} is not a servo id") from None
+        if i not in ids:
+            raise ValueError(f"{where}: models names id {i}, which is not one of ids {ids}")
+        if isinstance(model, bool) or not isinstance(model, int) or protocol.table(model) is None:
+            known = ", ".join(f"{m} ({t.name})" for m, t in sorted(protocol.tables.items()))
+            raise ValueError(f"{where}: id {i} has model {model!r}, which has no known control table "
+                             f"(known: {known})")
+        out[i] = model
+    for i in ids:
+        out.setdefault(i, protocol.default_model)
+    return out
 
 
 def check_ids(protocol: Protocol, ids: Any) -> list[int]:
@@ -192,54 +322,114 @@ def check_ids(protocol: Protocol, ids: Any) -> list[int]:
     return list(ids)
 
 
-def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
-    """Torque off every servo in ``opts["ids"]`` on a freshly opened port, then confirm.
+@dataclass
+class _Readback:
+    silent: list[int]
+    corrupt: list[int]
+    refused: list[str]
+    still_on: list[int]
+    alerts: list[str]
+    late: list[int]
 
-    One sync write (broadcast, no reply) turns torque off for all ids at once, so the
-    servos stop together and a slow or dead id cannot delay the others. Then each id's
-    torque-enable register is read back; an id that does not answer, answers corrupt,
-    or still reports torque on makes the disarm fail (strict: unconfirmed is not safe).
+
+
+def _read_back(ser: Any, protocol: Protocol, plan: DisarmPlan) -> tuple[_Readback, int]:
+    r = _Readback([], [], [], [], [], [])
+    answered = 0
+    deadline = time.monotonic() + plan.budget
+    for table, ids in plan.tables(protocol).items():
+        for i in ids:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                # Out of budget: the executor's timeout would cut us off anyway, and
+                # "not read back" must be named, not lost in a timeout.
+                r.late.append(i)
+                continue
+            try:
+                st = transact(ser, protocol, protocol.read(i, table.torque, 1), i, min(plan.reply_timeout, remaining))
+            except NoReply:
+                r.silent.append(i)
+                continue
+            except CorruptPacket:
+                r.corrupt.append(i)
+                continue
+            answered += 1
+            if st.error & ~protocol.alert_mask or len(st.params) < 1:
+                r.refused.append(f"id {i}: {protocol.describe_error(st.error)}")
+                continue
+            if st.error:
+                # An alert (overheat, overload, low voltage) is reported, not counted
+                # as "torque on": the register is what says whether the servo holds.
+                r.alerts.append(f"id {i}: {protocol.describe_error(st.error)}")
+            if st.params[0] != 0:
+                r.still_on.append(i)
+    return r, answered
+
+
+def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
+    """Torque off every servo on the bus, on a freshly opened port, then confirm the listed ids.
+
+    1. A broadcast write of torque-off (no reply): reaches every servo on the bus,
+       listed or not (skipped with ``broadcast=False``, required on a bus that mixes
+       control tables).
+    2. One sync write (also broadcast, no replies) of torque-off per control table
+       for the listed ids, so the servos stop together and a slow or dead id cannot
+       delay the others.
+    3. Each listed id's torque-enable register is read back, within ``budget``
+       seconds in all. Confirmation is the register reading 0; an alert bit in the
+       status (the servo shut itself down) is logged, not counted as torque on.
+
+    Silence: an id that does not answer makes the disarm fail (unconfirmed is not
+    safe), except when ``power_sense`` is given, reads open (actuator power cut, e.g.
+    the e-stop pressed) and NO id answered: then an unpowered bus is the safe state
+    and the disarm succeeds, logging why.
 
     Returns:
-        None when every id confirmed torque off, else ``Failed`` naming the port and ids.
+        None when every listed id is confirmed off (or the whole bus is unpowered with
+        the power input open), else ``Failed`` naming the port and ids.
     """
     try:
-        port, baud, ids, reply_timeout = check_disarm_opts(protocol, opts)
+        plan = check_disarm_opts(protocol, opts)
     except ValueError as exc:
         return Failed(str(exc))
-    what = f"{protocol.family} bus {port} (ids {ids})"
+    what = f"{protocol.family} bus {plan.port} (ids {plan.ids})"
     try:
-        ser = serial.serial_for_url(port, baudrate=baud, timeout=reply_timeout)
+        ser = serial.serial_for_url(plan.port, baudrate=plan.baudrate, timeout=plan.reply_timeout)
     except (serial.SerialException, OSError, ValueError) as exc:
         return Failed(f"{what}: cannot open port: {exc}; torque NOT turned off")
     try:
         with ser:
             ser.reset_input_buffer()
-            ser.write(protocol.sync_write(protocol.torque_address, 1, {i: b"\x00" for i in ids}))
+            tables = plan.tables(protocol)
+            if plan.broadcast:
+                (table,) = tables
+                ser.write(protocol.write(protocol.broadcast_id, table.torque, b"\x00"))
+            for table, ids in tables.items():
+                ser.write(protocol.sync_write(table.torque, 1, {i: b"\x00" for i in ids}))
             ser.flush()
-            silent: list[int] = []
-            corrupt: list[int] = []
-            still_on: list[int] = []
-            for i in ids:
-                try:
-                    st = transact(ser, protocol, protocol.read(i, protocol.torque_address, 1), i, reply_timeout)
-                except NoReply:
-                    silent.append(i)
-                    continue
-                except CorruptPacket:
-                    corrupt.append(i)
-                    continue
-                if st.error or len(st.params) < 1 or st.params[0] != 0:
-                    still_on.append(i)
+            r, answered = _read_back(ser, protocol, plan)
     except (serial.SerialException, OSError) as exc:
         return Failed(f"{what}: port failed during disarm: {exc}")
+    if r.alerts:
+        log.warning("%s: torque read back; hardware alerts: %s", what, "; ".join(r.alerts))
+    if r.silent and not answered and plan.power_sense is not None:
+        from .estop import read_contact
+        closed = read_contact(plan.power_sense)
+        if closed is False:
+            log.warning("%s: no id answered; accepted because the power input %s reads open "
+                        "(actuator power is cut)", what, plan.power_sense.get("port"))
+            return None
     problems = []
-    if silent:
-        problems.append(f"no answer from ids {silent}")
-    if corrupt:
-        problems.append(f"corrupt replies from ids {corrupt}")
-    if still_on:
-        problems.append(f"torque still on (or error) for ids {still_on}")
+    if r.silent:
+        problems.append(f"no answer from ids {r.silent}")
+    if r.corrupt:
+        problems.append(f"corrupt replies from ids {r.corrupt}")
+    if r.refused:
+        problems.append(f"read refused ({'; '.join(r.refused)})")
+    if r.still_on:
+        problems.append(f"torque still on for ids {r.still_on}")
+    if r.late:
+        problems.append(f"ids {r.late} not read back within the {plan.budget:g} s budget")
     if problems:
         return Failed(f"{what}: torque off sent but not confirmed: {'; '.join(problems)}")
     return None
@@ -249,15 +439,25 @@ def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
 
 
 class SerialServoBus(Controller):
-    """Bus owner for serial smart servos (base of DynamixelBus and FeetechBus).
+    """Bus owner for serial smart servos (base of the Dynamixel and Feetech buses).
 
     Options (from the definition, e.g. ``Controller("arm_bus", DynamixelBus,
     port="/dev/ttyUSB0", ids=[1, 2])``):
         port: device path or pyserial URL.
-        ids: every servo id on this bus (the disarm turns all of them off).
+        ids: every servo id on this bus (the disarm confirms all of them).
         baudrate: defaults to the family's factory setting.
         reply_timeout: seconds to wait for a status packet (default 0.1).
-        check_ids: ping every id in ``start`` and crash if one is missing (default True).
+        budget: seconds the disarm may spend reading back (default 80% of the
+            robot's ``disarm_timeout``); ``len(ids) * reply_timeout`` must fit in it.
+        models: ``{id: model number}``; read from each servo at start when
+            ``check_ids`` is on (a declared model that disagrees is refused).
+        broadcast: send a broadcast torque-off first (default True; must be False
+            when the ids use different control tables).
+        power_sense: an input that reads open while actuator power is cut (the
+            e-stop's contact): ``{"port": ..., "line": "cts", "drive": "rts"}``. A bus
+            where no id answers then counts as safe.
+        check_ids: read every id's model in ``start`` and crash if one is missing
+            (default True).
 
     Bus-owner rule: servos sharing a bus are disarmed by their bus controller, in one
     callback registered under the controller's path; the servo actuators register
@@ -265,29 +465,54 @@ class SerialServoBus(Controller):
     """
 
     protocol: ClassVar[Protocol]
-    _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "ids", "baudrate", "reply_timeout", "check_ids"})
+    _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "ids", "baudrate", "reply_timeout", "check_ids",
+                                                    "models", "broadcast", "budget", "power_sense"})
 
     def start(self, ctx: ComponentContext) -> None:
         """Open the port, check the servos answer, register the bus's disarm (component thread)."""
         o = dict(ctx.options)
-        reject_unknown(o, self._OPTIONS, f"{type(self).__name__} {'/'.join(ctx.path)}")
+        where = f"{type(self).__name__} {'/'.join(ctx.path)}"
+        reject_unknown(o, self._OPTIONS, where)
+        callback_timeout = float(ctx.robot.settings.disarm_timeout)
         opts = {"port": o.get("port"), "baudrate": o.get("baudrate", self.protocol.default_baudrate),
-                "ids": list(o.get("ids") or []), "reply_timeout": o.get("reply_timeout", DEFAULT_REPLY_TIMEOUT)}
-        self.port, self.baudrate, self.ids, self.reply_timeout = check_disarm_opts(self.protocol, opts)
+                "ids": list(o.get("ids") or []), "reply_timeout": o.get("reply_timeout", DEFAULT_REPLY_TIMEOUT),
+                "models": o.get("models"), "broadcast": o.get("broadcast", True),
+                "budget": o.get("budget", 0.8 * callback_timeout), "power_sense": o.get("power_sense")}
+        plan = check_disarm_opts(self.protocol, opts)
+        if len(plan.ids) * plan.reply_timeout > plan.budget:
+            raise ValueError(f"{where}: {len(plan.ids)} ids x reply_timeout {plan.reply_timeout:g} s = "
+                             f"{len(plan.ids) * plan.reply_timeout:g} s of read-back does not fit the disarm "
+                             f"budget {plan.budget:g} s; lower reply_timeout or split the bus")
+        if plan.budget >= callback_timeout:
+            raise ValueError(f"{where}: budget {plan.budget:g} s must be shorter than the robot's "
+                             f"disarm_timeout {callback_timeout:g} s (the callback's own deadline)")
+        self.port, self.baudrate, self.ids, self.reply_timeout = plan.port, plan.baudrate, plan.ids, plan.reply_timeout
+        self.models = plan.models
         self._lock = threading.Lock()
         self._ctx = ctx
         self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
         # Register before talking to the servos: from here on the hardware may be live.
-        ctx.register_disarm(opts)
+        ctx.register_disarm(plan.opts())
         if o.get("check_ids", True):
             missing = []
+            declared = o.get("models") or {}
+            found: dict[int, int] = {}
             for i in self.ids:
                 try:
-                    self.ping(i)
+                    found[i] = int.from_bytes(self.read(i, self.protocol.model_address, 2),
+                                              self.protocol.model_byteorder)  # type: ignore[arg-type]
                 except (NoReply, CorruptPacket):
                     missing.append(i)
             if missing:
-                raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer ping")
+                raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer")
+            for i, model in found.items():
+                said = declared.get(i, declared.get(str(i)))
+                if said is not None and said != model:
+                    raise ValueError(f"{where}: id {i} reports model {model}, declared {said}")
+            plan = check_disarm_opts(self.protocol, {**plan.opts(), "models": found})
+            self.models = plan.models
+            # The disarm now writes each id's own torque register.
+            ctx.register_disarm(plan.opts())
 
     def run(self, ctx: ComponentContext) -> None:
         """Hold the port open until the component stops, then close it (component thread)."""
@@ -306,9 +531,9 @@ class SerialServoBus(Controller):
     def _transact(self, packet: bytes, dxl_id: int) -> Status:
         with self._lock:
             st = transact(self._ser, self.protocol, packet, dxl_id, self.reply_timeout)
-        if st.error:
+        if st.error & ~self.protocol.alert_mask:
             raise StatusError(f"{self.protocol.family} bus {self.port} id {dxl_id}: "
-                              f"status error 0x{st.error:02x}", st)
+                              f"status error {self.protocol.describe_error(st.error)}", st)
         return st
 
     def ping(self, servo_id: int) -> Status:
@@ -323,25 +548,38 @@ class SerialServoBus(Controller):
         """Write ``data`` at ``address`` of one servo's control table and wait for its status."""
         self._transact(self.protocol.write(servo_id, address, bytes(data)), servo_id)
 
+    def table(self, servo_id: int) -> Table:
+        """The control table of one of this bus's servos (by its model)."""
+        table = self.protocol.table(self.models[servo_id])
+        assert table is not None   # check_models refused unknown models
+        return table
+
     def set_torque(self, servo_id: int, on: bool) -> None:
-        """Turn one servo's torque on or off."""
-        self.write(servo_id, self.protocol.torque_address, b"\x01" if on else b"\x00")
+        """Turn one servo's torque on or off (at its model's torque-enable register)."""
+        self.write(servo_id, self.table(servo_id).torque, b"\x01" if on else b"\x00")
 
-    def encode_position(self, ticks: int) -> bytes:  # pragma: no cover - overridden
-        raise NotImplementedError
-
-    goal_address: ClassVar[int]
+    def encode_position(self, ticks: int, table: Table) -> bytes:
+        """The goal position word for ``ticks`` in ``table``'s width (little-endian)."""
+        signed = table.goal_width == 4
+        lo, hi = (-(1 << 31), (1 << 31) - 1) if signed else (0, (1 << (8 * table.goal_width)) - 1)
+        if not lo <= ticks <= hi:
+            raise ValueError(f"{self.protocol.family} bus {self.port}: goal {ticks} ticks is outside "
+                             f"{lo}..{hi} for {table.name}")
+        return int(ticks).to_bytes(table.goal_width, "little", signed=signed)
 
     def move(self, servo_id: int, ticks: int) -> None:
-        """Torque on and goal position for one servo, for a caller that checked armed.
+        """Goal position, then torque on, for one servo, for a caller that checked armed.
 
-        Write, then re-check: if the robot stopped being armed while we wrote, turn this
-        servo's torque off ourselves (see beambots.hardware._motion).
+        The goal is written BEFORE torque is enabled: a servo enabled first would chase
+        whatever stale goal its table held. Write, then re-check: if the robot stopped
+        being armed while we wrote, turn this servo's torque off ourselves (see
+        beambots.hardware._motion).
         """
         if servo_id not in self.ids:
             raise ValueError(f"{self.protocol.family} bus {self.port}: id {servo_id} is not one of {self.ids}")
+        table = self.table(servo_id)
+        self.write(servo_id, table.goal, self.encode_position(ticks, table))
         self.set_torque(servo_id, True)
-        self.write(servo_id, self.goal_address, self.encode_position(ticks))
         if not still_armed(self._ctx):
             self.set_torque(servo_id, False)
 

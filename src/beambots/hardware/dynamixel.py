@@ -11,7 +11,11 @@ no reflection) covers everything from the first header byte to the last param,
 stuffed bytes included, and is sent little-endian. A status packet has INST 0x55
 followed by an error byte (bit 7: hardware alert; bits 0-6: error number).
 
-Registers are the X-series control table (XL430, XM430, ...).
+Registers depend on the model (ROBOTIS e-manual, each model's "Control Table"):
+the bus reads every servo's model number at start and uses that model's table
+(:data:`TABLES`): X-series and MX on 2.0 keep torque enable at 64, XL-320 at 24,
+the original Pro series at 562, the P-series (Pro+) at 512. An unknown model is
+refused rather than guessed at.
 """
 
 from __future__ import annotations
@@ -21,12 +25,12 @@ from typing import Any, ClassVar
 
 from ..errors import Failed
 from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, disarm_bus, sync_write_params)
+                         Status, Table, disarm_bus, sync_write_params)
 
 __all__ = [
     "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE", "INST_STATUS",
     "ADDR_MODEL_NUMBER", "ADDR_TORQUE_ENABLE", "ADDR_GOAL_POSITION", "ADDR_PRESENT_POSITION",
-    "ERROR_ALERT", "ERROR_NAMES", "crc16", "stuff", "unstuff", "instruction_packet", "status_packet",
+    "ERROR_ALERT", "ERROR_NAMES", "X_SERIES", "XL320", "PRO", "P_SERIES", "TABLES", "describe_error", "crc16", "stuff", "unstuff", "instruction_packet", "status_packet",
     "ping_packet", "read_packet", "write_packet", "sync_write_packet", "parse_packet", "PacketReader",
     "packet_reader", "to_status", "PROTOCOL", "DynamixelBus", "Servo",
 ]
@@ -41,14 +45,41 @@ INST_WRITE = 0x03       # Write: addr(2) data...
 INST_SYNC_WRITE = 0x83  # Sync Write: addr(2) len(2) then (id, data) per servo
 INST_STATUS = 0x55      # Status (return) packet
 
-ADDR_MODEL_NUMBER = 0          # 2 bytes, read-only
-ADDR_TORQUE_ENABLE = 64        # 1 byte: 0 off, 1 on
-ADDR_GOAL_POSITION = 116       # 4 bytes, signed little-endian ticks
-ADDR_PRESENT_POSITION = 132    # 4 bytes, read-only
+ADDR_MODEL_NUMBER = 0          # 2 bytes, read-only, the same address on every model
+ADDR_TORQUE_ENABLE = 64        # X-series: 1 byte, 0 off, 1 on
+ADDR_GOAL_POSITION = 116       # X-series: 4 bytes, signed little-endian ticks
+ADDR_PRESENT_POSITION = 132    # X-series: 4 bytes, read-only
 
 ERROR_ALERT = 0x80             # status error bit 7: hardware error, see Hardware Error Status
 ERROR_NAMES = {1: "result fail", 2: "instruction error", 3: "crc error", 4: "data range error",
                5: "data length error", 6: "data limit error", 7: "access error"}
+
+# Control tables (ROBOTIS e-manual, "Control Table of RAM Area" of each model).
+X_SERIES = Table("X-series", torque=64, goal=116, present=132, goal_width=4, size=700)
+XL320 = Table("XL-320", torque=24, goal=30, present=37, goal_width=2, size=53)
+PRO = Table("Pro", torque=562, goal=596, present=611, goal_width=4, size=900)
+P_SERIES = Table("P-series", torque=512, goal=564, present=580, goal_width=4, size=900)
+TABLES: dict[int, Table] = {
+    # X-series (model numbers from the e-manual's model pages)
+    1000: X_SERIES, 1010: X_SERIES, 1020: X_SERIES, 1030: X_SERIES, 1040: X_SERIES, 1050: X_SERIES,
+    1001: X_SERIES, 1011: X_SERIES, 1060: X_SERIES, 1070: X_SERIES, 1080: X_SERIES, 1090: X_SERIES,
+    1100: X_SERIES, 1110: X_SERIES, 1120: X_SERIES, 1130: X_SERIES, 1160: X_SERIES,
+    1190: X_SERIES, 1200: X_SERIES, 1210: X_SERIES, 1220: X_SERIES, 1230: X_SERIES, 1240: X_SERIES,
+    # MX series with Protocol 2.0 firmware: MX-28(2.0) 30, MX-64(2.0) 311, MX-106(2.0) 321
+    30: X_SERIES, 311: X_SERIES, 321: X_SERIES,
+    350: XL320,
+    54024: PRO,      # H54-200-S500-R
+    # P-series: PH42-020-S300-R, PH54-100-S500-R, PH54-200-S500-R, PM42-010-S260-R,
+    # PM54-040-S250-R, PM54-060-S250-R
+    2000: P_SERIES, 2010: P_SERIES, 2020: P_SERIES, 2100: P_SERIES, 2110: P_SERIES, 2120: P_SERIES,
+}
+
+
+def describe_error(error: int) -> str:
+    """A status error byte: bit 7 the alert flag, bits 0-6 one error number."""
+    parts = (["alert"] if error & ERROR_ALERT else []) + (
+        [ERROR_NAMES.get(error & 0x7F, f"error {error & 0x7F}")] if error & 0x7F else [])
+    return f"0x{error:02x} ({', '.join(parts) or 'ok'})"
 
 # CRC-16 table for polynomial 0x8005, as printed in the e-manual ("CRC Calculation").
 _CRC_TABLE = (
@@ -206,9 +237,11 @@ def to_status(packet: Packet) -> Status:
     return Status(packet.id, packet.params[0], packet.params[1:])
 
 
-PROTOCOL = Protocol(family="dynamixel", max_id=MAX_ID, torque_address=ADDR_TORQUE_ENABLE,
+PROTOCOL = Protocol(family="dynamixel", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables=TABLES,
+                    default_model=1060, model_address=ADDR_MODEL_NUMBER,
                     default_baudrate=57600, ping=ping_packet, read=read_packet, write=write_packet,
-                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status)
+                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status,
+                    alert_mask=ERROR_ALERT, describe_error=describe_error)
 
 
 class DynamixelBus(SerialServoBus):
@@ -220,18 +253,16 @@ class DynamixelBus(SerialServoBus):
     """
 
     protocol: ClassVar[Protocol] = PROTOCOL
-    goal_address: ClassVar[int] = ADDR_GOAL_POSITION
-
-    def encode_position(self, ticks: int) -> bytes:
-        return int(ticks).to_bytes(4, "little", signed=True)
 
     @staticmethod
     def disarm(opts: Mapping[str, Any]) -> Failed | None:
-        """Torque off (address 64 = 0) for every id in one sync write on a fresh port, then confirm.
+        """Torque off for every servo (broadcast, then one sync write per table) on a fresh port, then confirm.
 
         Args:
             opts: ``{"port": path or pyserial URL, "baudrate": int, "ids": [int, ...],
-                "reply_timeout": seconds (optional)}``.
+                "models": {"id": model}, "reply_timeout": s, "budget": s,
+                "broadcast": bool, "power_sense": {...}}`` (all but port and ids optional;
+                see beambots.hardware._serialbus.disarm_bus).
 
         Returns:
             None when every id read back torque off; ``Failed`` naming the port and the

@@ -6,9 +6,20 @@ opens the circuit, the input goes low, and :class:`EStop` calls
 ``ctx.robot.emergency_disarm(cause="estop")`` at once. Fail-safe by construction:
 a broken wire, an unplugged adapter or a read error all count as "open".
 
-This is the software echo of the physical e-stop (reference, layer 1): the button
-must ALSO cut actuator power directly; this component makes the software state
-agree (disarmed, with cause ``estop``) and runs the disarm callbacks.
+This is the software echo of the physical e-stop (the first layer in
+docs/hardware.md): the button must ALSO cut actuator power directly; this component
+makes the software state agree (disarmed, with cause ``estop``), runs the disarm
+callbacks, and refuses every arm while the contact is open (:meth:`EStop.arm_blockers`).
+
+Pull-ups: an open contact leaves the input line floating. EStop relies on the
+adapter's own pull-up to turn that into "deasserted" (FTDI, CP210x and CH340 inputs
+have one; check yours): without it an open contact can read as closed. Where in
+doubt, fit an external pull-up to the adapter's VCC on the input.
+
+A bus whose servos all go silent when the e-stop cuts their power can still
+disarm cleanly: give the bus ``power_sense`` (the same contact, read by
+:func:`read_contact` on a fresh port) and "no id answers while the contact is
+open" counts as safe.
 
 Line readers are pluggable (option ``line``):
 
@@ -23,7 +34,7 @@ Line readers are pluggable (option ``line``):
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Protocol
 
 import serial
@@ -32,11 +43,58 @@ from ..robot._components import ComponentContext, Sensor
 from ._motion import is_armed
 from ._options import check_port, check_seconds, reject_unknown
 
-__all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop"]
+__all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop",
+           "check_contact", "read_contact", "require_estop_closed"]
 
 CLOSED = b"C"   # e-stop box: contact closed (not pressed)
 OPEN = b"O"     # e-stop box: contact open (pressed)
 LINES = ("cts", "dsr", "cd", "bytes")
+MODEM_INPUTS = ("cts", "dsr", "cd")
+_DRIVES = ("rts", "dtr")
+
+
+def _default_drive(line: str) -> str:
+    return "rts" if line == "cts" else "dtr"
+
+
+def check_contact(spec: Any, where: str) -> dict[str, Any]:
+    """Validate a contact input spec ``{"port", "line", "drive"}`` (JSON, for disarm opts).
+
+    ``line`` is a modem input (``cts``, ``dsr``, ``cd``); ``drive`` the output raised
+    as the loop's source (``rts``/``dtr``, default as :class:`EStop`, or None).
+    """
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"{where}: power_sense must be a mapping with port, line, drive; got {spec!r}")
+    reject_unknown(spec, ("port", "line", "drive"), f"{where} power_sense", what="key(s)")
+    port = check_port(spec.get("port"), f"{where} power_sense")
+    line = spec.get("line", "cts")
+    if line not in MODEM_INPUTS:
+        raise ValueError(f"{where} power_sense: line {line!r} must be one of {', '.join(MODEM_INPUTS)}")
+    drive = spec.get("drive", _default_drive(line))
+    if drive is not None and drive not in _DRIVES:
+        raise ValueError(f"{where} power_sense: drive {drive!r} must be 'rts', 'dtr' or None")
+    return {"port": port, "line": line, "drive": drive}
+
+
+def read_contact(spec: Mapping[str, Any]) -> bool | None:
+    """Read a contact input once on a fresh port: True closed, False open, None unreadable.
+
+    Stateless (callable from a disarm callback in the guardian). Unreadable is None,
+    not False: a caller that would ACCEPT something because the contact is open
+    must not accept it on a read error.
+    """
+    try:
+        ser = serial.serial_for_url(spec["port"], do_not_open=True, timeout=0)
+        if spec.get("drive") is not None:
+            setattr(ser, spec["drive"], True)
+        ser.open()
+    except (serial.SerialException, OSError, ValueError):
+        return None
+    try:
+        with ser:
+            return bool(getattr(ser, spec["line"]))
+    except (serial.SerialException, OSError):
+        return None
 
 
 class LineReader(Protocol):
@@ -104,7 +162,9 @@ class EStop(Sensor):
 
     While the line is open the robot cannot stay armed: every poll that finds it open
     while the robot is armed calls ``emergency_disarm`` (once per armed episode, since
-    the state leaves ``armed`` at once). ``is_closed`` holds the last reading.
+    the state leaves ``armed`` at once). ``is_closed`` holds the last reading, and
+    :meth:`arm_blockers` refuses arming while it is open (add
+    :func:`require_estop_closed` to the robot's ``prearm_checks``).
     """
 
     _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "line", "poll", "window", "baudrate", "drive", "reader"})
@@ -145,6 +205,15 @@ class EStop(Sensor):
         finally:
             self._ser.close()
 
+    def arm_blockers(self) -> Sequence[str]:
+        """Why an arm must be refused now: the contact is open (read afresh, not the last poll)."""
+        try:
+            closed = self.reader.closed()
+        except Exception as exc:  # a reader that cannot answer blocks, never passes  # noqa: BLE001
+            return [f"e-stop {self.line} on {self.port} unreadable: {exc}"]
+        self.is_closed = closed
+        return [] if closed else [f"e-stop {self.line} on {self.port} is open (pressed or cable cut)"]
+
     def poll_once(self) -> bool:
         """Read the line once; disarm if it is open while armed. Returns the reading."""
         closed = self.reader.closed()
@@ -154,3 +223,19 @@ class EStop(Sensor):
             self._ctx.robot.emergency_disarm(
                 cause="estop", reason=f"e-stop {self.line} on {self.port} opened")
         return closed
+
+
+def require_estop_closed(name: str = "estop") -> Callable[[Any], str | None]:
+    """A pre-arm check refusing arm while the EStop sensor ``name`` reads open.
+
+    ``prearm_checks = [require_estop_closed()]`` on the robot class; the check finds
+    the running sensor at ``("sensor", name)`` and asks it afresh.
+    """
+    def estop_closed(robot: Any) -> str | None:
+        sensor = robot.component(("sensor", name))
+        if not isinstance(sensor, EStop):
+            return f"sensor {name!r} is not an EStop"
+        blockers = sensor.arm_blockers()
+        return "; ".join(blockers) if blockers else None
+    estop_closed.__name__ = f"estop_closed[{name}]"
+    return estop_closed

@@ -21,20 +21,21 @@ from typing import Any, ClassVar
 
 from ..errors import Failed
 from ..robot._components import ComponentContext
+from . import _framing1
 from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, disarm_bus, sync_write_params)
+                         Status, Table, describe_bits, disarm_bus, sync_write_params)
 
 __all__ = [
     "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE",
     "ADDR_MODEL_NUMBER", "ADDR_TORQUE_ENABLE", "ADDR_GOAL_POSITION", "ADDR_PRESENT_POSITION",
-    "ERROR_NAMES", "checksum", "instruction_packet", "status_packet", "ping_packet", "read_packet",
+    "ERROR_NAMES", "STS", "describe_error", "checksum", "instruction_packet", "status_packet", "ping_packet", "read_packet",
     "write_packet", "sync_write_packet", "parse_packet", "packet_reader", "to_status", "PROTOCOL",
     "FeetechBus", "Servo",
 ]
 
 HEADER = b"\xff\xff"
 BROADCAST_ID = 0xFE          # 254: every servo acts, none replies
-MAX_ID = 0xFD                # 253: highest unicast id
+MAX_ID = 0xFC                # 252: highest unicast id (253 is reserved, 254 broadcast)
 
 INST_PING = 0x01             # Ping
 INST_READ = 0x02             # Read: addr(1) len(1)
@@ -48,20 +49,25 @@ ADDR_PRESENT_POSITION = 56   # 2 bytes (0x38), read-only
 
 ERROR_NAMES = {0x01: "voltage", 0x02: "angle", 0x04: "overheat", 0x08: "over-current", 0x20: "overload"}
 
+# One table for the SCS/STS/SMS families (they share these addresses); the model
+# number is still read at start so a wrong bus is caught.
+STS = Table("STS/SCS", torque=ADDR_TORQUE_ENABLE, goal=ADDR_GOAL_POSITION, present=ADDR_PRESENT_POSITION,
+            goal_width=2, size=256)
+
+
+def describe_error(error: int) -> str:
+    """A Feetech status error byte: each bit a condition of the servo."""
+    return describe_bits(error, ERROR_NAMES)
+
 
 def checksum(body: bytes) -> int:
     """Feetech checksum of ID..last param: ``~sum & 0xFF``."""
-    return ~sum(body) & 0xFF
+    return _framing1.checksum(body)
 
 
 def instruction_packet(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
     """Frame one packet: FF FF, id, length, instruction, params, checksum."""
-    if not 0 <= servo_id <= 0xFE:
-        raise ValueError(f"feetech id {servo_id!r} must be 0..254")
-    if len(params) > 250:
-        raise ValueError(f"feetech packet: {len(params)} params do not fit one packet (max 250)")
-    body = bytes([servo_id, len(params) + 2, instruction]) + bytes(params)
-    return HEADER + body + bytes([checksum(body)])
+    return _framing1.frame("feetech", servo_id, instruction, params)
 
 
 def status_packet(servo_id: int, error: int, params: bytes = b"") -> bytes:
@@ -91,33 +97,7 @@ def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> 
 
 def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:
     """Take one packet off the front of ``buf``; None if incomplete (see dynamixel.parse_packet)."""
-    while True:
-        start = buf.find(HEADER)
-        if start < 0:
-            keep = 1 if buf.endswith(b"\xff") else 0
-            del buf[:len(buf) - keep]
-            return None
-        del buf[:start]
-        if len(buf) < 4:
-            return None
-        if buf[2] == 0xFF:
-            # FF FF FF: the header starts one byte later.
-            del buf[:1]
-            continue
-        length = buf[3]
-        if length < 2:
-            del buf[:2]
-            return CorruptPacket(f"feetech packet length {length} is too short")
-        total = 4 + length
-        if len(buf) < total:
-            return None
-        pkt = bytes(buf[:total])
-        want, got = pkt[-1], checksum(pkt[2:-1])
-        if want != got:
-            del buf[:2]
-            return CorruptPacket(f"feetech packet from id {pkt[2]}: checksum 0x{want:02x} != computed 0x{got:02x}")
-        del buf[:total]
-        return Packet(pkt[2], pkt[4], pkt[5:-1])
+    return _framing1.parse("feetech", buf)
 
 
 def packet_reader() -> PacketReader:
@@ -130,9 +110,13 @@ def to_status(packet: Packet) -> Status:
     return Status(packet.id, packet.instruction, packet.params)
 
 
-PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, torque_address=ADDR_TORQUE_ENABLE,
+PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables={777: STS}, any_model=STS,
+                    default_model=777, model_address=ADDR_MODEL_NUMBER,
                     default_baudrate=1_000_000, ping=ping_packet, read=read_packet, write=write_packet,
-                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status)
+                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status,
+                    # Every Feetech error bit is a condition of the servo (voltage,
+                    # overheat, overload...): the reply's data is valid with any of them.
+                    alert_mask=0xFF, describe_error=describe_error)
 
 
 class FeetechBus(SerialServoBus):
@@ -144,7 +128,6 @@ class FeetechBus(SerialServoBus):
     """
 
     protocol: ClassVar[Protocol] = PROTOCOL
-    goal_address: ClassVar[int] = ADDR_GOAL_POSITION
     _OPTIONS: ClassVar[frozenset[str]] = SerialServoBus._OPTIONS | {"series"}
 
     def start(self, ctx: ComponentContext) -> None:
@@ -154,18 +137,17 @@ class FeetechBus(SerialServoBus):
         self.byteorder = "little" if series == "sts" else "big"
         super().start(ctx)
 
-    def encode_position(self, ticks: int) -> bytes:
+    def encode_position(self, ticks: int, table: Table) -> bytes:
         if not 0 <= ticks <= 0x7FFF:
             raise ValueError(f"feetech bus {self.port}: goal {ticks} ticks is outside 0..32767")
         return int(ticks).to_bytes(2, self.byteorder)  # type: ignore[arg-type]
 
     @staticmethod
     def disarm(opts: Mapping[str, Any]) -> Failed | None:
-        """Torque off (register 40 = 0) for every id in one sync write on a fresh port, then confirm.
+        """Torque off (register 40 = 0): broadcast, then one sync write, on a fresh port; then confirm.
 
         Args:
-            opts: ``{"port": path or pyserial URL, "baudrate": int, "ids": [int, ...],
-                "reply_timeout": seconds (optional)}``.
+            opts: as :meth:`beambots.hardware.dynamixel.DynamixelBus.disarm`.
 
         Returns:
             None when every id read back torque off; ``Failed`` naming the port and ids

@@ -5,7 +5,8 @@ bus-object level, so a driver's own code runs unchanged down to the device:
 
 * ``ManualClock``: a monotonic clock that moves only on ``advance``.
 * ``FakeSMBus`` / ``patch_smbus()``: a recording ``smbus2.SMBus`` with injectable OSError.
-* ``SimulatedDynamixelBus`` / ``SimulatedFeetechBus``: servo buses on a pty (``.port``).
+* ``SimulatedDynamixelBus`` / ``SimulatedDynamixel1Bus`` / ``SimulatedFeetechBus``: servo
+  buses on a pty (``.port``), per-model tables, broadcast, alerts, TX echo.
 * ``SimulatedWatchdog``: the heartbeat's microcontroller; reports ``power_cut``.
 * ``SimulatedEStop``: an e-stop box on a pty (EStop ``line="bytes"``).
 * ``patch_modem_lines()``: RTS/DTR/CTS/DSR/CD for ptys, at pyserial's ioctl layer.
@@ -16,6 +17,7 @@ Importing this module needs pyserial and smbus2 (the ``hardware`` extra).
 from ._clock import ManualClock as ManualClock
 from ._modem import ModemLines as ModemLines
 from ._modem import patch_modem_lines as patch_modem_lines
+from ._servo_bus import SimulatedDynamixel1Bus as SimulatedDynamixel1Bus
 from ._servo_bus import SimulatedDynamixelBus as SimulatedDynamixelBus
 from ._servo_bus import SimulatedFeetechBus as SimulatedFeetechBus
 from ._servo_bus import SimulatedServo as SimulatedServo
@@ -27,7 +29,7 @@ from ._watchdog import SimulatedEStop as SimulatedEStop
 from ._watchdog import SimulatedWatchdog as SimulatedWatchdog
 
 __all__ = [
-    "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedFeetechBus",
+    "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedDynamixel1Bus", "SimulatedFeetechBus",
     "SimulatedServo", "FakeI2C", "FakeSMBus", "I2COp", "patch_smbus", "SimulatedEStop",
     "SimulatedWatchdog",
 ]

@@ -1,0 +1,208 @@
+"""What a servo-bus disarm achieves on the hardware people have: each case reproduces a
+way the disarm used to report the wrong thing (or leave a servo powered) on a bus
+simulator that behaves like the real servos."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+from hardware_helpers import start_component
+
+from beambots.errors import Failed
+from beambots.hardware import dynamixel as dxl
+from beambots.hardware import dynamixel1 as dxl1
+from beambots.hardware import feetech as ft
+from beambots.robot._topology import Joint
+from beambots.testing import (SimulatedDynamixel1Bus, SimulatedDynamixelBus, SimulatedFeetechBus,
+                              SimulatedWatchdog, patch_modem_lines)
+
+RT = 5.0   # generous per-read deadline on a loaded machine
+FAMILIES = [
+    pytest.param((dxl, dxl.DynamixelBus, dxl.Servo, SimulatedDynamixelBus, 0x80), id="dynamixel"),
+    pytest.param((dxl1, dxl1.Dynamixel1Bus, dxl1.Servo, SimulatedDynamixel1Bus, dxl1.ERROR_OVERHEAT),
+                 id="dynamixel1"),
+    pytest.param((ft, ft.FeetechBus, ft.Servo, SimulatedFeetechBus, 0x01), id="feetech"),
+]
+
+
+@pytest.fixture(params=FAMILIES)
+def family(request):
+    return request.param
+
+
+def opts(sim, ids, **extra):
+    return {"port": sim.port, "baudrate": 57600, "ids": ids, "reply_timeout": RT, **extra}
+
+
+def test_an_unlisted_servo_on_the_bus_is_turned_off_too(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1, 2, 3]) as sim:
+        for i in (1, 2, 3):
+            sim.set_torque(i, True)
+        assert bus_cls.disarm(opts(sim, [1, 2])) is None
+        assert sim.torque() == {1: False, 2: False, 3: False}
+
+
+def test_broadcast_false_reaches_only_the_listed_ids(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1, 2, 3]) as sim:
+        for i in (1, 2, 3):
+            sim.set_torque(i, True)
+        assert bus_cls.disarm(opts(sim, [1, 2], broadcast=False)) is None
+        assert sim.torque() == {1: False, 2: False, 3: True}
+
+
+def test_a_servo_in_alert_is_confirmed_off_and_the_alert_logged(family, caplog):
+    _, bus_cls, _, sim_cls, alert = family
+    with sim_cls(ids=[1, 2]) as sim:
+        sim.set_torque(2, True)
+        sim.alert(1, alert)           # shut itself down: torque 0, alert bit in every status
+        with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+            assert bus_cls.disarm(opts(sim, [1, 2])) is None
+        assert sim.torque() == {1: False, 2: False}
+        assert "hardware alerts" in caplog.text and "id 1" in caplog.text
+
+
+def test_an_echoing_one_wire_adapter_still_confirms(family, robot):
+    _, bus_cls, servo_cls, sim_cls, _ = family
+    with sim_cls(ids=[1, 2]) as sim:
+        sim.echo = True
+        sim.set_torque(1, True)
+        assert bus_cls.disarm(opts(sim, [1, 2])) is None
+        # and the live bus talks through it too
+        bus = bus_cls()
+        start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1, 2], reply_timeout=RT)
+        servo = servo_cls()
+        start_component(robot, servo, ("base", "j1", "servo"), joint=Joint("j1"), bus="bus", id=2)
+        robot.safety.state = "armed"
+        servo.move_to(0.1)
+        assert sim.torque()[2] is True
+        bus._ser.close()
+
+
+def test_the_goal_is_written_before_torque_comes_on(family, robot):
+    _, bus_cls, servo_cls, sim_cls, _ = family
+    with sim_cls(ids=[1]) as sim:
+        sim.set_goal(1, 100)          # a stale goal left by an earlier run
+        bus = bus_cls()
+        start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1], reply_timeout=RT)
+        servo = servo_cls()
+        start_component(robot, servo, ("base", "j1", "servo"), joint=Joint("j1"), bus="bus", id=1,
+                        ticks_per_rev=1024, center=512)
+        robot.safety.state = "armed"
+        servo.move_to(0.0)
+        assert sim.servos[1].positions == [512]   # never chased the stale 100
+        bus._ser.close()
+
+
+def test_read_back_stays_inside_its_budget_and_names_the_ids_not_read(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1]) as sim:
+        result = bus_cls.disarm(opts(sim, [1, 5, 6, 7], reply_timeout=0.2, budget=0.3))
+        assert isinstance(result, Failed)
+        assert "not read back within the 0.3 s budget" in result.reason
+        assert "no answer from ids [5" in result.reason
+
+
+def test_start_refuses_more_read_back_than_the_disarm_budget(family, robot):
+    _, bus_cls, _, _, _ = family
+    robot.settings.disarm_timeout = 5.0
+    with pytest.raises(ValueError, match=r"39 ids x reply_timeout 0.1 s = 3.9 s .* budget 3.5 s"):
+        start_component(robot, bus_cls(), ("controller", "bus"), port="loop://", ids=list(range(1, 40)),
+                        budget=3.5)
+    with pytest.raises(ValueError, match="budget 6 s must be shorter than the robot's disarm_timeout 5 s"):
+        start_component(robot, bus_cls(), ("controller", "bus"), port="loop://", ids=[1], budget=6.0)
+
+
+# -- e-stop: power cut, every servo silent -------------------------------------------------
+
+def test_silence_is_accepted_while_the_power_input_reads_open(family, caplog):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1, 2]) as sim, SimulatedWatchdog() as sense, patch_modem_lines(sense.port) as lines:
+        sim.silent = True                        # the e-stop cut the servos' power
+        lines.set(sense.port, cts=False)         # ... and the contact reads open
+        power = {"port": sense.port, "line": "cts"}
+        with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+            assert bus_cls.disarm(opts(sim, [1, 2], reply_timeout=0.05, power_sense=power)) is None
+        assert "reads open" in caplog.text
+        lines.set(sense.port, cts=True)          # contact closed: silence is a failure again
+        result = bus_cls.disarm(opts(sim, [1, 2], reply_timeout=0.05, power_sense=power))
+        assert isinstance(result, Failed) and "no answer from ids [1, 2]" in result.reason
+
+
+def test_silence_is_a_failure_without_a_power_input_or_when_it_cannot_be_read(family, tmp_path):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1]) as sim:
+        sim.silent = True
+        assert isinstance(bus_cls.disarm(opts(sim, [1], reply_timeout=0.05)), Failed)
+        gone = {"port": str(tmp_path / "ttyUSB7"), "line": "cts"}
+        assert isinstance(bus_cls.disarm(opts(sim, [1], reply_timeout=0.05, power_sense=gone)), Failed)
+
+
+def test_one_silent_id_while_others_answer_is_a_failure_even_with_power_open(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1]) as sim, SimulatedWatchdog() as sense, patch_modem_lines(sense.port) as lines:
+        lines.set(sense.port, cts=False)
+        result = bus_cls.disarm(opts(sim, [1, 2], reply_timeout=0.1,
+                                     power_sense={"port": sense.port, "line": "cts"}))
+        assert isinstance(result, Failed) and "no answer from ids [2]" in result.reason
+
+
+# -- Dynamixel models: the table comes from the servo's model number --------------------------
+
+@pytest.mark.parametrize("model, layout", [(350, dxl.XL320), (54024, dxl.PRO), (2020, dxl.P_SERIES),
+                                           (311, dxl.X_SERIES)])
+def test_each_dynamixel_model_is_disarmed_at_its_own_torque_register(model, layout, robot):
+    with SimulatedDynamixelBus(ids=[1, 2], models={1: model, 2: model}) as sim:
+        bus = dxl.DynamixelBus()
+        start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1, 2], reply_timeout=RT)
+        _, registered = robot.registrations[("controller", "bus")]
+        assert registered["models"] == {"1": model, "2": model}
+        servo = dxl.Servo()
+        start_component(robot, servo, ("base", "j1", "servo"), joint=Joint("j1"), bus="bus", id=1,
+                        ticks_per_rev=1024, center=512)
+        robot.safety.state = "armed"
+        servo.move_to(0.0)
+        assert sim.servos[1].torque_enabled and sim.servos[1].goal_position == 512
+        sim.set_torque(2, True)
+        robot.safety.state = "disarming"
+        assert dxl.DynamixelBus.disarm(registered) is None
+        assert sim.torque() == {1: False, 2: False}
+        assert sim.servos[1].table[layout.torque] == 0
+        bus._ser.close()
+
+
+def test_a_pro_servo_is_not_confirmed_by_reading_the_x_series_register():
+    # Without its model the disarm writes 64 (an unrelated Pro register) and reads 0
+    # back from it: that must never be reported as torque off.
+    with SimulatedDynamixelBus(ids=[1], models={1: 54024}) as sim:
+        sim.set_torque(1, True)
+        assert dxl.DynamixelBus.disarm(opts(sim, [1], models={"1": 54024})) is None
+        assert sim.torque() == {1: False}
+
+
+def test_unknown_declared_and_mixed_models_are_refused(robot):
+    with SimulatedDynamixelBus(ids=[1, 2], models={2: 350}) as sim:
+        with pytest.raises(ValueError, match="id 2 reports model 350, declared 1060"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "a"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT, models={1: 1060, 2: 1060}, broadcast=False)
+        with pytest.raises(ValueError, match="different control tables .*set broadcast=False"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "b"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT)
+        bus = dxl.DynamixelBus()
+        start_component(robot, bus, ("controller", "c"), port=sim.port, ids=[1, 2], reply_timeout=RT,
+                        broadcast=False)
+        sim.set_torque(1, True)
+        sim.set_torque(2, True)
+        assert dxl.DynamixelBus.disarm(robot.registrations[("controller", "c")][1]) is None
+        assert sim.torque() == {1: False, 2: False}
+        bus._ser.close()
+    result = dxl.DynamixelBus.disarm({"port": "loop://", "ids": [1], "models": {"1": 4242}})
+    assert isinstance(result, Failed) and "model 4242, which has no known control table" in result.reason
+
+
+def test_feetech_refuses_id_253():
+    result = ft.FeetechBus.disarm({"port": "loop://", "ids": [253]})
+    assert isinstance(result, Failed) and "0..252" in result.reason
+    assert ft.MAX_ID == 252
