@@ -9,7 +9,7 @@ import pytest
 import serial
 from hardware_helpers import start_component
 
-from beambots.hardware.estop import ByteReader, EStop
+from beambots.hardware.estop import ByteReader, EStop, require_estop_closed
 from beambots.testing import ManualClock, SimulatedEStop, patch_modem_lines
 
 
@@ -101,3 +101,19 @@ def test_unreadable_line_counts_as_open(robot):
 def test_bad_line_is_rejected(robot):
     with pytest.raises(ValueError, match="line 'ri' must be one of cts, dsr, cd, bytes"):
         start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="ri")
+
+
+def test_arm_blockers_name_an_open_contact(robot):
+    with SimulatedEStop() as box, patch_modem_lines(box.port) as lines:
+        es = EStop()
+        start_component(robot, es, ("sensor", "estop"), port=box.port, line="cts")
+        lines.set(box.port, cts=True)
+        assert es.arm_blockers() == []
+        lines.set(box.port, cts=False)
+        (reason,) = es.arm_blockers()
+        assert "is open" in reason and box.port in reason
+        check = require_estop_closed()
+        assert "is open" in check(robot)
+        lines.set(box.port, cts=True)
+        assert check(robot) is None
+        es._ser.close()

@@ -10,7 +10,9 @@ from beambots import Actuator, Controller, Joint, Link, Robot, SafetyController,
 from beambots.hardware import MotionRefused
 from beambots.hardware.dynamixel import DynamixelBus, Servo
 from beambots.hardware.estop import EStop
-from beambots.testing import SimulatedDynamixelBus, SimulatedEStop
+from beambots.errors import SafetyError
+from beambots.hardware.estop import require_estop_closed
+from beambots.testing import SimulatedDynamixelBus, SimulatedEStop, patch_modem_lines
 
 crashed = threading.Event()
 crash_now = threading.Event()
@@ -74,3 +76,55 @@ def test_estop_press_disarms_a_running_robot(controller):
             leaving = [t for t in seen if t.from_state == "armed"]
             assert [(t.to_state, t.cause) for t in leaving] == [("disarming", "estop")]
             assert sim.torque() == {1: False}
+
+
+def _estop_cuts_power_robot(sim, box, power_sense):
+    extra = {"power_sense": {"port": box.port, "line": "cts"}} if power_sense else {}
+
+    class Arm(Robot):
+        settings = Settings(disarm_timeout=30.0)
+        prearm_checks = [require_estop_closed()]
+        controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1, 2], reply_timeout=0.5, **extra)]
+        sensors = [Sensor("estop", EStop, port=box.port, line="cts")]
+        topology = Link("base", Joint("j1", Actuator("servo", Servo, bus="bus", id=1), Link("l1")))
+    return Arm
+
+
+@pytest.mark.parametrize("power_sense, final", [(True, "disarmed"), (False, "error")])
+def test_estop_that_cuts_servo_power_ends_disarmed_only_with_power_sense(controller, power_sense, final):
+    """The e-stop opens its contact AND cuts the servos' power: every id goes silent.
+
+    With ``power_sense`` on the same contact the silence is the safe state (disarmed);
+    without it the disarm cannot confirm anything and the robot goes to error.
+    """
+    with SimulatedDynamixelBus(ids=[1, 2]) as sim, SimulatedEStop() as box, \
+            patch_modem_lines(box.port) as lines:
+        lines.set(box.port, cts=True)
+        with _estop_cuts_power_robot(sim, box, power_sense).start(safety_controller=controller) as robot:
+            sub = robot.subscribe(("state_machine",))
+            safety.arm(robot)
+            robot.component(("base", "j1", "servo")).move_to(0.1)
+            sim.silent = True                   # the button cuts actuator power...
+            lines.set(box.port, cts=False)      # ... and opens the contact
+            seen = []
+            while len(seen) < 2 or seen[-1].to_state not in ("disarmed", "error"):
+                msg = sub.get(timeout=30)
+                assert msg is not None, f"no end of the e-stop disarm: {seen}"
+                seen.append(msg.payload)
+            leaving = [t for t in seen if t.from_state == "armed"]
+            assert [(t.to_state, t.cause) for t in leaving] == [("disarming", "estop")]
+            assert seen[-1].to_state == final
+
+
+def test_arm_is_refused_while_the_estop_contact_is_open(controller):
+    with SimulatedDynamixelBus(ids=[1, 2]) as sim, SimulatedEStop() as box, \
+            patch_modem_lines(box.port) as lines:
+        lines.set(box.port, cts=False)
+        with _estop_cuts_power_robot(sim, box, True).start(safety_controller=controller) as robot:
+            with pytest.raises(SafetyError) as exc:
+                safety.arm(robot)
+            assert exc.value.code == "prearm_failed" and "is open" in str(exc.value)
+            assert safety.state(robot) == "disarmed"
+            lines.set(box.port, cts=True)
+            safety.arm(robot)
+            assert safety.state(robot) == "armed"

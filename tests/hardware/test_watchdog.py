@@ -91,13 +91,14 @@ def test_stall_longer_than_own_window_drops_enable_until_rearmed(robot):
 
 def test_rts_enable_line_is_driven_through_pyserial(robot):
     with SimulatedWatchdog(window=1.0) as sim, patch_modem_lines(sim.port) as lines:
-        hb, _ = heartbeat(robot, sim, period=0.1, enable_line="rts")
+        hb, _ = heartbeat(robot, sim, period=0.1, enable_line="rts", enable_active="low")
         assert not lines.get(sim.port, "rts")        # opened with the line low
         robot.safety.state = "armed"
         hb.tick()
         assert lines.get(sim.port, "rts")
         robot.safety.state = "disarming"
-        assert Heartbeat.disarm({"port": sim.port, "baudrate": 115200, "enable_line": "rts"}) is None
+        assert Heartbeat.disarm({"port": sim.port, "baudrate": 115200, "enable_line": "rts",
+                                 "enable_active": "low"}) is None
         assert not lines.get(sim.port, "rts")        # dropped through a fresh port
         assert sim.wait_for_enabled(False)
         hb._ser.close()
@@ -107,7 +108,7 @@ def test_enable_dropped_while_the_other_disarm_callbacks_still_run(robot):
     """Path (2) of the watchdog guarantee, through the real executor."""
     with SimulatedWatchdog(window=5.0) as wd, SimulatedDynamixelBus(ids=[1, 2]) as bus, \
             patch_modem_lines(wd.port) as lines:
-        hb, _ = heartbeat(robot, wd, period=0.1, enable_line="dtr")
+        hb, _ = heartbeat(robot, wd, period=0.1, enable_line="dtr", enable_active="low")
         robot.safety.state = "armed"
         hb.tick()
         assert wd.wait_for_enabled(True) and lines.get(wd.port, "dtr")
@@ -144,7 +145,7 @@ def test_transition_subscriber_drops_enable(robot):
 
 def test_disarm_with_missing_port_fails_naming_it(tmp_path):
     port = str(tmp_path / "ttyACM7")
-    result = Heartbeat.disarm({"port": port, "baudrate": 115200, "enable_line": "rts"})
+    result = Heartbeat.disarm({"port": port, "baudrate": 115200, "enable_line": "rts", "enable_active": "low"})
     assert isinstance(result, Failed) and port in result.reason
 
 
@@ -152,4 +153,37 @@ def test_bad_options_are_rejected(robot):
     with pytest.raises(ValueError, match="enable_line"):
         start_component(robot, Heartbeat(), ("controller", "wd"), port="loop://", enable_line="cts")
     with pytest.raises(ValueError, match="window 0.01 s is shorter than the period"):
-        start_component(robot, Heartbeat(), ("controller", "wd"), port="loop://", period=0.1, window=0.01)
+        start_component(robot, Heartbeat(), ("controller", "wd"), port="loop://", period=0.1, window=0.01,
+                        enable_line=None)
+
+
+def pin(lines, port, line):
+    """The TTL level of a USB-UART modem output: asserted is 0 V (active-low)."""
+    return "low" if lines.get(port, line) else "high"
+
+
+@pytest.mark.parametrize("options, message", [
+    ({}, "enable_line is required"),
+    ({"enable_line": "rts"}, "enable_active is required with enable_line='rts'"),
+    ({"enable_line": "dtr", "enable_active": "high"}, "enable_active='high' is refused: .* HIGH whenever "
+                                                       "the port is closed or this process is dead"),
+    ({"enable_line": None, "enable_active": "low"}, "without an enable_line"),
+])
+def test_enable_polarity_is_required_and_high_is_refused(robot, options, message):
+    with pytest.raises(ValueError, match=message):
+        start_component(robot, Heartbeat(), ("controller", "wd"), port="loop://", **options)
+    assert isinstance(Heartbeat.disarm({"port": "loop://", **options}), Failed)
+
+
+def test_enable_is_pin_low_only_while_armed_and_every_stop_leaves_it_high(robot):
+    """LOW = enable: armed asserts the line (0 V); disarm, a stopped loop and a fresh port deassert it."""
+    with SimulatedWatchdog(window=5.0) as sim, patch_modem_lines(sim.port) as lines:
+        hb, ctx = heartbeat(robot, sim, period=0.01, enable_line="rts", enable_active="low")
+        assert pin(lines, sim.port, "rts") == "high"          # opened disabled
+        robot.safety.state = "armed"
+        t = threading.Thread(target=hb.run, args=(ctx,))
+        t.start()
+        assert lines.wait_for(sim.port, "rts", True)          # pin LOW: enabled
+        ctx.stopping.set()                                     # the loop stops (as at process exit)
+        t.join()
+        assert pin(lines, sim.port, "rts") == "high" and not hb._ser.is_open

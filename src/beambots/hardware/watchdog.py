@@ -36,7 +36,17 @@ The guarantee we document and test is (2): the enable is dropped while the other
 callbacks of the same disarm are still running. (1) depends on the pub/sub
 delivering synchronously and is a bonus.
 
-Linux raises RTS and DTR when a serial port is opened; we clear them before
+Polarity (``enable_active``, required with an enable line): a USB-UART's modem
+outputs are active-LOW at TTL level. "Asserted" (pyserial ``rts = True``) is the
+pin at 0 V; deasserted, a closed port, an unplugged adapter and a dead process all
+leave the pin HIGH. So the only safe wiring is LOW = enable, with a pull-up at the
+microcontroller's input (so a cut wire reads high too): then every way this
+process can stop leaves the actuators disabled. ``enable_active="low"`` says you
+wired it so; ``"high"`` is refused, because that wiring is enabled exactly when
+the robot process is gone. The heartbeat's dead state (no pulses, line high) is
+thus the safe one on both channels.
+
+Linux asserts RTS and DTR when a serial port is opened; we deassert them before
 ``open`` returns, but a glitch of microseconds is possible on some adapters. That
 is why the enable alone never powers the actuators: the microcontroller must also
 see fresh pulses.
@@ -56,16 +66,20 @@ from ..robot._components import ComponentContext, Controller
 from ._motion import is_armed
 from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
-__all__ = ["PULSE", "ENABLE", "DISABLE", "ENABLE_LINES", "Heartbeat", "open_port_lines_low"]
+__all__ = ["PULSE", "ENABLE", "DISABLE", "ENABLE_LINES", "ENABLE_ACTIVE", "Heartbeat", "open_port_lines_low"]
 
 PULSE = b"H"
 ENABLE = b"E"
 DISABLE = b"D"
 ENABLE_LINES = ("rts", "dtr")
+ENABLE_ACTIVE = ("low",)   # the pin level that enables; see "Polarity" above
 
 
 def open_port_lines_low(port: str, baudrate: int, timeout: float | None = 0.1) -> Any:
-    """Open ``port`` with RTS and DTR low from the start (pyserial raises both by default)."""
+    """Open ``port`` with RTS and DTR deasserted (pins HIGH, the disabled level) from the start.
+
+    pyserial asserts both on open by default; "low" here is the logical state.
+    """
     ser = serial.serial_for_url(port, baudrate=baudrate, timeout=timeout, write_timeout=1.0,
                                 do_not_open=True)
     ser.rts = False
@@ -77,9 +91,24 @@ def open_port_lines_low(port: str, baudrate: int, timeout: float | None = 0.1) -
 def _check(opts: Mapping[str, Any], where: str) -> tuple[str, int, str | None]:
     port = check_port(opts.get("port"), where)
     baud = check_baudrate(opts.get("baudrate", 115200), where)
-    line = opts.get("enable_line", "rts")
+    if "enable_line" not in opts:
+        raise ValueError(f"{where}: enable_line is required: 'rts' or 'dtr' (with enable_active='low'), "
+                         f"or None for the E/D bytes only")
+    line = opts["enable_line"]
     if line is not None and line not in ENABLE_LINES:
         raise ValueError(f"{where}: enable_line must be 'rts', 'dtr' or None, got {line!r}")
+    active = opts.get("enable_active")
+    if line is not None and active != "low":
+        if active == "high":
+            raise ValueError(f"{where}: enable_active='high' is refused: a USB-UART {line.upper()} pin sits "
+                             f"HIGH whenever the port is closed or this process is dead, so HIGH = enable "
+                             f"would enable the actuators exactly then; wire LOW = enable with a pull-up at "
+                             f"the microcontroller and set enable_active='low'")
+        raise ValueError(f"{where}: enable_active is required with enable_line={line!r}: the pin level that "
+                         f"enables, and it must be 'low' (LOW = enable, pull-up at the microcontroller); "
+                         f"got {active!r}")
+    if line is None and active is not None:
+        raise ValueError(f"{where}: enable_active={active!r} given without an enable_line")
     return port, baud, line
 
 
@@ -96,13 +125,16 @@ class Heartbeat(Controller):
             are further apart than this (the loop stalled), the heartbeat is unhealthy,
             the enable is dropped and stays dropped until the robot is next armed, and
             a HardwareError is reported. Keep it at or below the microcontroller's window.
-        enable_line: ``"rts"`` (default), ``"dtr"`` or None (bytes only).
+        enable_line: required: ``"rts"``, ``"dtr"`` or None (the E/D bytes only).
+        enable_active: required with an enable line: ``"low"`` (LOW = enable; see
+            "Polarity" in the module docstring; ``"high"`` is refused).
         clock: monotonic clock for the health check (tests pass a ManualClock).
 
     Runs :meth:`tick` from ``run`` on its own thread every ``period``.
     """
 
-    _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "baudrate", "period", "window", "enable_line", "clock"})
+    _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "baudrate", "period", "window", "enable_line",
+                                                    "enable_active", "clock"})
 
     def start(self, ctx: ComponentContext) -> None:
         """Open the port with the enable low, register the disarm, subscribe to transitions."""
@@ -126,7 +158,10 @@ class Heartbeat(Controller):
         self._last_pulse: float | None = None
         self._stalled = False
         self._ser = open_port_lines_low(self.port, self.baudrate)
-        ctx.register_disarm({"port": self.port, "baudrate": self.baudrate, "enable_line": self.enable_line})
+        reg: dict[str, Any] = {"port": self.port, "baudrate": self.baudrate, "enable_line": self.enable_line}
+        if self.enable_line is not None:
+            reg["enable_active"] = "low"
+        ctx.register_disarm(reg)
         pubsub = getattr(ctx.robot, "pubsub", None)
         if pubsub is not None and hasattr(pubsub, "subscribe_callback"):
             pubsub.subscribe_callback(("state_machine",), self._on_message)
@@ -206,10 +241,11 @@ class Heartbeat(Controller):
 
     @staticmethod
     def disarm(opts: Mapping[str, Any]) -> Failed | None:
-        """Drop the enable line on a freshly opened port and send DISABLE.
+        """Deassert the enable line (pin HIGH: disabled) on a freshly opened port and send DISABLE.
 
         Args:
-            opts: ``{"port": path or URL, "baudrate": int, "enable_line": "rts" | "dtr" | None}``.
+            opts: ``{"port": path or URL, "baudrate": int, "enable_line": "rts" | "dtr" | None,
+                "enable_active": "low"}`` (enable_active with a line only).
 
         Returns:
             None, or ``Failed`` naming the port when it cannot be opened or written.
