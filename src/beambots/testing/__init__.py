@@ -9,12 +9,16 @@ bus-object level, so a driver's own code runs unchanged down to the device:
   buses on a pty (``.port``), per-model tables, broadcast, alerts, TX echo.
 * ``SimulatedWatchdog``: the heartbeat's microcontroller; reports ``power_cut``.
 * ``SimulatedEStop``: an e-stop box on a pty (EStop ``line="bytes"``).
+* ``SimulatedGpioChip`` / ``patch_gpiod()``: a GPIO chip for gpiod, faked at libgpiod's
+  extension layer (pull resistors, one owner per line, lines freed when the owner dies).
 * ``patch_modem_lines()``: RTS/DTR/CTS/DSR/CD for ptys, at pyserial's ioctl layer.
 
 Importing this module needs pyserial and smbus2 (the ``hardware`` extra).
 """
 
 from ._clock import ManualClock as ManualClock
+from ._gpio import SimulatedGpioChip as SimulatedGpioChip
+from ._gpio import patch_gpiod as patch_gpiod
 from ._modem import ModemLines as ModemLines
 from ._modem import patch_modem_lines as patch_modem_lines
 from ._servo_bus import SimulatedDynamixel1Bus as SimulatedDynamixel1Bus
@@ -31,5 +35,5 @@ from ._watchdog import SimulatedWatchdog as SimulatedWatchdog
 __all__ = [
     "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedDynamixel1Bus", "SimulatedFeetechBus",
     "SimulatedServo", "FakeI2C", "FakeSMBus", "I2COp", "patch_smbus", "SimulatedEStop",
-    "SimulatedWatchdog",
+    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod",
 ]
