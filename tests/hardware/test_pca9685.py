@@ -1,9 +1,11 @@
-"""PCA9685 on the recording smbus2 fake: full-off bits, ALL_LED, failures."""
+"""PCA9685 on the simulated chip behind the recording smbus2 fake: what each output does
+after a disarm, read-back, MODE2, OE, and ESC/continuous-servo neutral pulses."""
 
 from __future__ import annotations
 
 import errno
 import json
+import logging
 
 import pytest
 from hardware_helpers import start_component
@@ -12,51 +14,91 @@ from beambots.errors import Failed
 from beambots.hardware import MotionRefused
 from beambots.hardware import pca9685 as pca
 from beambots.robot._topology import Joint
-from beambots.testing import I2COp, patch_smbus
+from beambots.testing import I2COp, SimulatedGpioChip, SimulatedPCA9685, patch_gpiod, patch_smbus
+
+OE = {"backend": "gpiod", "chip": "/dev/gpiochip0", "line": 4}
+
+
+@pytest.fixture
+def chip():
+    """A PCA9685 at bus 1, 0x40, running: awake at 50 Hz, every channel pulsing 1500 us."""
+    with patch_smbus() as i2c:
+        sim = i2c.attach(1, 0x40, SimulatedPCA9685())
+        sim.regs[pca.MODE1] = pca.MODE1_AI
+        sim.regs[pca.PRE_SCALE] = pca.prescale(50)
+        for ch in range(16):
+            sim.regs[pca.LED0_ON_L + 4 * ch:pca.LED0_ON_L + 4 * ch + 4] = bytes([0, 0, 307 & 0xFF, 307 >> 8])
+        yield i2c, sim
 
 
 def test_register_addresses_are_the_datasheets():
     # NXP PCA9685 section 7.3: LED0_ON_L 06h, LED0_OFF_H 09h, LED15_OFF_H 45h, ALL_LED_OFF_H FDh.
     assert (pca.LED0_ON_L, pca.led_off_h(0), pca.led_off_h(15), pca.ALL_LED_OFF_H) == (0x06, 0x09, 0x45, 0xFD)
-    assert pca.FULL_OFF == 1 << 4
+    assert pca.FULL_OFF == 1 << 4 and pca.MODE2_INVRT == 1 << 4 and pca.prescale(50) == 121
 
 
-def test_disarm_sets_full_off_bit_of_each_listed_channel_on_a_fresh_bus():
-    with patch_smbus() as i2c:
-        assert pca.PCA9685.disarm({"bus": 1, "address": 0x41, "channels": [0, 3, 15]}) is None
+def test_simulated_chip_follows_the_datasheet(chip):
+    _, sim = chip
+    assert sim.output(0) == pytest.approx(1500, abs=5)
+    fresh = SimulatedPCA9685()
+    assert fresh.regs[pca.MODE1] == 0x11 and fresh.output(3) == "low"     # power-up: asleep, full off
+    fresh.write(pca.PRE_SCALE, 3)
+    assert fresh.regs[pca.PRE_SCALE] == 3                                  # asleep: PRE_SCALE written
+    fresh.write(pca.MODE1, 0)
+    fresh.write(pca.PRE_SCALE, 9)
+    assert fresh.regs[pca.PRE_SCALE] == 3                                  # awake: PRE_SCALE refused
+    fresh.write(pca.ALL_LED_OFF_H, 0)
+    assert fresh.read(pca.ALL_LED_OFF_H) == 0 and fresh.regs[pca.led_off_h(7)] == 0
+
+
+def test_disarm_turns_listed_channels_off_and_reads_them_back(chip):
+    i2c, sim = chip
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [0, 3, 15]}) is None
+    assert [sim.output(c) for c in (0, 3, 15)] == ["low", "low", "low"]
+    assert sim.output(1) == pytest.approx(1500, abs=5)                     # not listed: untouched
     assert i2c.opened == [1]
-    assert i2c.ops == [I2COp(1, "write_byte_data", 0x41, 0x09, 0x10),
-                       I2COp(1, "write_byte_data", 0x41, 0x15, 0x10),
-                       I2COp(1, "write_byte_data", 0x41, 0x45, 0x10)]
+    reads = [o.register for o in i2c.ops if o.op == "read_byte_data"]
+    assert {pca.led_off_h(c) for c in (0, 3, 15)} <= set(reads) and pca.MODE2 in reads
 
 
-def test_disarm_with_all_channels_is_one_all_led_write():
-    with patch_smbus() as i2c:
-        assert pca.PCA9685.disarm({"bus": 0, "address": 0x40, "channels": list(range(16))}) is None
-    assert i2c.ops == [I2COp(0, "write_byte_data", 0x40, pca.ALL_LED_OFF_H, pca.FULL_OFF)]
+def test_disarm_with_all_channels_is_one_all_led_write(chip):
+    i2c, sim = chip
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40}) is None
+    assert [o for o in i2c.writes() if o.register == pca.ALL_LED_OFF_H] == [
+        I2COp(1, "write_byte_data", 0x40, pca.ALL_LED_OFF_H, pca.FULL_OFF)]
+    assert {sim.output(c) for c in range(16)} == {"low"}
 
 
-def test_nack_becomes_failed_naming_bus_address_channel_and_others_still_written():
-    with patch_smbus() as i2c:
-        i2c.fail(op="write_byte_data", register=pca.led_off_h(3))
-        result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [2, 3, 4]})
+def test_inverted_outputs_left_by_other_software_are_cleared(chip):
+    # INVRT set: "full off" would hold every pin HIGH.
+    _, sim = chip
+    sim.regs[pca.MODE2] = pca.MODE2_INVRT | pca.MODE2_OUTDRV
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [2]}) is None
+    assert sim.output(2) == "low"
+
+
+def test_an_acked_write_that_did_not_land_is_a_failure(chip):
+    _, sim = chip
+    sim.drop_writes = True
+    result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [2, 5]})
+    assert isinstance(result, Failed) and "channel 2: LEDn_OFF_H reads" in result.reason
+    assert "channel 5" in result.reason and sim.output(2) != "low"
+
+
+def test_nack_becomes_failed_naming_bus_address_channel_and_others_still_written(chip):
+    i2c, sim = chip
+    i2c.fail(op="write_byte_data", register=pca.led_off_h(3))
+    result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [2, 3, 4]})
     assert isinstance(result, Failed)
     assert "bus 1" in result.reason and "0x40" in result.reason and "channel 3" in result.reason
-    assert [o.register for o in i2c.writes()] == [pca.led_off_h(2), pca.led_off_h(3), pca.led_off_h(4)]
-
-
-def test_all_led_nack_is_failed():
-    with patch_smbus() as i2c:
-        i2c.fail(OSError(errno.EIO, "Input/output error"))
-        result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": list(range(16))})
-    assert isinstance(result, Failed) and "ALL_LED_OFF_H" in result.reason and "Input/output" in result.reason
+    assert sim.output(2) == "low" and sim.output(4) == "low"
 
 
 def test_missing_bus_is_failed():
     with patch_smbus() as i2c:
         i2c.missing_buses.add(7)
         result = pca.PCA9685.disarm({"bus": 7, "address": 0x40, "channels": [0]})
-    assert isinstance(result, Failed) and "/dev/i2c-7" in result.reason and "NOT turned off" in result.reason
+    assert isinstance(result, Failed) and "/dev/i2c-7" in result.reason and "NOT made safe" in result.reason
 
 
 @pytest.mark.parametrize("bad, msg", [
@@ -64,6 +106,9 @@ def test_missing_bus_is_failed():
     ({"bus": 1, "address": 0x99, "channels": [0]}, "address"),
     ({"bus": 1, "address": 0x40, "channels": [16]}, "channel 16"),
     ({"bus": 1, "address": 0x40, "channels": [0], "freq": 50}, "unknown key"),
+    ({"bus": 1, "channels": [0], "disarm_us": {"1": 1500}}, "not one of channels"),
+    ({"bus": 1, "channels": [0], "disarm_us": {"0": 30000}}, "not a pulse that fits"),
+    ({"bus": 1, "channels": [0], "oe": {"backend": "gpiod", "line": 4}}, "needs chip"),
 ])
 def test_bad_opts_fail_without_raising(bad, msg):
     with patch_smbus():
@@ -71,35 +116,60 @@ def test_bad_opts_fail_without_raising(bad, msg):
     assert isinstance(result, Failed) and msg in result.reason
 
 
+# -- ESCs and continuous servos: neutral, not signal loss -------------------------------------
+
+def test_esc_channel_gets_its_neutral_pulse_and_keeps_it_after_the_process(chip):
+    _, sim = chip
+    sim.regs[pca.led_off_h(4) - 1] = 0xA0       # channel 4 at full throttle (~2000 us)
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [3, 4], "frequency": 50,
+                               "disarm_us": {"4": 1500}}) is None
+    assert sim.output(4) == pytest.approx(1500, abs=5) and sim.output(3) == "low"
+
+
+def test_neutral_after_a_chip_reset_reprograms_the_frequency(chip):
+    _, sim = chip
+    sim.power_cycle()                           # asleep at 200 Hz: a neutral would be no pulse
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [4], "frequency": 50,
+                               "disarm_us": {"4": 1500}}) is None
+    assert sim.frequency == pytest.approx(50, rel=0.01) and sim.output(4) == pytest.approx(1500, abs=5)
+
+
 @pytest.fixture
 def board(robot):
     with patch_smbus() as i2c:
+        sim = i2c.attach(1, 0x40, SimulatedPCA9685())
         b = pca.PCA9685()
-        start_component(robot, b, ("controller", "pwm"), bus=1, address=0x40, frequency=50)
+        start_component(robot, b, ("controller", "pwm"), bus=1, address=0x40, frequency=50,
+                        disarm_us={4: 1500, 5: 1000, 6: 1490})
         servo = pca.Servo()
         start_component(robot, servo, ("base", "j1", "servo"),
                         joint=Joint("j1", limits={"lower": -1.0, "upper": 1.0}), board="pwm", channel=2)
-        yield i2c, b, servo
+        yield i2c, sim, b, servo
 
 
-def test_start_turns_everything_off_before_waking_and_registers_all_channels(board, robot):
-    i2c, _, _ = board
+def test_start_programs_mode2_and_frequency_with_everything_off_and_escs_at_neutral(board, robot):
+    i2c, sim, _, _ = board
     assert i2c.ops[0] == I2COp(1, "write_byte_data", 0x40, pca.ALL_LED_OFF_H, pca.FULL_OFF)
-    assert I2COp(1, "write_byte_data", 0x40, pca.PRE_SCALE, 121) in i2c.ops   # 25 MHz / (4096 * 50) - 1
+    assert I2COp(1, "write_byte_data", 0x40, pca.MODE2, pca.MODE2_OUTDRV) in i2c.ops
+    assert sim.frequency == pytest.approx(50, rel=0.01)
+    assert sim.output(2) == "low" and sim.output(4) == pytest.approx(1500, abs=5)
     disarm, opts = robot.registrations[("controller", "pwm")]
-    assert disarm is pca.PCA9685.disarm and opts == {"bus": 1, "address": 0x40, "channels": list(range(16))}
+    assert disarm is pca.PCA9685.disarm
+    assert opts == {"bus": 1, "address": 0x40, "channels": list(range(16)), "frequency": 50.0,
+                    "disarm_us": {"4": 1500.0, "5": 1000.0, "6": 1490.0}}
     assert list(robot.registrations) == [("controller", "pwm")]   # the servo registers nothing
 
 
-def test_servo_move_writes_the_pulse_when_armed(board, robot):
-    i2c, _, servo = board
+def test_servo_default_range_is_1000_to_2000_us(board, robot):
+    _, sim, _, servo = board
     robot.safety.state = "armed"
-    servo.move_to(0.0)   # mid travel: 1500 us at 50 Hz = 307 counts
-    assert i2c.ops[-1] == I2COp(1, "write_i2c_block_data", 0x40, pca.LED0_ON_L + 8, [0, 0, 307 & 0xFF, 307 >> 8])
+    servo.move_to(0.0)
+    assert sim.output(2) == pytest.approx(1500, abs=5)
+    assert (servo.pulse_us(-servo.travel / 2), servo.pulse_us(servo.travel / 2)) == (1000, 2000)
 
 
 def test_servo_refuses_when_not_armed_and_outside_limits(board, robot):
-    i2c, _, servo = board
+    i2c, _, _, servo = board
     n = len(i2c.ops)
     with pytest.raises(MotionRefused, match="not armed"):
         servo.move_to(0.1)
@@ -109,21 +179,97 @@ def test_servo_refuses_when_not_armed_and_outside_limits(board, robot):
     assert len(i2c.ops) == n
 
 
-def test_channel_outside_the_boards_disarm_is_refused(board, robot):
-    i2c, b, _ = board
-    with patch_smbus():
-        small = pca.PCA9685()
-        start_component(robot, small, ("controller", "small"), bus=1, address=0x41, channels=[0, 1])
-    with pytest.raises(ValueError, match="channel 5 is not one of board 'small' channels"):
-        start_component(robot, pca.Servo(), ("base", "j2", "servo"), joint=Joint("j2"), board="small", channel=5)
+def test_esc_requires_a_declared_neutral_that_really_stops_it(board, robot):
+    _, sim, _, _ = board
+    with pytest.raises(ValueError, match=r"declare its stop pulse on board 'pwm' as disarm_us=\{7: \.\.\.\}"):
+        start_component(robot, pca.ESC(), ("base", "p7"), board="pwm", channel=7, bidirectional=False)
+    with pytest.raises(ValueError, match="bidirectional=True or False is required"):
+        start_component(robot, pca.ESC(), ("base", "p4"), board="pwm", channel=4)
+    with pytest.raises(ValueError, match="1000 us on a bidirectional channel .* reverse"):
+        start_component(robot, pca.ESC(), ("base", "p5"), board="pwm", channel=5, bidirectional=True)
+    with pytest.raises(ValueError, match="forward throttle on a forward-only ESC"):
+        start_component(robot, pca.ESC(), ("base", "p4b"), board="pwm", channel=4, bidirectional=False)
+    esc = pca.ESC()
+    start_component(robot, esc, ("base", "prop"), board="pwm", channel=5, bidirectional=False)
+    wheel = pca.ContinuousServo()
+    start_component(robot, wheel, ("base", "wheel"), board="pwm", channel=6)
+    with pytest.raises(MotionRefused, match="not armed"):
+        esc.set_throttle(0.5)
+    robot.safety.state = "armed"
+    esc.set_throttle(0.5)
+    wheel.set_speed(-1.0)
+    assert sim.output(5) == pytest.approx(1500, abs=5) and sim.output(6) == pytest.approx(1000, abs=5)
+    with pytest.raises(MotionRefused, match="outside 0..1"):
+        esc.set_throttle(-0.1)
+    robot.safety.state = "disarming"
+    disarm, opts = robot.registrations[("controller", "pwm")]
+    assert disarm(json.loads(json.dumps(opts))) is None
+    assert sim.output(5) == pytest.approx(1000, abs=5) and sim.output(6) == pytest.approx(1490, abs=5)
+    assert sim.output(2) == "low"
 
 
 def test_dead_servo_still_disarmed_through_the_board(board, robot):
-    i2c, _, servo = board
+    i2c, sim, _, servo = board
     robot.safety.state = "armed"
     servo.move_to(0.5)
     del servo
     disarm, opts = robot.registrations[("controller", "pwm")]
     assert disarm(json.loads(json.dumps(opts))) is None
-    assert i2c.ops[-1] == I2COp(1, "write_byte_data", 0x40, pca.ALL_LED_OFF_H, pca.FULL_OFF)
+    assert sim.output(2) == "low"
     assert i2c.opened == [1, 1]   # a fresh bus object for the disarm
+
+
+# -- OE: the kill that needs no I2C ------------------------------------------------------------
+
+@pytest.fixture
+def oe_chip(chip):
+    i2c, sim = chip
+    gpio = SimulatedGpioChip("/dev/gpiochip0", pulls={4: "up"})
+    sim.oe = lambda: gpio.level(4)
+    with patch_gpiod(gpio):
+        yield i2c, sim, gpio
+
+
+def test_oe_is_driven_high_too_and_saves_the_day_when_i2c_fails(oe_chip, caplog):
+    i2c, sim, gpio = oe_chip
+    assert pca.PCA9685.disarm({"bus": 1, "channels": [0], "oe": OE}) is None
+    assert gpio.level(4) == "high"
+    i2c.fail(OSError(errno.EREMOTEIO, "nack"))           # the I2C bus is gone
+    with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+        assert pca.PCA9685.disarm({"bus": 1, "channels": [0, 1], "oe": OE}) is None
+    assert "disabled by OE" in caplog.text
+    assert {sim.output(c) for c in range(16)} == {"low"}
+
+
+def test_with_esc_channels_oe_is_only_the_fallback_and_the_failure_is_reported(oe_chip):
+    i2c, sim, gpio = oe_chip
+    opts = {"bus": 1, "channels": [0, 4], "frequency": 50, "disarm_us": {"4": 1500}, "oe": OE}
+    assert pca.PCA9685.disarm(opts) is None
+    assert gpio.history == []                   # I2C confirmed the neutral: OE left alone
+    sim.oe = "low"
+    assert sim.output(4) == pytest.approx(1500, abs=5)
+    i2c.fail(OSError(errno.EREMOTEIO, "nack"))
+    result = pca.PCA9685.disarm(opts)
+    assert isinstance(result, Failed) and gpio.history == [(4, "high")]
+    assert "OE driven high" in result.reason and "signal-loss failsafe" in result.reason
+
+
+def test_board_holds_oe_low_while_running(robot):
+    gpio = SimulatedGpioChip("/dev/gpiochip0", pulls={4: "up"})
+    with patch_smbus() as i2c, patch_gpiod(gpio):
+        sim = i2c.attach(1, 0x40, SimulatedPCA9685())
+        sim.oe = lambda: gpio.level(4)
+        b = pca.PCA9685()
+        ctx = start_component(robot, b, ("controller", "pwm"), bus=1, oe=OE)
+        assert gpio.level(4) == "low" and "pwm:oe" in gpio.consumer(4)
+        disarm, opts = robot.registrations[("controller", "pwm")]
+        assert disarm(json.loads(json.dumps(opts))) is None   # through the board's own request
+        assert gpio.level(4) == "high"
+        servo = pca.Servo()
+        start_component(robot, servo, ("base", "j1", "servo"), joint=Joint("j1"), board="pwm", channel=0)
+        robot.safety.state = "armed"
+        servo.move_to(0.0)                                    # re-armed motion enables the outputs again
+        assert gpio.level(4) == "low" and sim.output(0) == pytest.approx(1500, abs=5)
+        ctx.stopping.set()
+        b.run(ctx)
+        assert gpio.consumer(4) == "" and gpio.level(4) == "high"   # let go: the pull-up holds it

@@ -45,7 +45,7 @@ from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import MotionRefused, is_armed, still_armed
 from ._options import reject_unknown
 
-__all__ = ["BACKENDS", "LEVELS", "check_lines_opts", "drive_lines", "GpioOutputs", "OutputLine"]
+__all__ = ["BACKENDS", "LEVELS", "check_lines_opts", "drive_lines", "HeldLines", "GpioOutputs", "OutputLine"]
 
 BACKENDS = ("gpiozero", "gpiod")
 LEVELS = ("low", "high")
@@ -164,6 +164,61 @@ def drive_lines(backend: str, chip: str | None, lines: list[tuple[Any, str]]) ->
     return problems
 
 
+class HeldLines:
+    """Output lines claimed for the life of a component, each starting at its safe level.
+
+    gpiod requests are entered in this process's table of held lines, so a stateless
+    disarm here drives them through the same request (see the module docstring).
+    ``drive``/``close`` are not thread-safe: the owner serialises them.
+    """
+
+    def __init__(self, backend: str, chip: str | None, lines: list[tuple[Any, str]], consumer: str) -> None:
+        self.backend, self.chip = backend, chip
+        self._request: Any = None
+        self._devices: dict[Any, Any] = {}
+        if backend == "gpiod":
+            import gpiod
+            from gpiod.line import Direction, Value
+            # One request for all lines: it succeeds or fails whole, so a failed start
+            # holds nothing a restarted component would then find busy.
+            self._request = gpiod.request_lines(chip, consumer=consumer, config={
+                ident: gpiod.LineSettings(direction=Direction.OUTPUT,
+                                          output_value=Value.ACTIVE if safe == "high" else Value.INACTIVE)
+                for ident, safe in lines})
+            with _held_lock:
+                for ident, _ in lines:
+                    _held[(chip, ident)] = self._request  # type: ignore[index]
+        else:
+            from gpiozero import DigitalOutputDevice
+            try:
+                for ident, safe in lines:
+                    self._devices[ident] = DigitalOutputDevice(ident, active_high=True,
+                                                               initial_value=safe == "high")
+            except Exception:
+                self.close()
+                raise
+
+    def drive(self, ident: Any, level: str) -> None:
+        """Drive one held line to ``level``."""
+        if self._request is not None:
+            from gpiod.line import Value
+            self._request.set_value(ident, Value.ACTIVE if level == "high" else Value.INACTIVE)
+        else:
+            self._devices[ident].value = level == "high"
+
+    def close(self) -> None:
+        """Let go of every line (gpiod: the kernel then returns them to input)."""
+        if self._request is not None:
+            with _held_lock:
+                for key in [k for k, v in _held.items() if v is self._request]:
+                    del _held[key]
+            self._request.release()
+            self._request = None
+        for dev in self._devices.values():
+            dev.close()
+        self._devices.clear()
+
+
 class GpioOutputs(Controller):
     """Robot-level Controller owning a set of GPIO output lines.
 
@@ -197,32 +252,9 @@ class GpioOutputs(Controller):
         self.lines = dict(zip(named, lines))          # name -> (id, safe)
         self._ctx = ctx
         self._lock = threading.Lock()
-        self._devices: dict[str, Any] = {}
-        self._request: Any = None
         ctx.register_disarm(opts)
-        consumer = f"beambots:{ctx.robot.name}:{'/'.join(ctx.path)}"
-        if self.backend == "gpiod":
-            import gpiod
-            from gpiod.line import Direction, Value
-            # One request for all lines: it succeeds or fails whole, so a failed start
-            # holds nothing a restarted component would then find busy.
-            self._request = gpiod.request_lines(self.chip, consumer=consumer, config={
-                ident: gpiod.LineSettings(direction=Direction.OUTPUT,
-                                          output_value=Value.ACTIVE if safe == "high" else Value.INACTIVE)
-                for ident, safe in self.lines.values()})
-            with _held_lock:
-                for ident, _ in self.lines.values():
-                    _held[(self.chip, ident)] = self._request  # type: ignore[index]
-        else:
-            from gpiozero import DigitalOutputDevice
-            try:
-                for name, (ident, safe) in self.lines.items():
-                    self._devices[name] = DigitalOutputDevice(ident, active_high=True,
-                                                              initial_value=safe == "high")
-            except Exception:
-                for dev in self._devices.values():
-                    dev.close()
-                raise
+        self._held: HeldLines | None = HeldLines(self.backend, self.chip, lines,
+                                                 consumer=f"beambots:{ctx.robot.name}:{'/'.join(ctx.path)}")
         pubsub = getattr(ctx.robot, "pubsub", None)
         if pubsub is not None:
             pubsub.subscribe_callback(("state_machine",), self._on_message)
@@ -237,22 +269,15 @@ class GpioOutputs(Controller):
                     self._all_safe()
                 except OSError as exc:
                     ctx.report_error(f"GPIO lines {sorted(self.lines)}: could not drive safe on stop: {exc}")
-                if self._request is not None:
-                    with _held_lock:
-                        for ident, _ in self.lines.values():
-                            _held.pop((self.chip, ident), None)  # type: ignore[arg-type]
-                    self._request.release()
-                for dev in self._devices.values():
-                    dev.close()
+                if self._held is not None:
+                    self._held.close()
+                    self._held = None
 
     def _drive(self, name: str, level: str) -> None:
         # Caller holds self._lock.
-        ident, _ = self.lines[name]
-        if self.backend == "gpiod":
-            from gpiod.line import Value
-            self._request.set_value(ident, Value.ACTIVE if level == "high" else Value.INACTIVE)
-        else:
-            self._devices[name].value = level == "high"
+        if self._held is None:
+            raise OSError(errno.EBADF, f"GPIO line {name!r}: the board has stopped")
+        self._held.drive(self.lines[name][0], level)
 
     def _all_safe(self) -> None:
         for name, (_, safe) in self.lines.items():
@@ -264,7 +289,7 @@ class GpioOutputs(Controller):
         payload = getattr(message, "payload", message)
         if str(getattr(payload, "to_state", "armed")) != "armed":
             with self._lock:
-                if self._request is not None or self._devices:
+                if self._held is not None:
                     self._all_safe()
 
     def set_line(self, name: str, active: bool) -> None:

@@ -5,6 +5,7 @@ bus-object level, so a driver's own code runs unchanged down to the device:
 
 * ``ManualClock``: a monotonic clock that moves only on ``advance``.
 * ``FakeSMBus`` / ``patch_smbus()``: a recording ``smbus2.SMBus`` with injectable OSError.
+* ``SimulatedPCA9685``: the chip's registers and outputs, attached with ``FakeI2C.attach``.
 * ``SimulatedDynamixelBus`` / ``SimulatedDynamixel1Bus`` / ``SimulatedFeetechBus``: servo
   buses on a pty (``.port``), per-model tables, broadcast, alerts, TX echo.
 * ``SimulatedWatchdog``: the heartbeat's microcontroller; reports ``power_cut``.
@@ -21,6 +22,7 @@ from ._gpio import SimulatedGpioChip as SimulatedGpioChip
 from ._gpio import patch_gpiod as patch_gpiod
 from ._modem import ModemLines as ModemLines
 from ._modem import patch_modem_lines as patch_modem_lines
+from ._pca9685 import SimulatedPCA9685 as SimulatedPCA9685
 from ._servo_bus import SimulatedDynamixel1Bus as SimulatedDynamixel1Bus
 from ._servo_bus import SimulatedDynamixelBus as SimulatedDynamixelBus
 from ._servo_bus import SimulatedFeetechBus as SimulatedFeetechBus
@@ -35,5 +37,5 @@ from ._watchdog import SimulatedWatchdog as SimulatedWatchdog
 __all__ = [
     "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedDynamixel1Bus", "SimulatedFeetechBus",
     "SimulatedServo", "FakeI2C", "FakeSMBus", "I2COp", "patch_smbus", "SimulatedEStop",
-    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod",
+    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod", "SimulatedPCA9685",
 ]

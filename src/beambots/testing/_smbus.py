@@ -55,6 +55,7 @@ class FakeI2C:
     opened: list[int] = field(default_factory=list)
     registers: dict[tuple[int, int], dict[int, int]] = field(default_factory=dict)
     missing_buses: set[int] = field(default_factory=set)
+    devices: dict[tuple[int, int], Any] = field(default_factory=dict)
     _faults: list[_Fault] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -67,6 +68,11 @@ class FakeI2C:
         err = error or OSError(errno.EREMOTEIO, "Remote I/O error")
         with self._lock:
             self._faults.append(_Fault(err, op, address, register, times))
+
+    def attach(self, bus: int, address: int, device: Any) -> Any:
+        """Put a register-level device model (``read(reg)``/``write(reg, value)``) at ``address``."""
+        self.devices[(bus, address)] = device
+        return device
 
     def writes(self, bus: int | None = None, address: int | None = None) -> list[I2COp]:
         """The recorded writes, optionally for one bus/address."""
@@ -116,19 +122,29 @@ class FakeSMBus:
     def write_byte_data(self, i2c_addr: int, register: int, value: int, force: bool | None = None) -> None:
         self._live()
         self._state._check(I2COp(self.bus, "write_byte_data", i2c_addr, register, value))  # type: ignore[arg-type]
-        self._state._regs(self.bus, i2c_addr)[register] = value & 0xFF  # type: ignore[arg-type]
+        dev = self._state.devices.get((self.bus, i2c_addr))  # type: ignore[arg-type]
+        if dev is not None:
+            dev.write(register, value)
+        else:
+            self._state._regs(self.bus, i2c_addr)[register] = value & 0xFF  # type: ignore[arg-type]
 
     def write_i2c_block_data(self, i2c_addr: int, register: int, data: list[int],
                              force: bool | None = None) -> None:
         self._live()
         self._state._check(I2COp(self.bus, "write_i2c_block_data", i2c_addr, register, list(data)))  # type: ignore[arg-type]
+        dev = self._state.devices.get((self.bus, i2c_addr))  # type: ignore[arg-type]
+        if dev is not None:
+            for i, b in enumerate(data):   # without auto-increment every byte lands on one register
+                dev.write(register + i if dev.auto_increment else register, b)
+            return
         regs = self._state._regs(self.bus, i2c_addr)  # type: ignore[arg-type]
         for i, b in enumerate(data):  # auto-increment, as the devices we drive do (MODE1 AI)
             regs[register + i] = b & 0xFF
 
     def read_byte_data(self, i2c_addr: int, register: int, force: bool | None = None) -> int:
         self._live()
-        value = self._state._regs(self.bus, i2c_addr).get(register, 0)  # type: ignore[arg-type]
+        dev = self._state.devices.get((self.bus, i2c_addr))  # type: ignore[arg-type]
+        value = dev.read(register) if dev is not None else self._state._regs(self.bus, i2c_addr).get(register, 0)  # type: ignore[arg-type]
         self._state._check(I2COp(self.bus, "read_byte_data", i2c_addr, register, value))  # type: ignore[arg-type]
         return value
 
