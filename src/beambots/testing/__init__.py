@@ -12,11 +12,14 @@ bus-object level, so a driver's own code runs unchanged down to the device:
 * ``SimulatedEStop``: an e-stop box on a pty (EStop ``line="bytes"``).
 * ``SimulatedGpioChip`` / ``patch_gpiod()``: a GPIO chip for gpiod, faked at libgpiod's
   extension layer (pull resistors, one owner per line, lines freed when the owner dies).
+* ``SimulatedCanMotors``: CubeMars AK (MIT mode), Damiao and ODrive axes on python-can's
+  virtual bus.
 * ``patch_modem_lines()``: RTS/DTR/CTS/DSR/CD for ptys, at pyserial's ioctl layer.
 
 Importing this module needs pyserial and smbus2 (the ``hardware`` extra).
 """
 
+from ._can import SimulatedCanMotors as SimulatedCanMotors
 from ._clock import ManualClock as ManualClock
 from ._gpio import SimulatedGpioChip as SimulatedGpioChip
 from ._gpio import patch_gpiod as patch_gpiod
@@ -37,5 +40,5 @@ from ._watchdog import SimulatedWatchdog as SimulatedWatchdog
 __all__ = [
     "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedDynamixel1Bus", "SimulatedFeetechBus",
     "SimulatedServo", "FakeI2C", "FakeSMBus", "I2COp", "patch_smbus", "SimulatedEStop",
-    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod", "SimulatedPCA9685",
+    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod", "SimulatedPCA9685", "SimulatedCanMotors",
 ]

@@ -1,0 +1,148 @@
+"""Simulated CAN actuators on python-can's ``virtual`` interface.
+
+``SimulatedCanMotors(channel)`` joins the virtual bus ``channel`` with its own
+``can.Bus`` and a reader thread, and hosts motors that answer as the real ones do:
+
+* ``add_mit(id, master_id)``: a CubeMars AK in MIT mode: ``FF..FC`` enters motor
+  mode, ``FF..FD`` exits; every frame to its id is answered with a 6-byte state
+  frame to ``master_id`` (byte 0 = its id);
+* ``add_damiao(id, master_id)``: a Damiao DM-J: the same enable/disable frames,
+  answered with the 8-byte feedback frame whose byte 0 is ``state << 4 | id``;
+  ``fault(id, state)`` puts it in a fault state (it disables itself);
+* ``add_odrive(node_id)``: an ODrive axis: Set_Axis_State (0x07) sets its state,
+  answered by a Heartbeat (0x01); ``heartbeat(node_id)`` sends one more.
+
+``silent = True`` makes every motor ignore everything (power cut).
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..hardware.can import (AXIS_STATE_IDLE, DAMIAO_DISABLED, DAMIAO_ENABLED, MIT_ENTER, MIT_EXIT,
+                            ODRIVE_HEARTBEAT, ODRIVE_SET_AXIS_STATE, odrive_id)
+
+__all__ = ["SimulatedCanMotors"]
+
+
+@dataclass
+class _Sim:
+    kind: str
+    id: int
+    master_id: int = 0
+    enabled: bool = False
+    state: int = 0           # damiao fault state / odrive axis state
+    frames: list[bytes] = field(default_factory=list)
+
+
+class SimulatedCanMotors:
+    """Motors on a python-can virtual bus; a context manager that owns its reader thread."""
+
+    def __init__(self, channel: str) -> None:
+        import can
+
+        self.channel = channel
+        self._bus = can.Bus(interface="virtual", channel=channel)
+        self.motors: dict[tuple[str, int], _Sim] = {}
+        self.silent = False
+        self.lock = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name=f"can-sim-{channel}", daemon=True)
+
+    # -- setup ----------------------------------------------------------------------------
+    def add_mit(self, motor_id: int, master_id: int = 0) -> None:
+        self.motors[("mit", motor_id)] = _Sim("mit", motor_id, master_id)
+
+    def add_damiao(self, motor_id: int, master_id: int) -> None:
+        self.motors[("damiao", motor_id)] = _Sim("damiao", motor_id, master_id)
+
+    def add_odrive(self, node_id: int) -> None:
+        self.motors[("odrive", node_id)] = _Sim("odrive", node_id, state=AXIS_STATE_IDLE)
+
+    def enabled(self, kind: str, motor_id: int) -> bool:
+        """Whether the motor drives its output (MIT/Damiao enabled; ODrive not IDLE)."""
+        with self.lock:
+            m = self.motors[(kind, motor_id)]
+            return m.state != AXIS_STATE_IDLE if kind == "odrive" else m.enabled
+
+    def set_enabled(self, kind: str, motor_id: int, on: bool) -> None:
+        """Test setup: as if an earlier command enabled it."""
+        with self.lock:
+            m = self.motors[(kind, motor_id)]
+            if kind == "odrive":
+                m.state = 8 if on else AXIS_STATE_IDLE
+            else:
+                m.enabled = on
+
+    def fault(self, motor_id: int, state: int) -> None:
+        """A Damiao fault (0x8..0xE): the motor disables itself and reports the state."""
+        with self.lock:
+            m = self.motors[("damiao", motor_id)]
+            m.enabled, m.state = False, state
+
+    def wait_for(self, predicate: Any, timeout: float = 10.0) -> bool:
+        with self.lock:
+            return self.lock.wait_for(predicate, timeout)
+
+    # -- lifecycle ------------------------------------------------------------------------
+    def __enter__(self) -> SimulatedCanMotors:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def stop(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
+        self._bus.shutdown()
+
+    # -- the motors' side -----------------------------------------------------------------
+    def _send(self, arb: int, data: bytes) -> None:
+        import can
+        self._bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+
+    def heartbeat(self, node_id: int) -> None:
+        """Send one ODrive heartbeat for ``node_id`` (axis_error 0, its state)."""
+        with self.lock:
+            state = self.motors[("odrive", node_id)].state
+        self._send(odrive_id(node_id, ODRIVE_HEARTBEAT), struct.pack("<IBBBB", 0, state, 0, 1, 0))
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            msg = self._bus.recv(0.05)
+            if msg is None or self.silent:
+                continue
+            arb, data = msg.arbitration_id, bytes(msg.data)
+            replies: list[tuple[int, bytes]] = []
+            with self.lock:
+                for m in self.motors.values():
+                    if m.kind == "odrive":
+                        if arb == odrive_id(m.id, ODRIVE_SET_AXIS_STATE) and len(data) >= 4:
+                            m.state = struct.unpack_from("<I", data)[0]
+                            m.frames.append(data)
+                            replies.append((odrive_id(m.id, ODRIVE_HEARTBEAT),
+                                            struct.pack("<IBBBB", 0, m.state, 0, 1, 0)))
+                        continue
+                    if arb != m.id:
+                        continue
+                    m.frames.append(data)
+                    if data == MIT_ENTER and not (m.kind == "damiao" and m.state >= 0x8):
+                        m.enabled = True
+                    elif data == MIT_EXIT:
+                        m.enabled = False
+                    if m.kind == "damiao":
+                        status = m.state if m.state >= 0x8 else (DAMIAO_ENABLED if m.enabled else DAMIAO_DISABLED)
+                        replies.append((m.master_id, bytes([status << 4 | (m.id & 0x0F), 0x80, 0, 0x80, 0x08,
+                                                            0x00, 30, 30])))
+                    else:
+                        replies.append((m.master_id, bytes([m.id, 0x80, 0, 0x80, 0x08, 0x00])))
+                self.lock.notify_all()
+            for r in replies:
+                self._send(*r)
