@@ -8,7 +8,8 @@ Layout (data flows top to bottom, DESIGN.md "Layers"):
 - ``beambots.supervision``: OTP-style supervisors with restart budgets;
 - ``beambots.robot``: the Robot DSL, definition checks, runtime and command routing;
 - ``beambots.pubsub``: hierarchical topics, non-blocking publish;
-- ``beambots.hardware``: PCA9685 (smbus2), Dynamixel and Feetech (pyserial), heartbeat, e-stop;
+- ``beambots.hardware``: PCA9685 (smbus2), Dynamixel 2.0/1.0 and Feetech (pyserial), GPIO
+  (gpiozero, gpiod), CAN (python-can), heartbeat, e-stop;
 - ``beambots.guardian`` / ``beambots.journal``: disarm from another process, a crash-proof record;
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
 - ``beambots.cli``: the ``beambots`` command.

@@ -206,3 +206,12 @@ def test_feetech_refuses_id_253():
     result = ft.FeetechBus.disarm({"port": "loop://", "ids": [253]})
     assert isinstance(result, Failed) and "0..252" in result.reason
     assert ft.MAX_ID == 252
+
+
+def test_unchecked_dynamixel_bus_must_declare_its_models(robot):
+    with pytest.raises(ValueError, match=r"check_ids=False needs models=\{id: model number\} for ids \[2\]"):
+        start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port="loop://", ids=[1, 2],
+                        check_ids=False, models={1: 1060})
+    bus = ft.FeetechBus()   # every Feetech model shares one table: nothing to declare
+    start_component(robot, bus, ("controller", "ft"), port="loop://", ids=[1], check_ids=False)
+    bus._ser.close()

@@ -493,7 +493,13 @@ class SerialServoBus(Controller):
         self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
         # Register before talking to the servos: from here on the hardware may be live.
         ctx.register_disarm(plan.opts())
-        if o.get("check_ids", True):
+        if not o.get("check_ids", True):
+            undeclared = [i for i in self.ids if i not in (o.get("models") or {})]
+            if self.protocol.any_model is None and undeclared:
+                # Unchecked and undeclared, the disarm would write a guessed torque register.
+                raise ValueError(f"{where}: check_ids=False needs models={{id: model number}} for ids "
+                                 f"{undeclared}: the torque register depends on the model")
+        else:
             missing = []
             declared = o.get("models") or {}
             found: dict[int, int] = {}
