@@ -12,9 +12,18 @@ byte stuffing. The two families differ only in their error bits and tables.
 
 from __future__ import annotations
 
-from ._serialbus import CorruptPacket, Packet
+from collections.abc import Mapping
+from dataclasses import dataclass
 
-__all__ = ["HEADER", "checksum", "frame", "parse"]
+from ._serialbus import CorruptPacket, Packet, PacketReader, Status, sync_write_params
+
+__all__ = ["HEADER", "checksum", "frame", "parse", "Framing1"]
+
+INST_PING = 0x01      # the instruction codes both families share
+INST_READ = 0x02      # addr(1) len(1)
+INST_WRITE = 0x03     # addr(1) data...
+INST_SYNC_WRITE = 0x83
+BROADCAST_ID = 0xFE
 
 HEADER = b"\xff\xff"
 
@@ -67,3 +76,42 @@ def parse(family: str, buf: bytearray) -> Packet | CorruptPacket | None:
             return CorruptPacket(f"{family} packet from id {pkt[2]}: checksum 0x{want:02x} != computed 0x{got:02x}")
         del buf[:total]
         return Packet(pkt[2], pkt[4], pkt[5:-1])
+
+
+@dataclass(frozen=True)
+class Framing1:
+    """The packet builders and parser of one family on this framing (one-byte addresses)."""
+
+    family: str
+
+    def instruction_packet(self, servo_id: int, instruction: int, params: bytes = b"") -> bytes:
+        return frame(self.family, servo_id, instruction, params)
+
+    def status_packet(self, servo_id: int, error: int, params: bytes = b"") -> bytes:
+        """A status packet: the error byte sits in INST's place."""
+        return frame(self.family, servo_id, error, params)
+
+    def ping_packet(self, servo_id: int) -> bytes:
+        return frame(self.family, servo_id, INST_PING)
+
+    def read_packet(self, servo_id: int, address: int, length: int) -> bytes:
+        return frame(self.family, servo_id, INST_READ, bytes([address, length]))
+
+    def write_packet(self, servo_id: int, address: int, data: bytes) -> bytes:
+        return frame(self.family, servo_id, INST_WRITE, bytes([address]) + bytes(data))
+
+    def sync_write_packet(self, address: int, length: int, items: Mapping[int, bytes]) -> bytes:
+        """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
+        return frame(self.family, BROADCAST_ID, INST_SYNC_WRITE,
+                     sync_write_params(bytes([address, length]), length, items))
+
+    def parse_packet(self, buf: bytearray) -> Packet | CorruptPacket | None:
+        return parse(self.family, buf)
+
+    def packet_reader(self) -> PacketReader:
+        return PacketReader(self.parse_packet)
+
+    @staticmethod
+    def to_status(packet: Packet) -> Status:
+        """A decoded packet read as a status packet (its INST byte is the error byte)."""
+        return Status(packet.id, packet.instruction, packet.params)

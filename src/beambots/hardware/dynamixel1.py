@@ -24,8 +24,7 @@ from typing import Any, ClassVar
 
 from ..errors import Failed
 from . import _framing1
-from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, Table, describe_bits, disarm_bus, sync_write_params)
+from ._serialbus import BusServo, Protocol, SerialServoBus, Table, describe_bits, disarm_bus
 
 __all__ = [
     "BROADCAST_ID", "MAX_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE",
@@ -78,50 +77,19 @@ def describe_error(error: int) -> str:
     return describe_bits(error, ERROR_NAMES)
 
 
-def instruction_packet(dxl_id: int, instruction: int, params: bytes = b"") -> bytes:
-    """Frame one packet: FF FF, id, length, instruction, params, checksum."""
-    return _framing1.frame("dynamixel1", dxl_id, instruction, params)
-
-
-def status_packet(dxl_id: int, error: int, params: bytes = b"") -> bytes:
-    """Frame a status packet: the error bitmask sits in INST's place."""
-    return instruction_packet(dxl_id, error, params)
-
-
-def ping_packet(dxl_id: int) -> bytes:
-    """Ping: the servo answers with an empty status packet."""
-    return instruction_packet(dxl_id, INST_PING)
-
-
-def read_packet(dxl_id: int, address: int, length: int) -> bytes:
-    """Read ``length`` bytes from ``address``."""
-    return instruction_packet(dxl_id, INST_READ, bytes([address, length]))
-
-
-def write_packet(dxl_id: int, address: int, data: bytes) -> bytes:
-    """Write ``data`` at ``address``."""
-    return instruction_packet(dxl_id, INST_WRITE, bytes([address]) + bytes(data))
-
-
-def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> bytes:
-    """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
-    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE,
-                              sync_write_params(bytes([address, length]), length, items))
-
-
-def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:
-    """Take one packet off the front of ``buf``; None if incomplete."""
-    return _framing1.parse("dynamixel1", buf)
-
-
-def packet_reader() -> PacketReader:
-    """A streaming reader of Protocol 1.0 packets."""
-    return PacketReader(parse_packet)
-
-
-def to_status(packet: Packet) -> Status:
-    """A decoded packet read as a status packet (its INST byte is the error bitmask)."""
-    return Status(packet.id, packet.instruction, packet.params)
+_FRAMING = _framing1.Framing1("dynamixel1")
+checksum = _framing1.checksum
+# The packet builders (ping, read, write, sync write, status) and the parser, as the
+# drivers, the simulators and the SDK cross-checks use them.
+instruction_packet = _FRAMING.instruction_packet
+status_packet = _FRAMING.status_packet
+ping_packet = _FRAMING.ping_packet
+read_packet = _FRAMING.read_packet
+write_packet = _FRAMING.write_packet
+sync_write_packet = _FRAMING.sync_write_packet
+parse_packet = _FRAMING.parse_packet
+packet_reader = _FRAMING.packet_reader
+to_status = _FRAMING.to_status
 
 
 PROTOCOL = Protocol(family="dynamixel1", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables=TABLES,

@@ -371,28 +371,28 @@ class Servo(Actuator):
 
     _OPTIONS: ClassVar[frozenset[str]] = frozenset({"board", "channel", "min_us", "max_us", "travel", "clamp"})
 
-    def _board(self, ctx: ComponentContext, where: str) -> PCA9685:
-        board = ctx.robot.controller(ctx.options["board"])
+    def _start_channel(self, ctx: ComponentContext, where: str) -> None:
+        """Options every channel actuator shares: board, channel (covered by its disarm), pulse range."""
+        o = ctx.options
+        reject_unknown(o, self._OPTIONS, where)
+        self._ctx = ctx
+        board = ctx.robot.controller(o["board"])
         if not isinstance(board, PCA9685):
-            raise ValueError(f"{where}: controller {ctx.options['board']!r} is not a PCA9685")
-        channel = ctx.options["channel"]
-        if channel not in board.channels:
-            raise ValueError(f"{where}: channel {channel!r} is not one of board {ctx.options['board']!r} "
+            raise ValueError(f"{where}: controller {o['board']!r} is not a PCA9685")
+        if o["channel"] not in board.channels:
+            raise ValueError(f"{where}: channel {o['channel']!r} is not one of board {o['board']!r} "
                              f"channels {board.channels}, so its disarm would not cover it")
-        return board
+        self.board, self.channel = board, o["channel"]
+        self.min_us = float(o.get("min_us", 1000))
+        self.max_us = float(o.get("max_us", 2000))
+        if not self.min_us < self.max_us:
+            raise ValueError(f"{where}: min_us {self.min_us:g} must be below max_us {self.max_us:g}")
 
     def start(self, ctx: ComponentContext) -> None:
         """Find the board and check the channel is covered by its disarm (component thread)."""
         o = ctx.options
         where = f"PCA9685 {type(self).__name__} {'/'.join(ctx.path)}"
-        reject_unknown(o, self._OPTIONS, where)
-        self._ctx = ctx
-        self.board = self._board(ctx, where)
-        self.channel = o["channel"]
-        self.min_us = float(o.get("min_us", 1000))
-        self.max_us = float(o.get("max_us", 2000))
-        if not self.min_us < self.max_us:
-            raise ValueError(f"{where}: min_us {self.min_us:g} must be below max_us {self.max_us:g}")
+        self._start_channel(ctx, where)
         self.travel = float(o.get("travel", math.pi))
         self.clamp = bool(o.get("clamp", False))
 
@@ -436,14 +436,7 @@ class ESC(Servo):
         """Check the board declares a neutral pulse that really is this ESC's stop (component thread)."""
         o = ctx.options
         where = f"PCA9685 {type(self).__name__} {'/'.join(ctx.path)}"
-        reject_unknown(o, self._OPTIONS, where)
-        self._ctx = ctx
-        self.board = self._board(ctx, where)
-        self.channel = o["channel"]
-        self.min_us = float(o.get("min_us", 1000))
-        self.max_us = float(o.get("max_us", 2000))
-        if not self.min_us < self.max_us:
-            raise ValueError(f"{where}: min_us {self.min_us:g} must be below max_us {self.max_us:g}")
+        self._start_channel(ctx, where)
         bidi = self._BIDIRECTIONAL if self._BIDIRECTIONAL is not None else o.get("bidirectional")
         if not isinstance(bidi, bool):
             raise ValueError(f"{where}: bidirectional=True or False is required (it decides which pulse "
