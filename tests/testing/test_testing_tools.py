@@ -86,3 +86,18 @@ def test_simulator_reports_errors_in_the_status_byte():
 def test_watchdog_with_a_clock_lacking_on_advance_is_refused():
     with pytest.raises(TypeError, match="on_advance"):
         bt.SimulatedWatchdog(clock=lambda: 0.0)
+
+
+def test_gpio_and_can_libraries_stay_optional():
+    """The drivers and simulators import without gpiozero, gpiod and python-can installed."""
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "for name in ('can', 'gpiod', 'gpiozero'):\n"
+            "    sys.modules[name] = None\n"
+            "import beambots.testing, beambots.hardware.gpio, beambots.hardware.can, beambots.hardware.pca9685\n"
+            "from beambots.hardware.gpio import GpioOutputs\n"
+            "r = GpioOutputs.disarm({'backend': 'gpiod', 'chip': '/dev/gpiochip0', 'lines': [{'line': 1, 'safe': 'low'}]})\n"
+            "assert 'gpiod' in r.reason, r\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
