@@ -33,6 +33,7 @@ Line readers are pluggable (option ``line``):
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar, Protocol
@@ -193,7 +194,10 @@ class EStop(Sensor):
             self.reader = ByteReader(self._ser, self.window)
         else:
             self.reader = ModemLineReader(self._ser, self.line)
-        self.is_closed = self.reader.closed()
+        # The poll thread and an arming thread (arm_blockers) both read the line; a
+        # ByteReader consumes the port's bytes and keeps state, so one reader at a time.
+        self._read_lock = threading.Lock()
+        self.is_closed = self._read()
         self.trips = 0
 
     def run(self, ctx: ComponentContext) -> None:
@@ -205,10 +209,14 @@ class EStop(Sensor):
         finally:
             self._ser.close()
 
+    def _read(self) -> bool:
+        with self._read_lock:
+            return self.reader.closed()
+
     def arm_blockers(self) -> Sequence[str]:
         """Why an arm must be refused now: the contact is open (read afresh, not the last poll)."""
         try:
-            closed = self.reader.closed()
+            closed = self._read()
         except Exception as exc:  # a reader that cannot answer blocks, never passes  # noqa: BLE001
             return [f"e-stop {self.line} on {self.port} unreadable: {exc}"]
         self.is_closed = closed
@@ -216,7 +224,7 @@ class EStop(Sensor):
 
     def poll_once(self) -> bool:
         """Read the line once; disarm if it is open while armed. Returns the reading."""
-        closed = self.reader.closed()
+        closed = self._read()
         self.is_closed = closed
         if not closed and is_armed(self._ctx.robot):
             self.trips += 1
