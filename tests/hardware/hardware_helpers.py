@@ -33,10 +33,28 @@ class FakeSettings:
     disarm_timeout = 30.0
 
 
+class FakeSafetyController:
+    """The arm-gate seam of the safety controller (records the gates)."""
+
+    def __init__(self) -> None:
+        self.gates: list[Any] = []
+
+    def add_arm_gate(self, robot: str, gate: Any) -> None:
+        if gate not in self.gates:
+            self.gates.append(gate)
+
+    def remove_arm_gate(self, robot: str, gate: Any) -> None:
+        self.gates = [g for g in self.gates if g is not gate]
+
+    def arm_blockers(self) -> list[Any]:
+        return [b for g in self.gates for b in g.arm_blockers()]
+
+
 class FakeRobot:
     def __init__(self, name: str = "bot") -> None:
         self.name = name
         self.settings = FakeSettings()
+        self.safety_controller = FakeSafetyController()
         self.safety = FakeSafety()
         self.pubsub = PubSub()
         self.controllers: dict[str, Any] = {}

@@ -9,7 +9,7 @@ import pytest
 import serial
 from hardware_helpers import start_component
 
-from beambots.hardware.estop import ByteReader, EStop, require_estop_closed
+from beambots.hardware.estop import ByteReader, EStop
 from beambots.testing import ManualClock, SimulatedEStop, patch_modem_lines
 
 
@@ -103,17 +103,22 @@ def test_bad_line_is_rejected(robot):
         start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="ri")
 
 
-def test_arm_blockers_name_an_open_contact(robot):
+def test_the_estop_gate_refuses_arm_while_the_contact_is_open_and_follows_restarts(robot):
     with SimulatedEStop() as box, patch_modem_lines(box.port) as lines:
         es = EStop()
-        start_component(robot, es, ("sensor", "estop"), port=box.port, line="cts")
+        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="cts")
+        (gate,) = robot.safety_controller.gates
         lines.set(box.port, cts=True)
-        assert es.arm_blockers() == []
+        assert gate.arm_blockers() == []
         lines.set(box.port, cts=False)
-        (reason,) = es.arm_blockers()
-        assert "is open" in reason and box.port in reason
-        check = require_estop_closed()
-        assert "is open" in check(robot)
+        (blocker,) = gate.arm_blockers()
+        assert blocker.code == "prearm_failed" and "is open" in blocker.reason and box.port in blocker.reason
         lines.set(box.port, cts=True)
-        assert check(robot) is None
-        es._ser.close()
+        es._ser.close()                          # the sensor crashed: its closed port reads open
+        assert "is open" in gate.arm_blockers()[0].reason
+        again = EStop()                          # restarted: the same gate asks the new instance
+        ctx = start_component(robot, again, ("sensor", "estop"), port=box.port, line="cts")
+        assert robot.safety_controller.gates == [gate] and gate.arm_blockers() == []
+        ctx.stopping.set()
+        again.run(ctx)                           # an orderly stop removes the gate
+        assert robot.safety_controller.gates == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
@@ -11,7 +12,6 @@ from beambots.hardware import MotionRefused
 from beambots.hardware.dynamixel import DynamixelBus, Servo
 from beambots.hardware.estop import EStop
 from beambots.errors import SafetyError
-from beambots.hardware.estop import require_estop_closed
 from beambots.testing import SimulatedDynamixelBus, SimulatedEStop, patch_modem_lines
 
 crashed = threading.Event()
@@ -26,6 +26,17 @@ class CrashingServo(Servo):
             crashed.set()
             raise RuntimeError("actuator thread killed")
         ctx.stopping.wait()
+
+
+def _eventually(condition, timeout=10.0):
+    """Poll ``condition`` until it holds (the e-stop box reports on its own schedule)."""
+    deadline = time.monotonic() + timeout
+    tick = threading.Event()
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        tick.wait(0.01)
+    return True
 
 
 @pytest.fixture
@@ -65,6 +76,9 @@ def test_estop_press_disarms_a_running_robot(controller):
             topology = Link("base", Joint("j1", Actuator("servo", Servo, bus="bus", id=1), Link("l1")))
         with Arm.start(safety_controller=controller) as robot:
             sub = robot.subscribe(("state_machine",))
+            # The box's first "closed" report may not have arrived yet: until it has,
+            # the e-stop's arm gate (rightly) refuses.
+            assert _eventually(lambda: not safety.arm_blockers(robot)), safety.arm_blockers(robot)
             safety.arm(robot)
             robot.component(("base", "j1", "servo")).move_to(0.1)
             box.press()
@@ -83,7 +97,6 @@ def _estop_cuts_power_robot(sim, box, power_sense):
 
     class Arm(Robot):
         settings = Settings(disarm_timeout=30.0)
-        prearm_checks = [require_estop_closed()]
         controllers = [Controller("bus", DynamixelBus, port=sim.port, ids=[1, 2], reply_timeout=0.5, **extra)]
         sensors = [Sensor("estop", EStop, port=box.port, line="cts")]
         topology = Link("base", Joint("j1", Actuator("servo", Servo, bus="bus", id=1), Link("l1")))
@@ -125,6 +138,7 @@ def test_arm_is_refused_while_the_estop_contact_is_open(controller):
                 safety.arm(robot)
             assert exc.value.code == "prearm_failed" and "is open" in str(exc.value)
             assert safety.state(robot) == "disarmed"
+            assert any("e-stop cts" in r for r in safety.arm_blockers(robot))
             lines.set(box.port, cts=True)
             safety.arm(robot)
             assert safety.state(robot) == "armed"

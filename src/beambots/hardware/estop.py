@@ -40,12 +40,14 @@ from typing import Any, ClassVar, Protocol
 
 import serial
 
+from .._generated import RejectCode
 from ..robot._components import ComponentContext, Sensor
+from ..safety import Blocker
 from ._motion import is_armed
 from ._options import check_port, check_seconds, reject_unknown
 
-__all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop",
-           "check_contact", "read_contact", "require_estop_closed"]
+__all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop", "EStopGate",
+           "check_contact", "read_contact"]
 
 CLOSED = b"C"   # e-stop box: contact closed (not pressed)
 OPEN = b"O"     # e-stop box: contact open (pressed)
@@ -163,9 +165,11 @@ class EStop(Sensor):
 
     While the line is open the robot cannot stay armed: every poll that finds it open
     while the robot is armed calls ``emergency_disarm`` (once per armed episode, since
-    the state leaves ``armed`` at once). ``is_closed`` holds the last reading, and
-    :meth:`arm_blockers` refuses arming while it is open (add
-    :func:`require_estop_closed` to the robot's ``prearm_checks``).
+    the state leaves ``armed`` at once). ``is_closed`` holds the last reading.
+
+    Arming is refused while the contact is open, through the robot's arm-gate seam
+    (:class:`EStopGate`, added in ``start``). A crashed sensor keeps refusing (its
+    closed port reads open) until it is restarted; an orderly stop removes the gate.
     """
 
     _OPTIONS: ClassVar[frozenset[str]] = frozenset({"port", "line", "poll", "window", "baudrate", "drive", "reader"})
@@ -199,6 +203,9 @@ class EStop(Sensor):
         self._read_lock = threading.Lock()
         self.is_closed = self._read()
         self.trips = 0
+        gate = EStopGate.for_path(ctx.robot.name, ctx.path)
+        gate.sensor = self
+        ctx.robot.safety_controller.add_arm_gate(ctx.robot.name, gate)
 
     def run(self, ctx: ComponentContext) -> None:
         """Poll the line until stopping (component thread)."""
@@ -208,19 +215,24 @@ class EStop(Sensor):
                 ctx.stopping.wait(self.poll)
         finally:
             self._ser.close()
+            if ctx.stopping.is_set():
+                ctx.robot.safety_controller.remove_arm_gate(ctx.robot.name,
+                                                            EStopGate.for_path(ctx.robot.name, ctx.path))
 
     def _read(self) -> bool:
         with self._read_lock:
             return self.reader.closed()
 
-    def arm_blockers(self) -> Sequence[str]:
+    def arm_blockers(self) -> Sequence[Blocker]:
         """Why an arm must be refused now: the contact is open (read afresh, not the last poll)."""
         try:
             closed = self._read()
         except Exception as exc:  # a reader that cannot answer blocks, never passes  # noqa: BLE001
-            return [f"e-stop {self.line} on {self.port} unreadable: {exc}"]
+            return [Blocker(RejectCode.PREARM_FAILED, f"e-stop {self.line} on {self.port} unreadable: {exc}")]
         self.is_closed = closed
-        return [] if closed else [f"e-stop {self.line} on {self.port} is open (pressed or cable cut)"]
+        if closed:
+            return []
+        return [Blocker(RejectCode.PREARM_FAILED, f"e-stop {self.line} on {self.port} is open (pressed or cable cut)")]
 
     def poll_once(self) -> bool:
         """Read the line once; disarm if it is open while armed. Returns the reading."""
@@ -233,17 +245,27 @@ class EStop(Sensor):
         return closed
 
 
-def require_estop_closed(name: str = "estop") -> Callable[[Any], str | None]:
-    """A pre-arm check refusing arm while the EStop sensor ``name`` reads open.
+class EStopGate:
+    """The arm gate of one EStop path: asks whichever instance currently runs there.
 
-    ``prearm_checks = [require_estop_closed()]`` on the robot class; the check finds
-    the running sensor at ``("sensor", name)`` and asks it afresh.
+    One gate per (robot, path), so a restarted sensor replaces the instance the gate
+    asks instead of leaving a dead instance's gate behind.
     """
-    def estop_closed(robot: Any) -> str | None:
-        sensor = robot.component(("sensor", name))
-        if not isinstance(sensor, EStop):
-            return f"sensor {name!r} is not an EStop"
-        blockers = sensor.arm_blockers()
-        return "; ".join(blockers) if blockers else None
-    estop_closed.__name__ = f"estop_closed[{name}]"
-    return estop_closed
+
+    _gates: ClassVar[dict[tuple[str, tuple[str, ...]], EStopGate]] = {}
+    _lock: ClassVar[threading.Lock] = threading.Lock()
+
+    def __init__(self) -> None:
+        self.sensor: EStop | None = None
+
+    @classmethod
+    def for_path(cls, robot: str, path: tuple[str, ...]) -> EStopGate:
+        with cls._lock:
+            return cls._gates.setdefault((robot, tuple(path)), cls())
+
+    def arm_blockers(self) -> Sequence[Blocker]:
+        """The current sensor's blockers (on the arming thread; a line read, never blocks)."""
+        sensor = self.sensor
+        if sensor is None:
+            return [Blocker(RejectCode.PREARM_FAILED, "e-stop sensor has not started")]
+        return sensor.arm_blockers()
