@@ -203,7 +203,7 @@ class EStop(Sensor):
         self._read_lock = threading.Lock()
         self.is_closed = self._read()
         self.trips = 0
-        gate = EStopGate.for_path(ctx.robot.name, ctx.path)
+        gate = EStopGate.for_path(ctx.robot, ctx.path)
         gate.sensor = self
         ctx.robot.safety_controller.add_arm_gate(ctx.robot.name, gate)
 
@@ -216,8 +216,7 @@ class EStop(Sensor):
         finally:
             self._ser.close()
             if ctx.stopping.is_set():
-                ctx.robot.safety_controller.remove_arm_gate(ctx.robot.name,
-                                                            EStopGate.for_path(ctx.robot.name, ctx.path))
+                ctx.robot.safety_controller.remove_arm_gate(ctx.robot.name, EStopGate.for_path(ctx.robot, ctx.path))
 
     def _read(self) -> bool:
         with self._read_lock:
@@ -248,20 +247,22 @@ class EStop(Sensor):
 class EStopGate:
     """The arm gate of one EStop path: asks whichever instance currently runs there.
 
-    One gate per (robot, path), so a restarted sensor replaces the instance the gate
-    asks instead of leaving a dead instance's gate behind.
+    One gate per (safety controller, robot, path), so a restarted sensor replaces the
+    instance the gate asks instead of leaving a dead instance's gate behind.
     """
 
-    _gates: ClassVar[dict[tuple[str, tuple[str, ...]], EStopGate]] = {}
+    _gates: ClassVar[dict[tuple[int, str, tuple[str, ...]], EStopGate]] = {}
     _lock: ClassVar[threading.Lock] = threading.Lock()
 
     def __init__(self) -> None:
         self.sensor: EStop | None = None
 
     @classmethod
-    def for_path(cls, robot: str, path: tuple[str, ...]) -> EStopGate:
+    def for_path(cls, robot: Any, path: tuple[str, ...]) -> EStopGate:
+        """The gate of ``path`` on the running ``robot`` (its safety controller and name)."""
+        key = (id(robot.safety_controller), robot.name, tuple(path))
         with cls._lock:
-            return cls._gates.setdefault((robot, tuple(path)), cls())
+            return cls._gates.setdefault(key, cls())
 
     def arm_blockers(self) -> Sequence[Blocker]:
         """The current sensor's blockers (on the arming thread; a line read, never blocks)."""
