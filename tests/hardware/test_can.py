@@ -133,3 +133,17 @@ def test_simulated_damiao_answers_damiao_motor_as_an_independent_client(bus):
     finally:
         client_bus.shutdown()
         listen.shutdown()
+
+
+def test_a_refused_send_does_not_keep_the_other_motors_from_their_frame(bus, monkeypatch):
+    real_send = can.interfaces.virtual.VirtualBus.send
+
+    def send(self, msg, timeout=None):
+        if msg.arbitration_id == 2:            # the AK's frame: TX refused
+            raise can.CanOperationError("transmit buffer full")
+        return real_send(self, msg, timeout)
+    monkeypatch.setattr(can.interfaces.virtual.VirtualBus, "send", send)
+    bus.set_enabled("damiao", 1, True)
+    result = bcan.CanBus.disarm({**opts(bus), "reply_timeout": 1.0})
+    assert isinstance(result, Failed) and "frame not sent (mit id 2: transmit buffer full)" in result.reason
+    assert not bus.enabled("damiao", 1) and not bus.enabled("odrive", 3)

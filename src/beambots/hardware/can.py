@@ -175,11 +175,17 @@ def disarm_can(opts: Any) -> Failed | None:
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         return Failed(f"{what}: cannot open the interface: {exc}; NO motor disarmed")
     verdicts: dict[Motor, tuple[str, str]] = {}
+    unsent: list[str] = []
     try:
         with bus:
             for m in motors:
                 for arb, data in disarm_frames(m):
-                    bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+                    # Keep going after a refused send (TX queue full, bus-off): every
+                    # motor that can be reached must get its frame.
+                    try:
+                        bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False), timeout=rt)
+                    except can.CanError as exc:
+                        unsent.append(f"{m.name()}: {exc}")
             deadline = time.monotonic() + rt
             pending = set(motors)
             while pending:
@@ -209,7 +215,8 @@ def disarm_can(opts: Any) -> Failed | None:
             log.warning("%s: no motor answered; accepted because the power input %s reads open", what,
                         sense["port"])
             return None
-    problems = ([f"no answer from {silent}"] if silent else []) + ([f"still enabled: {on}"] if on else [])
+    problems = ([f"frame not sent ({'; '.join(unsent)})"] if unsent else []) + (
+        [f"no answer from {silent}"] if silent else []) + ([f"still enabled: {on}"] if on else [])
     if problems:
         return Failed(f"{what}: disarm frames sent but not confirmed: {'; '.join(problems)}")
     return None
