@@ -215,3 +215,14 @@ def test_unchecked_dynamixel_bus_must_declare_its_models(robot):
     bus = ft.FeetechBus()   # every Feetech model shares one table: nothing to declare
     start_component(robot, bus, ("controller", "ft"), port="loop://", ids=[1], check_ids=False)
     bus._ser.close()
+
+
+def test_a_bus_that_fails_start_on_an_unknown_model_leaves_a_disarm_that_says_so(robot):
+    with SimulatedDynamixelBus(ids=[1], models={1: 350}) as sim:
+        sim.servos[1].table[0:2] = (4242).to_bytes(2, "little")   # a model we have no table for
+        with pytest.raises(ValueError, match="model 4242"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port=sim.port, ids=[1],
+                            reply_timeout=RT)
+        disarm, registered = robot.registrations[("controller", "bus")]
+        result = disarm(registered)
+        assert isinstance(result, Failed) and "model 4242" in result.reason

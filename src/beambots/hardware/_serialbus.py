@@ -515,7 +515,15 @@ class SerialServoBus(Controller):
                 said = declared.get(i, declared.get(str(i)))
                 if said is not None and said != model:
                     raise ValueError(f"{where}: id {i} reports model {model}, declared {said}")
-            plan = check_disarm_opts(self.protocol, {**plan.opts(), "models": found})
+            discovered = {**plan.opts(), "models": {str(i): m for i, m in found.items()}}
+            try:
+                plan = check_disarm_opts(self.protocol, discovered)
+            except ValueError:
+                # An unknown model (or mixed tables with broadcast on): register what the
+                # servos said anyway, so the disarm fails naming it instead of
+                # "confirming" torque off at a guessed register.
+                ctx.register_disarm(discovered)
+                raise
             self.models = plan.models
             # The disarm now writes each id's own torque register.
             ctx.register_disarm(plan.opts())
