@@ -77,7 +77,7 @@ def test_simulator_answers_ping_and_stops_its_thread(sim_cls, proto):
 def test_simulator_reports_errors_in_the_status_byte():
     with bt.SimulatedDynamixelBus(ids=[1]) as sim, serial.serial_for_url(sim.port, timeout=5) as ser:
         from beambots.hardware._serialbus import transact
-        st = transact(ser, dxl.PROTOCOL, dxl.read_packet(1, 250, 10), 1, 5.0)
+        st = transact(ser, dxl.PROTOCOL, dxl.read_packet(1, dxl.X_SERIES.size - 5, 10), 1, 5.0)
         assert st.error == 7     # access error: past the end of the control table
         st = transact(ser, dxl.PROTOCOL, dxl.instruction_packet(1, 0x7F), 1, 5.0)
         assert st.error == 2     # instruction error
@@ -86,3 +86,18 @@ def test_simulator_reports_errors_in_the_status_byte():
 def test_watchdog_with_a_clock_lacking_on_advance_is_refused():
     with pytest.raises(TypeError, match="on_advance"):
         bt.SimulatedWatchdog(clock=lambda: 0.0)
+
+
+def test_gpio_and_can_libraries_stay_optional():
+    """The drivers and simulators import without gpiozero, gpiod and python-can installed."""
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "for name in ('can', 'gpiod', 'gpiozero'):\n"
+            "    sys.modules[name] = None\n"
+            "import beambots.testing, beambots.hardware.gpio, beambots.hardware.can, beambots.hardware.pca9685\n"
+            "from beambots.hardware.gpio import GpioOutputs\n"
+            "r = GpioOutputs.disarm({'backend': 'gpiod', 'chip': '/dev/gpiochip0', 'lines': [{'line': 1, 'safe': 'low'}]})\n"
+            "assert 'gpiod' in r.reason, r\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
