@@ -293,48 +293,21 @@ class FleetLink:
             if due is not None and due > now:
                 wait = min(wait, due - now)  # wake exactly when the deadman expires
             try:
-                kind, arg = self._events.get(timeout=wait)
+                batch = [self._events.get(timeout=wait)]
             except queue.Empty:
-                kind, arg = "tick", None
-            if kind == "stop":
-                return
+                batch = []
+            # Whatever else is queued is handled now too, and answered with ONE state
+            # message: a burst (an e-stop's transitions) costs one message, not five.
+            while True:
+                try:
+                    batch.append(self._events.get_nowait())
+                except queue.Empty:
+                    break
             publish = False
-            if kind == "connected":
-                with self._lock:
-                    self._down_since = None
-                    self._connected_since = m.timestamp()
-                self._connected.set()
-                with self._online_lock:
-                    # "Online" once the broker acknowledged our ONLINE (on_publish, paho's
-                    # thread); this thread never waits for it.
-                    info = self._client.publish(self._t["connection"], m.encode(m.connection(
-                        self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
-                    self._online_mid = info.mid
-                    if info.is_published():
-                        self._online.set()
-                self._publish_state()
-                last_state = self._clock()
-                log.info("robot %s: fleet link up (%s)", self.robot.name, self.fleet.address)
-            elif kind == "disconnected":
-                if self._connected.is_set():
-                    log.warning("robot %s: fleet link lost (%s)", self.robot.name, arg)
-                self._connected.clear()
-                self._online.clear()
-                with self._lock:
-                    if self._down_since is None:
-                        self._down_since = self._clock()
-            elif kind == "actions":
-                publish = self._handle_actions(arg)
-            elif kind == "message_error":
-                text, aid = arg
-                log.warning("robot %s: %s", self.robot.name, text)
-                with self._lock:
-                    self._msg_errors.append(m.invalid_instant_action(text, aid))
-                publish = True
-            elif kind == "factsheet":
-                self._publish_factsheet()
-            elif kind == "publish":
-                publish = True
+            for kind, arg in batch:
+                if kind == "stop":
+                    return
+                publish = self._handle_event(kind, arg) or publish
             self._check_deadman()
             op = self._operational_state()
             if op != last_op:
@@ -344,6 +317,45 @@ class FleetLink:
                 if self._connected.is_set():
                     self._publish_state()
                     last_state = self._clock()
+
+    def _handle_event(self, kind: str, arg: Any) -> bool:
+        """One event of the link thread; True when a state message is due."""
+        if kind == "connected":
+            with self._lock:
+                self._down_since = None
+                self._connected_since = m.timestamp()
+            self._connected.set()
+            with self._online_lock:
+                # "Online" once the broker acknowledged our ONLINE (on_publish, paho's
+                # thread); this thread never waits for it.
+                info = self._client.publish(self._t["connection"], m.encode(m.connection(
+                    self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
+                self._online_mid = info.mid
+                if info.is_published():
+                    self._online.set()
+            log.info("robot %s: fleet link up (%s)", self.robot.name, self.fleet.address)
+            return True
+        if kind == "disconnected":
+            if self._connected.is_set():
+                log.warning("robot %s: fleet link lost (%s)", self.robot.name, arg)
+            self._connected.clear()
+            self._online.clear()
+            with self._lock:
+                if self._down_since is None:
+                    self._down_since = self._clock()
+            return False
+        if kind == "actions":
+            return self._handle_actions(arg)
+        if kind == "message_error":
+            text, aid = arg
+            log.warning("robot %s: %s", self.robot.name, text)
+            with self._lock:
+                self._msg_errors.append(m.invalid_instant_action(text, aid))
+            return True
+        if kind == "factsheet":
+            self._publish_factsheet()
+            return False
+        return kind == "publish"
 
     # ------------------------------------------------------------- deadman
     def _deadman_due(self) -> float | None:
