@@ -12,6 +12,7 @@ Layout (data flows top to bottom, DESIGN.md "Layers"):
   (gpiozero, gpiod), CAN (python-can), heartbeat, e-stop;
 - ``beambots.guardian`` / ``beambots.journal``: disarm from another process, a crash-proof record;
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
+- ``beambots.fleet``: robots on an MQTT broker (VDA 5050): fleet e-stop, network deadman;
 - ``beambots.cli``: the ``beambots`` command.
 
 The names below are the public surface; tests outside this repo call them.
