@@ -17,6 +17,9 @@ def test_url_parts_and_credentials() -> None:
     assert f.credentials == ("robot/1", "s@cret")
     assert "s@cret" not in str(a) and "s@cret" not in repr(f)
     assert Fleet(url="mqtt://h", username="u", password="p").credentials == ("u", "p")
+    shown = repr(Fleet(url="mqtt://arm:hunter2@h", password=None))
+    assert "hunter2" not in shown and "arm:***@h" in shown
+    assert "hunter2" not in repr(Settings(fleet=Fleet(url="mqtt://h", username="u", password="hunter2")))
     assert Fleet(url="mqtt://h:1884").address.port == 1884
 
 

@@ -90,7 +90,7 @@ def check_level(value: object, what: str) -> str:
     return value
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Fleet:
     """A robot's fleet membership: ``Settings(fleet=Fleet(...))``.
 
@@ -144,6 +144,10 @@ class Fleet:
         if isinstance(si, bool) or not isinstance(si, (int, float)) or not math.isfinite(si) or not 0 < si <= STATE_INTERVAL_MAX:
             raise DefinitionError(f"Fleet: state_interval must be seconds in (0, {STATE_INTERVAL_MAX:g}] "
                                   f"(VDA 5050: a state at least every 30 s), got {si!r}")
+
+    def __repr__(self) -> str:  # the URL may carry a password: never print it
+        return (f"Fleet(url={_redact(self.url)!r}, manufacturer={self.manufacturer!r}, "
+                f"serial_number={self.serial_number!r}, interface={self.interface!r}, deadman={self.deadman!r})")
 
     @property
     def address(self) -> BrokerAddress:
