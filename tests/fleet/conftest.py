@@ -4,7 +4,6 @@ published on it against the VDA 5050 schemas, in-process and subprocess robots."
 from __future__ import annotations
 
 import json
-import os
 import re
 import threading
 from collections.abc import Callable
@@ -17,15 +16,14 @@ import pytest
 
 from beambots import Actuator, Joint, Link, Robot, Settings
 from beambots.fleet import Fleet, FleetClient, LocalBroker
-from beambots.fleet._broker import find_mosquitto
 from beambots.fleet._sim import SimProcess
 
 SCHEMAS = Path(__file__).with_name("vda5050")
 WAIT = 30.0  # a bound for a loaded machine, never a timing claim
 TIMESTAMP = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z")
 
-if find_mosquitto() is None and os.environ.get("CI"):
-    raise RuntimeError("mosquitto is not installed; .ci/run installs it (fleet tests must run in CI)")
+# No skip without a broker: the fleet tests must run wherever the suite runs (.ci/run
+# installs Mosquitto); LocalBroker then fails with "mosquitto is not installed".
 
 
 def _validator(name: str) -> jsonschema.protocols.Validator:
