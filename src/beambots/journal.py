@@ -14,50 +14,91 @@ record". How that is kept:
 * ``data`` holds the record's fields as a JSON object, checked by SQLite itself
   (``CHECK (json_valid(data))``), so an unreadable row cannot be committed.
 
-Writers: the guardian process when it runs (``Settings(guardian=True)``), the safety
-controller otherwise (it calls :meth:`Journal.record` synchronously before it
-publishes a transition; docs/internals.md "Journal protocol").
+Ordering (docs/safety-runtime.md "Journal ordering"): one writer thread per open
+journal writes the records in the order they were submitted, several per transaction
+when they queue up. :meth:`Journal.submit` only queues (the disarm path calls it and
+never waits for a disk or for another process's lock); :meth:`Journal.record` waits
+until its record, and everything queued before it, is committed and fsynced: an arm
+is recorded that way before it takes effect. A write that fails is reported to the
+failure listeners (the robot runtime disarms an armed robot whose journal failed).
+
+Writers: the guardian process when it runs (``Settings(guardian=True)``), the robot
+process otherwise (through :class:`JournalRecorder`, the safety controller's
+``Recorder``).
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import datetime as _dt
 import enum
 import json
+import logging
 import math
 import os
 import sqlite3
 import sys
 import threading
 import time
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["Journal", "Record", "KINDS", "SAFETY_KINDS", "jsonable", "journal_main", "parse_since"]
+from ._generated import INITIAL, OPERATIONAL_STATES, RESTART_AS, START_STATES, SafetyState
+
+__all__ = ["Journal", "JournalRecorder", "JournalUnavailable", "Record", "KINDS", "SAFETY_KINDS", "jsonable",
+           "journal_main", "parse_since"]
+
+_log = logging.getLogger("beambots.journal")
 
 #: Records whose loss would hide a live robot: committed with ``synchronous=FULL``.
-SAFETY_KINDS = frozenset({"transition", "disarm_run", "force_disarm", "clean_stop", "guardian"})
-#: Every record kind the journal accepts (issue 7 "The journal").
-KINDS = SAFETY_KINDS | frozenset({"registration", "deregistration", "hardware_error"})
+#: ``arming`` is written (and fsynced) before an arm takes effect; ``arm_withdrawn``
+#: says such an arm did not; ``stop_failed``: a stop left the robot live.
+SAFETY_KINDS = frozenset({"transition", "arming", "arm_withdrawn", "disarm_run", "force_disarm", "clean_stop",
+                          "guardian", "stop_failed"})
+#: Every record kind the journal accepts.
+KINDS = SAFETY_KINDS | frozenset({"registration", "deregistration", "hardware_error", "motion_refused"})
+#: Kinds that say where a robot's state is (the restart rule reads only these).
+_STATE_KINDS = ("transition", "arming", "arm_withdrawn", "clean_stop")
 
-_STATES = ("disarmed", "armed", "disarming", "error")
-_LIVE = ("armed", "disarming")
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
-_SCHEMA = f"""
-CREATE TABLE IF NOT EXISTS records (
+# The CHECK constraints are built from the journal's kinds and the spec's states, never
+# typed by hand: a state added to the spec is a state the journal accepts.
+_TABLE = f"""(
     id       INTEGER PRIMARY KEY AUTOINCREMENT,
     wall     REAL    NOT NULL,
     robot    TEXT    NOT NULL,
     kind     TEXT    NOT NULL CHECK (kind IN ({", ".join(repr(k) for k in sorted(KINDS))})),
-    to_state TEXT    CHECK (to_state IS NULL OR to_state IN ({", ".join(repr(s) for s in _STATES)})),
+    to_state TEXT    CHECK (to_state IS NULL OR to_state IN ({", ".join(repr(s.value) for s in SafetyState)})),
     cause    TEXT,
     data     TEXT    NOT NULL CHECK (json_valid(data))
-);
+)"""
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS records {_TABLE};
 CREATE INDEX IF NOT EXISTS records_by_robot ON records (robot, id);
 """
+# Version 1 had fewer kinds in its CHECK: copy its rows into a table with the new one.
+_MIGRATE_1 = f"""
+CREATE TABLE records_v2 {_TABLE};
+INSERT INTO records_v2 (id, wall, robot, kind, to_state, cause, data)
+    SELECT id, wall, robot, kind, to_state, cause, data FROM records;
+DROP TABLE records;
+ALTER TABLE records_v2 RENAME TO records;
+CREATE INDEX IF NOT EXISTS records_by_robot ON records (robot, id);
+"""
+
+#: Records waiting for the writer thread at most; beyond it a record is dropped and
+#: the journal counts as failed (a disk that stuck that long cannot keep up).
+QUEUE_LIMIT = 10_000
+#: How long :meth:`Journal.record` waits for its record to be durable by default.
+DURABLE_TIMEOUT = 5.0
+_BATCH = 256
+
+
+class JournalUnavailable(OSError):
+    """A record could not be made durable (write failed, timed out, journal closed)."""
 
 
 def jsonable(value: Any) -> Any:
@@ -105,12 +146,27 @@ class Record:
         return f"{ts} #{self.id} {self.robot} {self.kind} {body}".rstrip()
 
 
+@dataclass
+class _Item:
+    """One record on its way to the writer thread."""
+
+    kind: str
+    robot: str
+    wall: float
+    to_state: str | None
+    cause: str | None
+    text: str
+    done: threading.Event | None = None  # set once committed (or failed), for a waiting writer
+    rowid: int | None = None
+    error: BaseException | None = field(default=None, repr=False)
+
+
 class Journal:
     """An open safety journal (one SQLite file). Thread-safe.
 
     Args:
         path: the database file; created (with its directory's permissions) if absent.
-        busy_timeout: seconds a writer waits for another process's write lock.
+        busy_timeout: seconds the writer waits for another process's write lock.
 
     Raises:
         sqlite3.DatabaseError: the file exists but is not a journal (wrong schema version
@@ -119,42 +175,37 @@ class Journal:
 
     def __init__(self, path: str | os.PathLike[str], *, busy_timeout: float = 10.0) -> None:
         self.path = os.fspath(path)
-        self._lock = threading.Lock()
-        # isolation_level=None: we issue BEGIN/COMMIT ourselves, one transaction per record.
+        self._lock = threading.Lock()  # the connection
+        # isolation_level=None: we issue BEGIN/COMMIT ourselves.
         self._conn = sqlite3.connect(self.path, timeout=busy_timeout, isolation_level=None,
                                      check_same_thread=False)
         try:
             self._conn.execute("PRAGMA journal_mode=WAL")
             self._conn.execute("PRAGMA synchronous=FULL")
             version = self._conn.execute("PRAGMA user_version").fetchone()[0]
-            if version not in (0, SCHEMA_VERSION):
+            if version not in (0, 1, SCHEMA_VERSION):
                 raise sqlite3.DatabaseError(f"{self.path}: journal schema version {version}, this beambots "
-                                            f"reads version {SCHEMA_VERSION}")
-            self._conn.executescript(f"BEGIN IMMEDIATE; {_SCHEMA} PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
+                                            f"reads versions 1 and {SCHEMA_VERSION}")
+            migrate = _MIGRATE_1 if version == 1 else _SCHEMA
+            self._conn.executescript(f"BEGIN IMMEDIATE; {migrate} PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
         except BaseException:
             self._conn.close()
             raise
         self._sync = "FULL"
         self._closed = False
+        self._queue: collections.deque[_Item] = collections.deque()
+        self._cond = threading.Condition()
+        self._writer: threading.Thread | None = None
+        self._listeners: list[Callable[[BaseException], None]] = []
+        self._queued = 0   # records ever queued
+        self._handled = 0  # of those, written or lost by the writer thread
+        #: Records lost: their write failed or the queue was full.
+        self.lost = 0
+        #: The last write failure, None once a write succeeds again.
+        self.failure: BaseException | None = None
 
     # ------------------------------------------------------------------ writing
-    def record(self, kind: str, robot: str, /, **fields: Any) -> int:
-        """Commit one record in its own transaction; returns its id.
-
-        The journal protocol (docs/internals.md): the safety controller calls this
-        synchronously, under the robot's write lock, before it publishes a transition;
-        the guardian calls it for the records it receives and for its own actions.
-
-        Args:
-            kind: one of :data:`KINDS`.
-            robot: the robot's name.
-            **fields: the record's fields (see docs/guardian.md "Journal records");
-                converted with :func:`jsonable`. ``wall`` overrides the timestamp.
-
-        Raises:
-            ValueError: unknown kind or empty robot name.
-            sqlite3.Error: the write failed (nothing of this record was committed).
-        """
+    def _item(self, kind: str, robot: str, fields: dict[str, Any]) -> _Item:
         if kind not in KINDS:
             raise ValueError(f"journal: unknown record kind {kind!r}; expected one of {sorted(KINDS)}")
         if not isinstance(robot, str) or not robot:
@@ -162,33 +213,149 @@ class Journal:
         wall = fields.pop("wall", None)
         wall = time.time() if wall is None else float(wall)
         data = jsonable(fields)
-        to_state = None
-        if kind == "transition":
-            to_state = data.get("to_state")
+        to_state = data.get("to_state") if kind == "transition" else None
         cause = data.get("cause") if isinstance(data.get("cause"), str) else None
         text = json.dumps(data, separators=(",", ":"), allow_nan=False)
-        sync = "FULL" if kind in SAFETY_KINDS else "NORMAL"
-        with self._lock:
+        return _Item(kind, robot, wall, to_state, cause, text)
+
+    def submit(self, kind: str, robot: str, /, **fields: Any) -> None:
+        """Queue one record for the writer thread; returns at once, never blocks on I/O.
+
+        A full queue drops the record (counted in :attr:`lost`) and reports a failure.
+
+        Raises:
+            ValueError: unknown kind, empty robot name, or the journal is closed.
+        """
+        item = self._item(kind, robot, fields)
+        self._enqueue(item)
+
+    def record(self, kind: str, robot: str, /, *, timeout: float = DURABLE_TIMEOUT, **fields: Any) -> int:
+        """Write one record, after every record queued before it; returns its id once
+        it is committed (fsynced for :data:`SAFETY_KINDS`).
+
+        Args:
+            kind: one of :data:`KINDS`.
+            robot: the robot's name.
+            timeout: how long to wait for the commit (another process may hold the
+                write lock).
+            **fields: the record's fields (see docs/guardian.md "Journal records");
+                converted with :func:`jsonable`. ``wall`` overrides the timestamp.
+
+        Raises:
+            ValueError: unknown kind, empty robot name, or the journal is closed.
+            JournalUnavailable: the write failed or did not commit within ``timeout``
+                (the record may still be committed later, in order).
+        """
+        item = self._item(kind, robot, fields)
+        item.done = threading.Event()
+        self._enqueue(item)
+        if not item.done.wait(timeout):
+            raise JournalUnavailable(f"journal {self.path}: {kind} record not committed within {timeout:g} s "
+                                     "(another process holds the write lock, or the disk is stuck)")
+        if item.error is not None:
+            raise JournalUnavailable(f"journal {self.path}: {kind} record not written: {item.error}") \
+                from item.error
+        assert item.rowid is not None
+        return item.rowid
+
+    def add_failure_listener(self, listener: Callable[[BaseException], None]) -> None:
+        """Call ``listener(error)`` after every failed write, on the writer thread (it
+        must return quickly and never write to this journal synchronously)."""
+        self._listeners.append(listener)
+
+    def _enqueue(self, item: _Item) -> None:
+        with self._cond:
             if self._closed:
                 raise ValueError(f"journal {self.path} is closed")
-            if sync != self._sync:
-                self._conn.execute(f"PRAGMA synchronous={sync}")
-                self._sync = sync
-            cur = self._conn.cursor()
+            if len(self._queue) >= QUEUE_LIMIT:
+                self.lost += 1
+                error = JournalUnavailable(f"journal {self.path}: {QUEUE_LIMIT} records waiting; "
+                                           f"{item.kind} record dropped")
+                full = True
+            else:
+                self._queue.append(item)
+                self._queued += 1
+                full = False
+                if self._writer is None:
+                    self._writer = threading.Thread(target=self._write_loop, name=f"beambots-journal:{self.path}",
+                                                    daemon=True)
+                    self._writer.start()
+                self._cond.notify()
+        if full:
+            if item.done is not None:
+                item.error = error
+                item.done.set()
+            self._failed(error)
+
+    def _write_loop(self) -> None:
+        """The writer thread: batches of queued records, each batch one transaction."""
+        while True:
+            with self._cond:
+                while not self._queue and not self._closed:
+                    self._cond.wait()
+                if not self._queue:
+                    return  # closed and drained
+                batch = [self._queue.popleft() for _ in range(min(_BATCH, len(self._queue)))]
+            error = self._write(batch)
+            for item in batch:
+                item.error = error
+                if item.done is not None:
+                    item.done.set()
+            with self._cond:
+                self._handled += len(batch)
+                self._cond.notify_all()
+            if error is not None:
+                self.lost += len(batch)
+                self._failed(error)
+            else:
+                self.failure = None
+
+    def _write(self, batch: list[_Item]) -> BaseException | None:
+        sync = "FULL" if any(i.kind in SAFETY_KINDS for i in batch) else "NORMAL"
+        with self._lock:
             try:
-                cur.execute("BEGIN IMMEDIATE")
-                cur.execute("INSERT INTO records (wall, robot, kind, to_state, cause, data) VALUES (?, ?, ?, ?, ?, ?)",
-                            (wall, robot, kind, to_state, cause, text))
-                rowid = cur.lastrowid
-                cur.execute("COMMIT")
-            except BaseException:
-                if self._conn.in_transaction:
-                    self._conn.execute("ROLLBACK")
-                raise
-            finally:
-                cur.close()
-        assert rowid is not None
-        return rowid
+                if sync != self._sync:
+                    self._conn.execute(f"PRAGMA synchronous={sync}")
+                    self._sync = sync
+                cur = self._conn.cursor()
+                try:
+                    cur.execute("BEGIN IMMEDIATE")
+                    for i in batch:
+                        cur.execute("INSERT INTO records (wall, robot, kind, to_state, cause, data) "
+                                    "VALUES (?, ?, ?, ?, ?, ?)", (i.wall, i.robot, i.kind, i.to_state, i.cause, i.text))
+                        i.rowid = cur.lastrowid
+                    cur.execute("COMMIT")
+                finally:
+                    cur.close()
+            except Exception as exc:
+                try:
+                    if self._conn.in_transaction:
+                        self._conn.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
+                return exc
+        return None
+
+    def _failed(self, error: BaseException) -> None:
+        self.failure = error
+        _log.error("journal %s: write failed (%d records lost so far): %s", self.path, self.lost, error)
+        for listener in list(self._listeners):
+            try:
+                listener(error)
+            except Exception:
+                _log.error("journal %s: failure listener raised", self.path, exc_info=True)
+
+    def flush(self, timeout: float = DURABLE_TIMEOUT) -> bool:
+        """Wait until every record queued so far is written (or lost); False on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            target = self._queued
+            while self._handled < target:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
 
     # ------------------------------------------------------------------ reading
     def records(self, robot: str | None = None, since: float | _dt.datetime | None = None, *,
@@ -224,54 +391,82 @@ class Journal:
             rows = self._conn.execute(sql, args).fetchall()
         return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]
 
-    def startup_state(self, robot: str) -> tuple[str | None, str | None]:
-        """The state a restarted robot must start in, from its last journalled state.
+    def last_state(self, robot: str) -> tuple[SafetyState | None, str | None, bool]:
+        """Where the journal last saw the robot: ``(state, cause, clean)``.
 
-        Issue 7 "Restart":
-
-        * no transition recorded: ``(None, None)`` (start as the spec says);
-        * last state ``armed`` or ``disarming`` and no ``clean_stop`` after it: the
-          process died with hardware possibly live and nobody made it safe:
-          ``("error", "unclean_shutdown")``, so an operator must ``force_disarm``;
-        * last state ``armed``/``disarming`` followed by a clean stop:
-          ``("disarmed", "clean_stop")``;
-        * last state ``disarmed`` (a clean stop, or a guardian disarm whose callbacks
-          all succeeded): ``("disarmed", cause)``;
-        * last state ``error``: ``("error", cause)``: an error is never cleared by a
-          restart, only acknowledged with ``force_disarm``.
+        ``state`` is None when nothing was recorded. An ``arming`` record counts as
+        the operational state it leads to (the arm was written before it took effect,
+        so a process that died then may have armed), unless an ``arm_withdrawn``
+        follows it; ``clean`` is True when a ``clean_stop`` came after the state.
         """
         with self._lock:
-            row = self._conn.execute(
-                "SELECT id, to_state, cause FROM records WHERE robot = ? AND kind = 'transition' "
-                "ORDER BY id DESC LIMIT 1", (robot,)).fetchone()
-            if row is None:
-                return None, None
-            rid, state, cause = row
-            if state in _LIVE:
-                clean = self._conn.execute(
-                    "SELECT 1 FROM records WHERE robot = ? AND kind = 'clean_stop' AND id > ? LIMIT 1",
-                    (robot, rid)).fetchone()
-                return ("disarmed", "clean_stop") if clean else ("error", "unclean_shutdown")
-        return state, cause
+            rows = self._conn.execute(
+                f"SELECT kind, data FROM records WHERE robot = ? AND kind IN "
+                f"({', '.join('?' for _ in _STATE_KINDS)}) ORDER BY id DESC LIMIT 64",
+                (robot, *_STATE_KINDS)).fetchall()
+        clean = False
+        withdrawn = False
+        for kind, text in rows:
+            data = json.loads(text)
+            if kind == "clean_stop":
+                clean = True
+            elif kind == "arm_withdrawn":
+                withdrawn = True
+            elif kind == "arming":
+                if not withdrawn:
+                    return next(iter(OPERATIONAL_STATES)), data.get("cause"), clean
+                withdrawn = False
+            else:
+                try:
+                    return SafetyState(data.get("to_state")), data.get("cause"), clean
+                except ValueError:
+                    _log.error("journal %s: robot %r: unknown state %r in a transition record", self.path,
+                               robot, data.get("to_state"))
+                    return None, None, clean
+        return None, None, clean
+
+    def startup_state(self, robot: str) -> tuple[SafetyState | None, str | None]:
+        """The state a restarted robot must start in, from its last journalled state.
+
+        The spec's restart rule (``RESTART_AS``) decides:
+
+        * nothing recorded: ``(None, None)`` (start as the spec says);
+        * a clean stop after the last state: that state if a robot may start in it,
+          else the spec's initial state (the stop made the robot safe), cause
+          ``clean_stop``;
+        * otherwise the process stopped uncleanly: ``RESTART_AS[state]``, cause
+          ``unclean_shutdown`` when that differs from the recorded state (a robot that
+          died armed or disarming starts in ``error``: an operator must
+          ``force_disarm``), else the recorded cause.
+        """
+        state, cause, clean = self.last_state(robot)
+        if state is None:
+            return None, None
+        if clean:
+            return (state, cause) if state in START_STATES else (INITIAL, "clean_stop")
+        restart = RESTART_AS[state]
+        return (restart, cause) if restart is state else (restart, "unclean_shutdown")
 
     def summary(self) -> dict[str, dict[str, Any]]:
         """Per robot: last state and its cause, last arm cause, last disarm cause, last
         guardian record (for ``beambots status``)."""
         out: dict[str, dict[str, Any]] = {}
+        live = {s.value for s in OPERATIONAL_STATES}
         for rec in self.records(kinds=("transition", "guardian", "clean_stop")):
             s = out.setdefault(rec.robot, {"state": None, "cause": None, "arm_cause": None,
                                            "disarm_cause": None, "guardian": None, "wall": None})
             s["wall"] = rec.wall
             if rec.kind == "transition":
                 s["state"], s["cause"] = rec.fields.get("to_state"), rec.fields.get("cause")
-                if s["state"] == "armed":
+                if s["state"] in live:
                     s["arm_cause"] = s["cause"]
-                elif rec.fields.get("from_state") == "armed":
+                elif rec.fields.get("from_state") in live:
                     s["disarm_cause"] = s["cause"]
             elif rec.kind == "guardian":
                 s["guardian"] = rec.fields
         for robot, s in out.items():
-            s["startup_state"] = self.startup_state(robot)
+            state, cause = self.startup_state(robot)
+            s["startup_state"] = (None if state is None else state.value, cause)
         return out
 
     def integrity_check(self) -> str:
@@ -279,12 +474,27 @@ class Journal:
         with self._lock:
             return str(self._conn.execute("PRAGMA integrity_check").fetchone()[0])
 
-    def close(self) -> None:
-        """Close the database (idempotent). Committed records are already durable."""
-        with self._lock:
+    def close(self, timeout: float = DURABLE_TIMEOUT) -> None:
+        """Write what is queued (waiting at most ``timeout``), then close (idempotent).
+
+        Committed records are already durable; records still queued after
+        ``timeout`` are lost (counted, logged).
+        """
+        with self._cond:
             if self._closed:
                 return
             self._closed = True
+            self._cond.notify_all()
+            writer = self._writer
+        if writer is not None:
+            writer.join(timeout)
+            if writer.is_alive():
+                with self._cond:
+                    left = len(self._queue)
+                    self._queue.clear()
+                _log.error("journal %s: closed with %d records unwritten (the writer is stuck)", self.path, left)
+                return  # the stuck writer still uses the connection; it is abandoned with it
+        with self._lock:
             self._conn.close()
 
     def __enter__(self) -> Journal:
@@ -295,6 +505,38 @@ class Journal:
 
     def __repr__(self) -> str:
         return f"<Journal {self.path}{' closed' if self._closed else ''}>"
+
+
+class JournalRecorder:
+    """The safety controller's :class:`~beambots.safety.Recorder` on a :class:`Journal`.
+
+    Args:
+        journal: the open journal.
+        durable_only: queue nothing, write only the durable records (the arm's): the
+            guardian journals every other record from its state sync.
+        timeout: how long an arm waits for its record to be durable.
+    """
+
+    def __init__(self, journal: Journal, *, durable_only: bool = False, timeout: float = DURABLE_TIMEOUT) -> None:
+        self.journal = journal
+        self.durable_only = durable_only
+        self.timeout = timeout
+
+    def record(self, kind: str, robot: str, /, **fields: Any) -> None:
+        """Queue the record (never blocks)."""
+        if not self.durable_only:
+            self.journal.submit(kind, robot, **fields)
+
+    def record_durably(self, kind: str, robot: str, /, **fields: Any) -> None:
+        """Write the record after everything queued before it; return once durable.
+
+        Raises:
+            JournalUnavailable: not durable within :attr:`timeout`, or the write failed.
+        """
+        self.journal.record(kind, robot, timeout=self.timeout, **fields)
+
+    def __repr__(self) -> str:
+        return f"<JournalRecorder {self.journal.path}{' durable only' if self.durable_only else ''}>"
 
 
 # ----------------------------------------------------------------------- CLI

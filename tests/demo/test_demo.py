@@ -16,7 +16,7 @@ def test_demo_runs_end_to_end():
     out = r.stdout
     assert r.returncode == 0, out + r.stderr
     expected = [
-        "state disarmed → armed  (cause: command)",
+        "state disarmed → armed  (cause: api)",
         "torque id 1: ON, id 2: ON, id 3: ON",
         "hardware error published on safety/error from sensor/encoder",
         "restarted; still armed",

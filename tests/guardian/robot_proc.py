@@ -30,7 +30,7 @@ def main() -> None:
     g = GuardianClient.spawn(robot="r1", journal_path=journal_path, window=window, disarm_timeout=5.0)
     ctl = SafetyController(install_shutdown_hooks=False)
     extra = {"initial_state": state, "initial_cause": cause} if state else {}
-    ctl.add_robot("r1", runner=g.runner, journal=g.journal_proxy, registration_validator=g.validate_registration,
+    ctl.add_robot("r1", runner=g.runner, state_sync=g.journal_proxy, registration_validator=g.validate_registration,
                   **extra)
     g.attach(ctl, "r1")
     if mode == "restart":

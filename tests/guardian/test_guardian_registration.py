@@ -22,7 +22,7 @@ from beambots.safety import SafetyController
 def guarded(journal_path):
     g = GuardianClient.spawn(robot="r1", journal_path=str(journal_path), window=5.0, disarm_timeout=2.0)
     ctl = SafetyController(install_shutdown_hooks=False)
-    ctl.add_robot("r1", runner=g.runner, journal=g.journal_proxy, registration_validator=g.validate_registration,
+    ctl.add_robot("r1", runner=g.runner, state_sync=g.journal_proxy, registration_validator=g.validate_registration,
                   disarm_timeout=2.0)
     g.attach(ctl, "r1")
     yield ctl, g

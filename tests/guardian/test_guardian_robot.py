@@ -26,6 +26,11 @@ def test_robot_with_guardian_runs_disarm_in_the_guardian_and_journals(journal_pa
         robot.stop()
     assert wait_exit(g.guardian_pid)
     kinds = [r.kind for r in read_journal(journal_path)]
-    assert kinds == ["registration", "transition", "transition", "disarm_run", "transition", "clean_stop"]
+    # The robot process writes the arm's durable "arming" record itself (before the arm
+    # takes effect); the guardian writes the rest, so only their relative order is fixed.
+    assert kinds.count("arming") == 1
+    assert kinds.index("arming") < kinds.index("transition")
+    assert [k for k in kinds if k != "arming"] == ["registration", "transition", "transition", "disarm_run",
+                                                   "transition", "clean_stop"]
     with Journal(journal_path) as j:
         assert j.startup_state(robot.name) == ("disarmed", "callbacks")

@@ -67,12 +67,12 @@ def test_arm_then_disarm(spawn, capsys):
     r = robot(capsys)
     assert r["safety_state"] == "armed"
     assert r["arm_blockers"] == ["already_armed"]
-    assert r["last_causes"]["arm"] == "command"  # routed through the robot's arm command
+    assert r["last_causes"]["arm"] == "api"  # routed through the arm command, keeping the caller's cause
     assert main(["disarm", "tiny"]) == 0
     assert capsys.readouterr().out.strip() == f"tiny: disarmed (operational: disarmed, pid {p.pid})"
     r = robot(capsys)
     assert r["safety_state"] == "disarmed"
-    assert r["last_causes"]["disarm"] == "command"
+    assert r["last_causes"]["disarm"] == "api"
 
 
 def test_arm_refused_by_the_safety_system_prints_the_code(spawn, capsys):

@@ -144,7 +144,7 @@ def test_exhausting_a_subtree_leaves_siblings_running(start):
     assert SW.starts["shoulder"] == 1  # an elbow fault never restarts the shoulder
 
 
-def test_exhausting_the_topology_budget_force_disarms_into_error(start):
+def test_exhausting_the_topology_budget_force_disarms_into_error(safety_transitions, start):
     go = threading.Event()
     Bad = _crashing("bad", crash_runs=10_000, gate=go)
 
@@ -154,7 +154,7 @@ def test_exhausting_the_topology_budget_force_disarms_into_error(start):
                         Joint("k", Actuator("servo", Steady, name="steady")))
 
     r = start(R)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert sub.get(timeout=5).payload.to_state == "armed"
     go.set()
@@ -197,7 +197,7 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
     assert SW.starts["c"] == (budget + 1) ** 3 * (3 + 1)
 
 
-def test_callbacks_of_dead_components_still_run(start, controller):
+def test_callbacks_of_dead_components_still_run(safety_transitions, start, controller):
     go = threading.Event()
     Dead = _crashing("dead", crash_runs=10_000, gate=go)
 
@@ -207,7 +207,7 @@ def test_callbacks_of_dead_components_still_run(start, controller):
                         Joint("k", Actuator("servo", Dead)))
 
     r = start(R)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     go.set()
     while True:
@@ -220,12 +220,12 @@ def test_callbacks_of_dead_components_still_run(start, controller):
     assert "dead" in names and "alive" in names
 
 
-def test_stopping_a_robot_is_not_a_topology_failure(start, controller):
+def test_stopping_a_robot_is_not_a_topology_failure(safety_transitions, start, controller):
     class R(Robot):
         topology = Link("base", Joint("j", Actuator("servo", Steady, name="s")))
 
     r = R.start(safety_controller=controller)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert sub.get(timeout=5).payload.to_state == "armed"
     r.stop()

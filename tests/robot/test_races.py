@@ -61,11 +61,12 @@ def test_no_command_is_admitted_while_the_robot_is_leaving_armed(start):
     t.start()
     assert entered.wait(10)
     # topology_down runs every callback before committing error: the state still
-    # reads armed, but the robot is on its way out and refuses new motion.
+    # reads armed, but the robot is on its way out and refuses new motion with the
+    # refusal code of the state it is heading for (the spec's COMMAND_REJECT[error]).
     assert safety.state(r) == "armed"
     with pytest.raises(CommandRejected) as ei:
         r.wave()
-    assert ei.value.code == "disarming"
+    assert ei.value.code == "safety_error"
     release.set()
     t.join(10)
     assert safety.state(r) == "error"

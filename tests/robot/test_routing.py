@@ -64,15 +64,15 @@ class BuiltinRobot(Robot):
                 Command("disarm", handler=Disarm, allowed_states=["idle"])]
 
 
-def test_builtin_arm_and_disarm_route_through_commands(start):
+def test_builtin_arm_and_disarm_route_through_commands(start, safety_transitions):
     r = start(BuiltinRobot)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert safety.state(r) == "armed" and safety.is_armed(r)
     assert r.operational_state == "idle"
     msg = sub.get(timeout=5)
     assert msg.payload.from_state == "disarmed" and msg.payload.to_state == "armed"
-    assert msg.payload.cause == "command"
+    assert msg.payload.cause == "api"  # routing keeps the caller's cause
     safety.disarm(r)
     assert safety.state(r) == "disarmed"
     assert r.operational_state == "disarmed"

@@ -20,9 +20,13 @@ class ListJournal:
 
     def record(self, kind: str, robot: str, **fields) -> None:
         if self.ctl is not None:
-            # Called synchronously BEFORE the publication: count what was published.
+            # Called before the publication: count what was published.
             self.published_before.append(self.ctl.pubsub(robot).published)
         self.records.append((kind, robot, fields))
+
+    def record_durably(self, kind: str, robot: str, **fields) -> None:
+        self.record(kind, robot, **fields)
+        self.durable = getattr(self, "durable", 0) + 1
 
 
 def test_last_causes(ctl: SafetyController) -> None:
@@ -45,15 +49,20 @@ def test_force_disarm_records_operator_and_reason(ctl: SafetyController) -> None
     assert (ack["operator"], ack["reason"]) == ("grace", "reseated the connector")
 
 
-def test_unknown_cause_is_refused(ctl: SafetyController) -> None:
-    with pytest.raises(ValueError, match="unknown cause 'because'"):
-        ctl.arm("r", cause="because")
+def test_causes_are_free_words_but_checked(ctl: SafetyController) -> None:
+    for bad in ("Because", "two words", "", "x" * 65, 3):
+        with pytest.raises(ValueError, match="cause must be a short"):
+            ctl.arm("r", cause=bad)
+    ctl.arm("r", cause="fleet_release")
+    ctl.disarm("r", cause="guardian_lost")
+    causes = ctl.last_causes("r")
+    assert (causes["arm"], causes["disarm"]) == ("fleet_release", "guardian_lost")
 
 
-def test_journal_is_called_before_each_publication() -> None:
+def test_recorder_is_called_before_each_publication() -> None:
     ctl = SafetyController(install_shutdown_hooks=False)
     journal = ListJournal(ctl)
-    ctl.add_robot("j", journal=journal)
+    ctl.add_robot("j", recorder=journal)
     ctl.register("j", ("servo",), lambda o: Failed("stuck"))
     ctl.arm("j")
     with pytest.raises(DisarmFailed):
@@ -62,14 +71,16 @@ def test_journal_is_called_before_each_publication() -> None:
     ctl.report_error("j", ("servo",), "overheat")
     ctl.unregister("j", ("servo",))
     kinds = [k for k, _, _ in journal.records]
-    assert kinds == ["registration", "transition", "transition", "disarm_run", "transition",
+    # The arm is recorded durably first ("arming"), then as a transition like the rest.
+    assert kinds == ["registration", "arming", "transition", "transition", "disarm_run", "transition",
                      "force_disarm", "transition", "hardware_error", "deregistration"]
-    transition = journal.records[1][2]
+    assert journal.durable == 1
+    transition = journal.records[2][2]
     assert transition["from_state"] == "disarmed" and transition["to_state"] == "armed"
-    run = journal.records[3][2]
+    run = journal.records[4][2]
     assert run["ok"] is False and run["results"][0][:3] == (("servo",), False, "returned_error")
-    # transition #1 was journalled when 0 messages had been published, and so on.
-    assert journal.published_before[1] == 0 and journal.published_before[2] == 1
+    # the arm transition was recorded when 0 messages had been published, and so on.
+    assert journal.published_before[2] == 0 and journal.published_before[3] == 1
 
 
 def test_error_and_abandoned_threads_log_critical(ctl: SafetyController, caplog) -> None:

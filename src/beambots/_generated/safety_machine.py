@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
+# Generated from spec/safety.toml sha256:97af27db5749ec6386194d24d59ed1bbc43a3a77b55d44a171557b7abda44fe4 — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -49,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa"
+SPEC_SHA256 = "97af27db5749ec6386194d24d59ed1bbc43a3a77b55d44a171557b7abda44fe4"
 
 
 class SafetyState(str, enum.Enum):
@@ -173,6 +173,8 @@ class RejectCode(str, enum.Enum):
     OUT_OF_LIMITS = "out_of_limits"
     # A pre-arm check refused the arm.
     PREARM_FAILED = "prearm_failed"
+    # The robot is armed or disarming: it cannot be forgotten until it is safe.
+    ROBOT_LIVE = "robot_live"
     # The robot is in error: no command is admitted.
     SAFETY_ERROR = "safety_error"
     # The robot is stopping: arm is refused and the stop's own disarm is under way.

@@ -151,7 +151,7 @@ def run(out: Any = sys.stdout) -> int:
             r = n.request("arm")
             _check(r["ok"] and r["state"] == "armed", f"arm failed: {r.get('error')}")
             e = n.expect_state("armed", "the transition to armed")
-            _check(e["cause"] == "command", f"a routed arm has cause command, got {e['cause']}")
+            _check(e["cause"] == "api", f"a routed arm keeps its caller's cause (api), got {e['cause']}")
             _check(wd.wait_for_enabled(True, 5), "the heartbeat's enable line never came up")
             n.say(f"armed in {r['ms']:.1f} ms; operational state {r['operational']}; watchdog enabled, "
                   f"{wd.pulses} pulses so far")

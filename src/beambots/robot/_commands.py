@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from .._generated import SafetyState
 from ..errors import DefinitionError
 from ._components import check_name
 
@@ -89,7 +90,10 @@ class State:
         check_name(self.name, "state")
 
 
-BUILTIN_STATES = ("disarmed", "idle", "executing", "disarming", "error")
+#: The robot runtime's own operational states (beside the safety states and custom ones).
+IDLE = "idle"
+EXECUTING = "executing"
+BUILTIN_STATES = (*(s.value for s in SafetyState), IDLE, EXECUTING)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ class CommandHandle:
     ``done()``; ``cancel()`` asks the handler to stop (sets ``ctx.cancelled``).
     """
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, *, cause: str = "command", timeout: float | None = None) -> None:
         self.name = name
         self.cancelled = threading.Event()
         self._done = threading.Event()
@@ -27,6 +27,11 @@ class CommandHandle:
         self.abandoned = False    # the routed caller gave up: a later arm must not happen
         self.superseded: BaseException | None = None  # another request was already doing it
         self.refused: BaseException | None = None  # the flip itself was refused (gate, pre-arm, machine)
+        # A routed request's cause (recorded by the flip) and disarm timeout, and the
+        # report of the disarm the handler ran (what the routed caller returns).
+        self.cause = cause
+        self.timeout = timeout
+        self.report: Any = None
 
     def _finish(self, value: Any = None, exc: BaseException | None = None) -> None:
         self._value, self._exc = value, exc

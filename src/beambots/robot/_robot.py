@@ -19,24 +19,53 @@ from __future__ import annotations
 
 import inspect
 import logging
+import math
 import threading
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar, NoReturn
 
 from .. import operator as _operator
 from .. import safety as _safety
-from .._generated.safety_machine import step as _machine_step
+from .._generated import (
+    ADMITS_COMMANDS,
+    COMMAND_REJECT,
+    FAULT_STATES,
+    OPERATIONAL_STATES,
+    SAFE_STATES,
+    Event,
+    RejectCode,
+    SafetyState,
+    step,
+)
 from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
-from ..pubsub import PubSub
+from ..pubsub import PubSub, Transition
 from ..supervision import ChildSpec, Supervisor
-from ._commands import Command, CommandContext, Result
+from ._commands import EXECUTING, IDLE, Command, CommandContext, Result
 from ._components import ComponentContext
 from ._definition import ComponentEntry, RobotDefinition
 from ._handles import CommandHandle
 from ._topology import JointDef, Link
 
 log = logging.getLogger("beambots.robot")
+
+#: Topic of operational-state transitions (beside the safety ones on ``("state_machine",)``).
+OPERATIONAL_TOPIC = ("state_machine", "operational")
+
+
+@dataclass(frozen=True, slots=True)
+class OperationalTransition:
+    """Payload on ``("state_machine", "operational")``: the robot's operational state
+    changed (``idle`` → ``executing``, ``executing`` → ``disarmed``, ...).
+
+    Attributes:
+        from_state: the operational state before (``robot.operational_state``).
+        to_state: the operational state after.
+    """
+
+    from_state: str
+    to_state: str
 
 AUDIT_SECONDS = 1.0  # a component with a disarm must register within this (issue 4)
 
@@ -96,7 +125,12 @@ class _ComponentWorker:
 
 
 class _DirectSafety:
-    """``ctx.safety`` inside a command handler: flips the state directly (no routing)."""
+    """``ctx.safety`` inside a command handler: flips the state directly (no routing).
+
+    A routed request's cause and the report of the disarm it ran travel on the
+    command's handle, so the caller of ``safety.disarm(robot)`` gets that report and
+    the transition records the caller's cause.
+    """
 
     def __init__(self, robot: Robot, handle: CommandHandle) -> None:
         self._robot = robot
@@ -112,12 +146,12 @@ class _DirectSafety:
             if h.abandoned or h.cancelled.is_set():
                 # The routed caller already reported this arm as failed (timeout) or the
                 # command was cancelled: arming now would contradict what it was told.
-                raise SafetyError("command_cancelled", f"robot {self._robot.name}: arm command "
+                raise SafetyError(RejectCode.COMMAND_CANCELLED, f"robot {self._robot.name}: arm command "
                                   f"{h.name!r} was cancelled or given up on; not arming", robot=self._robot.name)
             try:
-                self._robot.safety_controller.flip_arm(self._robot.name, cause="command")
+                self._robot.safety_controller.flip_arm(self._robot.name, cause=h.cause)
             except SafetyError as exc:
-                if exc.code == "already_armed":
+                if exc.code in _ARM_SUPERSEDED:
                     h.superseded = exc  # another arm got there first: not this command's failure
                 else:
                     h.refused = exc  # a gate, a pre-arm check or the machine said no: the caller gets that code
@@ -128,22 +162,26 @@ class _DirectSafety:
         h = self._handle
         with h.flip_lock:
             try:
-                self._robot.safety_controller.flip_disarm(self._robot.name, timeout=timeout, cause="command")
+                h.report = self._robot.safety_controller.flip_disarm(
+                    self._robot.name, timeout=timeout if timeout is not None else h.timeout, cause=h.cause)
             except DisarmFailed:
                 h.flipped = True  # it did flip: to disarming, then to error
                 raise
             except SafetyError as exc:
-                if exc.code == "in_error":
+                if exc.code == RejectCode.IN_ERROR:
                     h.flipped = True  # it flipped; an escalation meanwhile decided error
-                elif exc.code in _SUPERSEDED:
+                elif exc.code in _DISARM_SUPERSEDED:
                     h.superseded = exc  # another request is already making the robot safe
                 raise
             h.flipped = True
 
 
-# Rejections that mean another request is already doing (or did) what a routed
-# arm/disarm asked for: not a failure of this command, so no routing event.
-_SUPERSEDED = frozenset({"already_armed", "already_disarmed", "already_disarming", "already_in_error"})
+# Rejections that mean another request already did (or is doing) what a routed
+# arm/disarm asked for: not a failure of this command, so no routing event. For arm:
+# the spec's rejection of arm in an operational state; for disarm: every rejection of
+# disarm (already safe, already being made safe, already in error).
+_ARM_SUPERSEDED = frozenset(step(s, Event.ARM).reject for s in OPERATIONAL_STATES) - {None}
+_DISARM_SUPERSEDED = frozenset(step(s, Event.DISARM).reject for s in SafetyState) - {None}
 
 
 class RobotSafety:
@@ -163,8 +201,19 @@ class RobotSafety:
     def arm(self) -> None:
         _safety.arm(self._robot)
 
-    def disarm(self, timeout: float | None = None) -> None:
-        _safety.disarm(self._robot, timeout=timeout)
+    def disarm(self, timeout: float | None = None) -> _safety.DisarmReport:
+        return _safety.disarm(self._robot, timeout=timeout)
+
+    def motion_refused(self, path: tuple[str, ...], code: str, message: str) -> None:
+        """An actuator refused a motion (``not_armed``, ``out_of_limits``...): logged at
+        WARNING naming the actuator and the reason, and journaled when a journal is on.
+        Called by the drivers before they raise ``MotionRefused``; never raises."""
+        r = self._robot
+        log.warning("robot %s: actuator %s refused a motion (%s): %s", r.name, "/".join(path), code, message)
+        try:
+            r.safety_controller.record(r.name, "motion_refused", path=path, code=code, message=message)
+        except SafetyError:
+            pass  # the robot is already forgotten: the log line above is all there is
 
 
 def _command_method(command: Command):
@@ -247,7 +296,8 @@ class Robot:
         self._running_cond = threading.Condition()
         self._stopping = threading.Event()
         self._stopped = False
-        self._gone = False
+        self._gone: SafetyState | None = None  # the state robot_down left the robot in (forgotten)
+        self._arm_in_flight = False
         self._audit_cond = threading.Condition()
         self._audit_due: dict[tuple[str, ...], tuple[float, str]] = {}
         self._root: Supervisor | None = None
@@ -256,15 +306,23 @@ class Robot:
         runner = None
         validator = None
         journal = None
+        recorder = None
+        state_sync = None
         initial_state = None
         initial_cause = None
         added = False
+        self._journal_watch: threading.Thread | None = None
         try:
             if d.settings.journal:
-                from ..journal import Journal
+                from ..journal import Journal, JournalRecorder
 
                 journal = Journal(d.settings.journal)
                 initial_state, initial_cause = journal.startup_state(name)
+                # Without a guardian this process writes the journal; with one, the
+                # guardian journals what the state sync tells it, and this process
+                # writes only the arm's record, durably, before the arm takes effect.
+                recorder = JournalRecorder(journal, durable_only=bool(d.settings.guardian))
+                journal.add_failure_listener(self._journal_failed)
             if d.settings.guardian:
                 from ..guardian import GuardianClient
 
@@ -273,18 +331,15 @@ class Robot:
                                                       disarm_timeout=d.settings.disarm_timeout)
                 runner = self._guardian.runner
                 validator = self._guardian.validate_registration
-                if journal is not None:
-                    journal.close()
-                # Always the proxy: transitions and (de)registrations reach the guardian
-                # synchronously, before they are published, so a robot killed right after
-                # arm() is already known to the guardian as armed. The guardian writes the
-                # journal while it runs (issue 7).
-                journal = self._guardian.journal_proxy
+                # Transitions and (de)registrations reach the guardian synchronously,
+                # before they are published, so a robot killed right after arm() is
+                # already known to the guardian as armed.
+                state_sync = self._guardian.journal_proxy
             self._journal = journal
             controller.add_robot(
-                name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self,
-                runner=runner, journal=journal, registration_validator=validator,
-                **({"initial_state": initial_state, "initial_cause": initial_cause} if initial_state else {}))
+                name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self, hooks=self,
+                runner=runner, recorder=recorder, state_sync=state_sync, registration_validator=validator,
+                initial_state=initial_state, initial_cause=initial_cause, handle=self)
             added = True
             if self._guardian is not None:
                 self._guardian.attach(controller, name)
@@ -292,13 +347,16 @@ class Robot:
             # Nothing of a half-made robot may outlive the failed start: its record,
             # its guardian process, its journal handle.
             if added:
-                controller.remove_robot(name)
+                controller.stop_robot(name)
             if self._guardian is not None:
                 self._guardian.close()
-            elif journal is not None:
+            if journal is not None:
                 journal.close()
             self.pubsub.close()
             raise
+        self._op_lock = threading.Lock()
+        self._op_seen = self.operational_state
+        self._op_sub = self.pubsub.subscribe_callback(("state_machine",), self._on_safety_transition)
         self._audit_thread = threading.Thread(target=self._audit_loop, name=f"beambots-audit:{name}", daemon=True)
         self._audit_thread.start()
 
@@ -385,12 +443,14 @@ class Robot:
     def _on_root_stopped(self, info: Any) -> None:
         if self._stopping.is_set() or info.normal:
             return
-        log.critical("robot %s: root supervisor failed (%s); disarming and forgetting the robot",
-                     self.name, info.reason)
-        self._gone = True
+        log.critical("robot %s: root supervisor failed (%s); spec event robot_down, then the robot is "
+                     "forgotten", self.name, info.reason)
         self._stopping.set()
+        ctl = self.safety_controller
         try:
-            self.safety_controller.robot_down(self.name, info.reason)
+            state = ctl.state(self.name)
+            self._gone = step(state, Event.ROBOT_DOWN).target or state
+            ctl.robot_down(self.name, info.reason)
         except SafetyError as exc:
             log.error("robot %s: robot_down not applied: %s", self.name, exc)
 
@@ -481,7 +541,7 @@ class Robot:
 
         Does nothing when the robot is not armed. Runs on the caller's thread.
         """
-        if self.safety_controller.state(self.name) != _safety.SafetyState.ARMED:
+        if self.safety_controller.state(self.name) not in OPERATIONAL_STATES:
             return
         log.warning("robot %s: emergency disarm (%s) %s", self.name, cause, reason or "")
         try:
@@ -489,25 +549,46 @@ class Robot:
         except SafetyError as exc:
             # Another request got there first (or escalated meanwhile): the robot is
             # already leaving armed, which is all an emergency disarm asks for.
-            if exc.code not in ("already_disarmed", "already_disarming", "already_in_error", "in_error"):
+            if exc.code not in _DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
                 raise
 
     # ---------------------------------------------------------------- commands
     @property
     def operational_state(self) -> str:
         """``disarmed`` | ``idle`` | ``executing`` | custom | ``disarming`` | ``error``."""
-        if self._gone:
-            return "error"
-        s = self.safety_controller.state(self.name)
-        if s == _safety.SafetyState.DISARMING:
-            return "disarming"
-        if s == _safety.SafetyState.ERROR:
-            return "error"
+        if self._gone is not None:
+            return self._gone.value
+        return self._op_for(self.safety_controller.admission_state(self.name))
+
+    def _op_for(self, state: SafetyState) -> str:
+        """The operational state shown over safety state ``state`` (table lookups only:
+        a state that admits no command shows itself, a safe one shows itself unless a
+        command runs, an operational one shows the robot's own operational state)."""
+        if state not in ADMITS_COMMANDS:
+            return state.value
         if self._running:
-            return "executing"
-        if s == _safety.SafetyState.DISARMED:
-            return "disarmed"
+            return EXECUTING
+        if state in SAFE_STATES:
+            return state.value
         return self._op
+
+    def _publish_op(self, new: str) -> None:
+        """Publish ``OperationalTransition`` when the operational state changed."""
+        with self._op_lock:
+            old = self._op_seen
+            if new == old:
+                return
+            self._op_seen = new
+            self.pubsub.publish(OPERATIONAL_TOPIC, OperationalTransition(old, new))
+
+    def _on_safety_transition(self, msg: Any) -> None:
+        """Pub/sub dispatcher thread: the operational state a safety transition leads
+        to, published right after that transition (so subscribers see them in order)."""
+        t = msg.payload
+        if not isinstance(t, Transition):
+            return
+        with self._lock:
+            self._publish_op(self._op_for(t.to_state))
 
     def execute(self, name: str, **goal: Any) -> CommandHandle:
         """Run command ``name`` with ``goal`` on its own thread.
@@ -516,55 +597,58 @@ class Robot:
             A :class:`CommandHandle` (``result(timeout)``, ``done()``, ``cancel()``).
 
         Raises:
-            CommandRejected: at once, with code ``unknown_command``, ``disarming`` (the
-                robot is disarming), ``safety_error`` (the robot is in error),
-                ``not_allowed`` (wrong operational state) or ``busy`` (the command's
-                category is at its concurrency limit).
+            CommandRejected: at once, with code ``unknown_command``, the spec's refusal
+                code of the safety state when it admits no command (``disarming``,
+                ``safety_error``), ``stopping`` (the robot is stopping), ``not_allowed``
+                (wrong operational state) or ``busy`` (the command's category is at
+                its concurrency limit).
         """
+        return self._execute(name, goal)
+
+    def _execute(self, name: str, goal: dict[str, Any], *, cause: str = "command",
+                 timeout: float | None = None) -> CommandHandle:
         d = type(self).definition
         try:
             cmd = d.command(name)
         except KeyError:
-            raise CommandRejected("unknown_command", f"robot {self.name}: unknown command {name!r} "
+            raise CommandRejected(RejectCode.UNKNOWN_COMMAND, f"robot {self.name}: unknown command {name!r} "
                                   f"(commands: {', '.join(d.command_names) or 'none'})", command=name) from None
         with self._lock:
             if self._stopping.is_set():
-                raise CommandRejected("not_allowed", f"robot {self.name}: stopping; command {name!r} refused",
-                                      command=name)
-            # `leaving` is read before the state: a transition out of armed sets it before
-            # its cancel_commands action takes this lock, and clears it only after the new
-            # state is committed, so no new command slips in while the robot is leaving.
-            leaving = self.safety_controller.leaving_armed(self.name)
-            s = self.safety_controller.state(self.name)
-            # disarming admits no command: invariant no_command_while_disarming
-            if leaving or s == _safety.SafetyState.DISARMING:
-                raise CommandRejected("disarming", f"robot {self.name} is disarming; command {name!r} refused",
-                                      command=name)
-            if s == _safety.SafetyState.ERROR:
-                raise CommandRejected("safety_error", f"robot {self.name} is in error (force_disarm to "
-                                      f"acknowledge); command {name!r} refused", command=name)
-            op = "executing" if self._running else ("disarmed" if s == _safety.SafetyState.DISARMED else self._op)
+                raise CommandRejected(RejectCode.STOPPING, f"robot {self.name}: stopping; command {name!r} "
+                                      "refused", command=name)
+            # Admission is the spec's: the state a transition under way leads to (set
+            # before its first action) or the state, and its refusal code
+            # (invariant no_command_while_disarming).
+            s = self.safety_controller.admission_state(self.name)
+            if s not in ADMITS_COMMANDS:
+                raise CommandRejected(COMMAND_REJECT[s], f"robot {self.name} is {s.value}; command {name!r} "
+                                      f"refused ({COMMAND_REJECT[s].value})", command=name)
+            op = self._op_for(s)
             # "executing" is shown over the state a command started in. The disarm
             # command is the safety path: it is admitted by that underlying state too,
             # so a motion in progress never turns a disarm into an escalation.
+            underlying = s.value if s in SAFE_STATES else self._op
             admitted = op in cmd.allowed_states or (
-                cmd.is_disarm and op == "executing" and self._op in cmd.allowed_states)
+                cmd.is_disarm and op == EXECUTING and underlying in cmd.allowed_states)
             if not admitted:
-                raise CommandRejected("not_allowed", f"robot {self.name}: command {name!r} is not allowed in "
-                                      f"state {op!r} (allowed: {', '.join(cmd.allowed_states)})", command=name)
+                raise CommandRejected(RejectCode.NOT_ALLOWED, f"robot {self.name}: command {name!r} is not "
+                                      f"allowed in state {op!r} (allowed: {', '.join(cmd.allowed_states)})",
+                                      command=name)
             limit = d.category_limits.get(cmd.category, 1)
             busy = sum(1 for _, c in self._running.values() if c.category == cmd.category)
             # The flagged arm/disarm commands are the safety path: a concurrency limit
             # must never stand between a running motion and its disarm.
             if busy >= limit and not (cmd.is_arm or cmd.is_disarm):
-                raise CommandRejected("busy", f"robot {self.name}: command {name!r} refused: category "
+                raise CommandRejected(RejectCode.BUSY, f"robot {self.name}: command {name!r} refused: category "
                                       f"{cmd.category!r} already runs {busy} of {limit}", command=name)
-            handle = CommandHandle(name)
-            started_from = self._op if op == "executing" else op
+            handle = CommandHandle(name, cause=cause, timeout=timeout)
+            started_from = underlying if op == EXECUTING else op
             self._running[id(handle)] = (handle, cmd)
             t = threading.Thread(target=self._run_command, args=(cmd, handle, goal, started_from),
                                  name=f"beambots-cmd:{self.name}:{name}", daemon=True)
             self._cmd_threads.add(t)
+            self._publish_op(EXECUTING)
         t.start()
         return handle
 
@@ -584,38 +668,54 @@ class Robot:
             nxt = None
             if exc is None and isinstance(value, Result):
                 nxt, value = value.next_state, value.value
-                if nxt is not None and nxt != "idle" and nxt not in d.custom_state_names:
-                    exc = DefinitionError(f"command {cmd.name!r} returned Result(next_state={nxt!r}), which "
-                                          "is not idle or a custom state")
-                    nxt = None
+                if nxt is not None and nxt != IDLE and nxt not in d.custom_state_names:
+                    if self._safety_state_shown(nxt):
+                        nxt = None  # e.g. a disarm handler's Result(next_state="disarmed"): it is so
+                    else:
+                        exc = DefinitionError(f"command {cmd.name!r} returned Result(next_state={nxt!r}), "
+                                              "which is not idle, a custom state or the safety state it left "
+                                              "the robot in")
+                        nxt = None
             if self._armed_and_staying():
                 if exc is None and nxt is None:
                     nxt = cmd.next_state
                 if nxt is not None:
                     self._op = nxt
-                elif started_from == "disarmed":
+                elif started_from in {s.value for s in SAFE_STATES}:
                     self._op = d.initial_state  # after a routed arm: the robot's initial state
+            try:
+                self._publish_op(self.operational_state)
+            except SafetyError:
+                pass  # forgotten (robot_down): nothing more to publish
         if exc is not None:
             log.info("robot %s: command %s failed: %r", self.name, cmd.name, exc)
         handle._finish(value, exc)
 
-    def _armed_and_staying(self) -> bool:
-        """Armed and not on the way out (called under self._lock; see execute())."""
-        ctl = self.safety_controller
+    def _safety_state_shown(self, name: str) -> bool:
+        """Whether ``name`` is the robot's current safety state and that state shows
+        itself as the operational state (disarmed, disarming, error)."""
         try:
-            return not ctl.leaving_armed(self.name) and ctl.is_armed(self.name)
+            s = self.safety_controller.admission_state(self.name)
+        except SafetyError:
+            return False
+        return name == s.value and self._op_for(s) == s.value
+
+    def _armed_and_staying(self) -> bool:
+        """In an operational safety state and not on the way out (under self._lock)."""
+        try:
+            return self.safety_controller.admission_state(self.name) in OPERATIONAL_STATES
         except SafetyError:
             return False  # forgotten (robot_down)
 
     # ----------------------------------------------------------------- router
-    # The safety controller calls these (DESIGN.md: routing of arm/disarm through
-    # the flagged commands; reference "Failure semantics").
+    # The Router and RobotHooks seams of the safety controller: arm/disarm routed
+    # through the flagged commands (docs/design.md "The flow of a disarm request").
     @property
-    def has_arm_command(self) -> bool:
+    def routes_arm(self) -> bool:
         return type(self).definition.arm_command is not None
 
     @property
-    def has_disarm_command(self) -> bool:
+    def routes_disarm(self) -> bool:
         return type(self).definition.disarm_command is not None
 
     def prearm_blockers(self) -> list[str]:
@@ -633,45 +733,82 @@ class Robot:
             reasons.append(f"{label}: {'failed' if r is False else r}")
         return reasons
 
-    def route_arm(self, timeout: float | None) -> None:
-        self._route(type(self).definition.arm_command, timeout, "arm_command_failed")
+    def route_arm(self, timeout: float | None, cause: str) -> None:
+        cmd = type(self).definition.arm_command
+        assert cmd is not None
+        with self._lock:
+            # Two routed arms at once: the second is not a failure of the arm command
+            # (it would find the robot "executing"); it is told an arm is in flight.
+            if self._arm_in_flight:
+                raise SafetyError(RejectCode.BUSY, f"robot {self.name}: an arm command is already running",
+                                  robot=self.name)
+            self._arm_in_flight = True
+        try:
+            self._route(cmd, Event.ARM, timeout, cause)
+        finally:
+            with self._lock:
+                self._arm_in_flight = False
 
-    def route_disarm(self, timeout: float | None) -> None:
-        self._route(type(self).definition.disarm_command, timeout, "disarm_command_failed")
-
-    def _route(self, cmd: Command | None, timeout: float | None, before_flip: str) -> None:
+    def route_disarm(self, timeout: float, cause: str) -> _safety.DisarmReport:
+        cmd = type(self).definition.disarm_command
         assert cmd is not None
         ctl = self.safety_controller
+        reject = step(ctl.state(self.name), Event.DISARM).reject
+        if reject is None and ctl.is_stopping(self.name):
+            # The stop is disarming the robot itself and command supervision is going
+            # down: join that disarm instead of failing for want of a command.
+            return ctl.await_stop(self.name, _wait_for(timeout))
+        handle = self._route(cmd, Event.DISARM, timeout, cause)
+        if handle is None:
+            return ctl.await_stop(self.name, _wait_for(timeout))
+        report = handle.report
+        if report is None:  # the handler flipped, then something else ran the callbacks
+            report = ctl.last_report(self.name)
+        assert report is not None
+        return report
+
+    def _route(self, cmd: Command, event: Event, timeout: float | None, cause: str) -> CommandHandle | None:
+        """Run flagged command ``cmd`` for ``event``; its handler flips the state.
+
+        Returns:
+            The finished handle, or None when a disarm met the robot stopping.
+        """
+        ctl = self.safety_controller
+        before_flip = Event.ARM_COMMAND_FAILED if event is Event.ARM else Event.DISARM_COMMAND_FAILED
         # The machine answers first: a request it rejects never runs a command
         # (``safety.arm`` on an armed robot is ``already_armed``, not a routing failure).
-        event = "arm" if before_flip == "arm_command_failed" else "disarm"
-        reject = _machine_step(ctl.state(self.name), event).reject
+        state = ctl.state(self.name)
+        reject = step(state, event).reject
         if reject is not None:
-            raise SafetyError(reject, f"robot {self.name}: {event} refused in state "
-                              f"{ctl.state(self.name)}: {reject}", robot=self.name)
-        if event == "arm":
+            raise SafetyError(reject, f"robot {self.name}: {event.value} refused in state {state}: "
+                              f"{reject.value}", robot=self.name)
+        if event is Event.ARM:
             # Pre-arm checks refuse before the arm command runs, with every reason at once.
-            # They run again at the flip (flip_arm): conditions can change while the arm
-            # command works (homing takes seconds; a battery sags), and the flip is what
-            # makes hardware live.
+            # They run again at the flip: conditions can change while the arm command
+            # works (homing takes seconds; a battery sags), and the flip is what makes
+            # hardware live.
             blockers = self.prearm_blockers()
             if blockers:
-                raise SafetyError("prearm_failed", f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
+                raise SafetyError(RejectCode.PREARM_FAILED, f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
                                   robot=self.name, reason=blockers)
-        goal = {"timeout": timeout} if before_flip == "disarm_command_failed" and timeout is not None else {}
+        goal = {"timeout": timeout} if event is Event.DISARM and timeout is not None else {}
         try:
-            handle = self.execute(cmd.name, **goal)
+            handle = self._execute(cmd.name, goal, cause=cause, timeout=timeout if event is Event.DISARM else None)
         except CommandRejected as exc:
-            if exc.code in ("disarming", "safety_error"):
-                # Another request is already disarming (or parked the robot in error)
-                # since the check above: its outcome stands; this is no command failure.
-                code = "already_disarming" if exc.code == "disarming" else "already_in_error"
-                raise SafetyError(code, f"robot {self.name}: {event} refused: {exc}", robot=self.name,
+            if exc.code == RejectCode.STOPPING:
+                if event is Event.DISARM:
+                    return None  # the stop's own disarm answers (route_disarm)
+                raise SafetyError(RejectCode.STOPPING, f"robot {self.name}: arm refused: {exc}", robot=self.name,
+                                  reason=exc) from exc
+            if exc.code in COMMAND_REJECT.values():
+                # Another request put the robot where it admits no command since the
+                # check above: its outcome stands; answer with the machine's code.
+                now = ctl.admission_state(self.name)
+                code = step(now, event).reject or exc.code
+                raise SafetyError(code, f"robot {self.name}: {event.value} refused: {exc}", robot=self.name,
                                   reason=exc) from exc
             self._routing_failed(before_flip, cmd, exc, "refused before the flip")
-        wait = cmd.timeout if cmd.timeout is not None else None
-        if wait is None and timeout is not None:
-            wait = timeout + 1.0
+        wait = cmd.timeout if cmd.timeout is not None else _wait_for(timeout)
         try:
             handle.result(wait)
         except BaseException as exc:
@@ -681,30 +818,35 @@ class Robot:
             if isinstance(exc, TimeoutError):
                 handle.cancel()
             if handle.superseded is not None:
+                if event is Event.DISARM and ctl.is_stopping(self.name):
+                    return None  # superseded by the stop's own disarm: it answers
                 raise handle.superseded from exc
             if handle.refused is not None and not handle.flipped:
                 raise handle.refused from exc
             if not handle.flipped:
                 self._routing_failed(before_flip, cmd, exc, "failed before the flip")
-            ctl.fire_routing(self.name, "command_failed_after_flip", cause="command", reason=exc)
+            ctl.fire_routing(self.name, Event.COMMAND_FAILED_AFTER_FLIP, cause=cause, reason=exc)
             raise
         if not handle.flipped:
-            self._routing_failed(before_flip, cmd, "returned without flipping the safety state",
-                                 "did not flip")
+            if event is Event.DISARM and ctl.is_stopping(self.name):
+                return None
+            self._routing_failed(before_flip, cmd, "returned without flipping the safety state", "did not flip")
+        return handle
 
-    def _routing_failed(self, event: str, cmd: Command, reason: object, what: str) -> NoReturn:
+    def _routing_failed(self, event: Event, cmd: Command, reason: object, what: str) -> NoReturn:
         """A flagged command failed before its flip: fire ``event`` and raise its code."""
         message = f"robot {self.name}: {cmd.name!r} command {what}: {reason!r}"
+        code = RejectCode(event.value)
         try:
             self.safety_controller.fire_routing(self.name, event, cause="command", reason=reason)
         except SafetyError as exc:
             # arm_command_failed is always a rejection (state unchanged); say it plainly.
-            raise SafetyError(event, message, robot=self.name, reason=reason) from exc
-        raise SafetyError(event, message, robot=self.name, reason=reason) from (
+            raise SafetyError(code, message, robot=self.name, reason=reason) from exc
+        raise SafetyError(code, message, robot=self.name, reason=reason) from (
             reason if isinstance(reason, BaseException) else None)
 
-    def cancel_commands(self, reason: object = None) -> None:
-        """Action ``cancel_commands``: the robot is leaving ``armed``.
+    def cancel_commands(self) -> None:
+        """Action ``cancel_commands``: a transition is leaving the operational state.
 
         Runs under the controller's write lock for this robot; only sets events.
         """
@@ -728,15 +870,16 @@ class Robot:
         if self._stopped:
             return
         self._stopping.set()
-        self._teardown(disarm=not self._gone, timeout=timeout)
+        self._teardown(disarm=self._gone is None, timeout=timeout)
 
     def _teardown(self, *, disarm: bool, timeout: float | None = None) -> None:
         _operator.withdraw(self)
         self._stopping.set()
         ctl = self.safety_controller
         # Only our own record: after robot_down forgot us, a newer robot may own the name.
-        mine = ctl.router_of(self.name) is self
-        if disarm and mine:
+        # stop_robot refuses every arm from now, disarms per the spec's
+        # controller_shutdown row and forgets the robot once it is safe.
+        if disarm and ctl.owns(self.name, self):
             try:
                 ctl.stop_robot(self.name, cause="shutdown")
             except SafetyError as exc:
@@ -760,15 +903,46 @@ class Robot:
             self._audit_cond.notify_all()
         if self._audit_thread is not threading.current_thread():
             self._audit_thread.join(5.0)
+        watch = self._journal_watch
+        if watch is not None and watch is not threading.current_thread():
+            watch.join(self.settings.disarm_timeout * 2 + 5.0)
         if self._guardian is not None:
             self._guardian.clean_stop(self.name)
-        if ctl.router_of(self.name) is self:
-            ctl.remove_robot(self.name)
-        if self._journal is not None and self._guardian is None:
-            self._journal.close()
+        if ctl.owns(self.name, self):
+            log.critical("robot %s: stopped while %s; it stays registered with the safety controller",
+                         self.name, ctl.state(self.name).value)
         if self._guardian is not None:
             self._guardian.close()
+        if self._journal is not None:
+            self._journal.close()
+        self._op_sub.close()
         self.pubsub.close()
+
+    def _journal_failed(self, error: BaseException) -> None:
+        """Journal failure listener (the journal's writer thread): an armed robot whose
+        records can no longer be written is disarmed (cause ``journal_lost``); every
+        later arm needs a durable record, so none succeeds until the journal does."""
+        ctl = self.safety_controller
+        try:
+            live = ctl.state(self.name) in OPERATIONAL_STATES
+        except SafetyError:
+            return
+        if not live or self._stopping.is_set():
+            return
+        with self._lock:
+            running = self._journal_watch
+            if running is not None and running.is_alive():
+                return
+            log.critical("robot %s: the journal failed while armed (%s); disarming", self.name, error)
+            self._journal_watch = threading.Thread(target=self._disarm_for_journal, name=f"beambots-journal-lost:"
+                                                   f"{self.name}", daemon=True)
+            self._journal_watch.start()
+
+    def _disarm_for_journal(self) -> None:
+        try:
+            self.safety_controller.disarm(self.name, cause="journal_lost", direct=True)
+        except SafetyError as exc:
+            log.error("robot %s: disarm after the journal failed: %s", self.name, exc)
 
     def __enter__(self) -> Robot:
         return self
@@ -778,6 +952,14 @@ class Robot:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {getattr(self, 'name', '?')}>"
+
+
+def _wait_for(timeout: float | None) -> float | None:
+    """How long a routed caller waits for its command: the disarm timeout plus a
+    margin, or forever for no (or an infinite) timeout."""
+    if timeout is None or not math.isfinite(timeout):
+        return None
+    return timeout + 1.0
 
 
 def _subtree(child_id: str, factory: Any) -> ChildSpec:
