@@ -753,10 +753,9 @@ class Robot:
         cmd = type(self).definition.disarm_command
         assert cmd is not None
         ctl = self.safety_controller
-        reject = step(ctl.state(self.name), Event.DISARM).reject
-        if reject is None and ctl.is_stopping(self.name):
-            # The stop is disarming the robot itself and command supervision is going
-            # down: join that disarm instead of failing for want of a command.
+        if ctl.is_stopping(self.name):
+            # The stop disarms the robot itself and command supervision is going down:
+            # join that disarm instead of failing for want of a command.
             return ctl.await_stop(self.name, _wait_for(timeout))
         handle = self._route(cmd, Event.DISARM, timeout, cause)
         if handle is None:
