@@ -316,12 +316,13 @@ class Robot:
             if d.settings.journal:
                 from ..journal import Journal, JournalRecorder
 
-                journal = Journal(d.settings.journal)
+                journal = Journal(d.settings.journal, busy_timeout=d.settings.journal_timeout)
                 initial_state, initial_cause = journal.startup_state(name)
                 # Without a guardian this process writes the journal; with one, the
                 # guardian journals what the state sync tells it, and this process
                 # writes only the arm's record, durably, before the arm takes effect.
-                recorder = JournalRecorder(journal, durable_only=bool(d.settings.guardian))
+                recorder = JournalRecorder(journal, durable_only=bool(d.settings.guardian),
+                                           timeout=d.settings.journal_timeout)
                 journal.add_failure_listener(self._journal_failed)
             if d.settings.guardian:
                 from ..guardian import GuardianClient

@@ -22,6 +22,10 @@ class Settings:
             when this interpreter crashes, hangs or is starved.
         guardian_window: seconds without a heartbeat before the guardian acts.
         journal: path of the safety journal (SQLite); None for none.
+        journal_timeout: seconds a journal write may wait (for another process's
+            write lock, a slow disk) before it counts as failed: an arm whose record
+            is not durable by then is refused (``journal_unavailable``); a record
+            toward safety never waits for it.
         component_shutdown_timeout: seconds a component gets to return on stop.
         root_max_restarts: how often the robot's root restarts a failed topology
             within ``root_max_seconds``; past that the root fails, the robot is
@@ -35,6 +39,7 @@ class Settings:
     guardian: bool = False
     guardian_window: float = 0.5
     journal: str | None = None
+    journal_timeout: float = 5.0
     component_shutdown_timeout: float = 2.0
     root_max_restarts: int = 3
     root_max_seconds: float = 5.0
@@ -45,7 +50,7 @@ class Settings:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DefinitionError(f"Settings: {name} must be a whole number >= 0, got {v!r}")
         for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
-                     "root_max_seconds"):
+                     "root_max_seconds", "journal_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")

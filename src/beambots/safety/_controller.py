@@ -771,6 +771,9 @@ class SafetyController:
                                   robot=rec.name, reason=blockers)
             src = rec.state
             if rec.recorder is not None:
+                # From here the record may land even if the call fails (a write that
+                # timed out still commits later), so a refusal is recorded as well.
+                journaled = True
                 try:
                     rec.recorder.record_durably("arming", rec.name, from_state=src, cause=cause, arm_id=arm_id)
                 except Exception as exc:
@@ -779,7 +782,6 @@ class SafetyController:
                                       f"robot {rec.name!r}: arm refused: the journal could not record it "
                                       f"durably ({type(exc).__name__}: {exc})", robot=rec.name,
                                       reason=exc) from exc
-                journaled = True
             with rec.lock:
                 rec.owner = threading.get_ident()
                 try:
