@@ -507,6 +507,10 @@ class Journal:
         return f"<Journal {self.path}{' closed' if self._closed else ''}>"
 
 
+# The records of an arm's own bookkeeping: written by whoever wrote its durable record.
+_ARM_KINDS = frozenset({"arming", "arm_withdrawn"})
+
+
 class JournalRecorder:
     """The safety controller's :class:`~beambots.safety.Recorder` on a :class:`Journal`.
 
@@ -523,8 +527,9 @@ class JournalRecorder:
         self.timeout = timeout
 
     def record(self, kind: str, robot: str, /, **fields: Any) -> None:
-        """Queue the record (never blocks)."""
-        if not self.durable_only:
+        """Queue the record (never blocks); with :attr:`durable_only`, only the records
+        that pair with a durable one (``arm_withdrawn``) are written here."""
+        if not self.durable_only or kind in _ARM_KINDS:
             self.journal.submit(kind, robot, **fields)
 
     def record_durably(self, kind: str, robot: str, /, **fields: Any) -> None:

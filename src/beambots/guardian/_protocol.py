@@ -28,8 +28,12 @@ import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from beambots._generated import Event, SafetyState
+from beambots.journal import KINDS as _JOURNAL_KINDS
+from beambots.safety._executor import EXCEPTION, RETURNED_ERROR, TIMEOUT
+
 __all__ = ["ProtocolError", "MAX_LINE", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode", "decode",
-           "LineReader", "peer_credentials", "CALLBACK_REF"]
+           "LineReader", "peer_credentials", "CALLBACK_REF", "STATES", "EVENTS", "KINDS", "RECORD_KINDS"]
 
 VERSION = 1
 MAX_LINE = 256 * 1024  # bytes, newline excluded: generous for opts, bounded for a forger
@@ -37,8 +41,14 @@ MAX_ENTRIES = 4096
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")
 CALLBACK_REF = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*"
                           r"(\.[A-Za-z_][A-Za-z0-9_]*)*")
-STATES = ("disarmed", "armed", "disarming", "error")
-KINDS = ("returned_error", "exception", "timeout")
+# The vocabulary comes from the generated machine, the journal and the executor, never
+# typed here: a state added to the spec is a state the guardian accepts on the wire.
+STATES = tuple(s.value for s in SafetyState)
+EVENTS = tuple(e.value for e in Event)
+KINDS = (RETURNED_ERROR, EXCEPTION, TIMEOUT)
+#: Journal kinds a robot may send as ``record``: transitions travel as their own
+#: message type, and clean stops and the guardian's own records are the guardian's.
+RECORD_KINDS = tuple(sorted(_JOURNAL_KINDS - {"transition", "clean_stop", "guardian"}))
 
 
 class ProtocolError(ValueError):
@@ -87,6 +97,10 @@ def _opt_state(v: Any) -> str | None:
     return None if v is None else _state(v)
 
 
+def _opt_event(v: Any) -> str | None:
+    return None if v is None or v in EVENTS else f"null or one of {list(EVENTS)}"
+
+
 def _path(v: Any) -> str | None:
     ok = isinstance(v, list) and 0 < len(v) <= 64 and all(isinstance(p, str) and 0 < len(p) <= 256 for p in v)
     return None if ok else "a component path: a non-empty list of non-empty strings"
@@ -110,10 +124,7 @@ def _token(v: Any) -> str | None:
 
 
 def _record_kind(v: Any) -> str | None:
-    # Transitions travel as their own message type; the rest are journal kinds.
-    ok = v in ("registration", "deregistration", "disarm_run", "hardware_error", "force_disarm")
-    return None if ok else "a journal record kind (registration, deregistration, disarm_run, hardware_error, " \
-                           "force_disarm)"
+    return None if v in RECORD_KINDS else f"a journal record kind ({', '.join(RECORD_KINDS)})"
 
 
 def _list_of(schema: Mapping[str, tuple[Check, bool]], limit: int) -> Check:
@@ -144,7 +155,7 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
               "timeout": (_pos, False), "session": (_token, False)},
     "heartbeat": {"seq": (_int, True)},
     "state": {"state": (_state, True), "cause": (_opt_text, True)},
-    "transition": {"from_state": (_opt_state, True), "to_state": (_state, True), "event": (_opt_text, True),
+    "transition": {"from_state": (_opt_state, True), "to_state": (_state, True), "event": (_opt_event, True),
                    "cause": (_opt_text, True)},
     "record": {"kind": (_record_kind, True), "fields": (_object, True)},
     "unregister": {"path": (_path, True)},
