@@ -16,7 +16,7 @@ channel safe at once.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from ..errors import BeambotsError
 
@@ -45,6 +45,13 @@ class MotionRefused(BeambotsError):
         super().__init__(message)
 
 
+@runtime_checkable
+class MotionReporter(Protocol):
+    """``robot.safety`` of a running robot: told of every refused motion."""
+
+    def motion_refused(self, path: tuple[str, ...], code: str, message: str) -> None: ...
+
+
 def is_armed(robot: Any) -> bool:
     """Whether ``robot.safety.is_armed`` (the ComponentContext.safety seam) is True."""
     return robot.safety.is_armed is True
@@ -71,6 +78,18 @@ def guard_target(ctx: Any, value: object, *, clamp: bool = False) -> float:
             finite number (``invalid_target``) or is outside the joint's limits
             (``out_of_limits``); the message names the joint, the limit and the value.
     """
+    try:
+        return _check_target(ctx, value, clamp=clamp)
+    except MotionRefused as refused:
+        # The robot runtime logs it at WARNING naming the actuator and journals it
+        # (a test double of robot.safety may not report refusals).
+        reporter = ctx.robot.safety
+        if isinstance(reporter, MotionReporter):
+            reporter.motion_refused(tuple(ctx.path), refused.code, str(refused))
+        raise
+
+
+def _check_target(ctx: Any, value: object, *, clamp: bool) -> float:
     joint = ctx.joint.name if ctx.joint is not None else None
     who = f"joint {joint!r}" if joint else f"actuator {'/'.join(ctx.path)}"
     if not is_armed(ctx.robot):

@@ -22,6 +22,8 @@ from ._components import Controller as Controller
 from ._components import Sensor as Sensor
 from ._definition import RobotDefinition as RobotDefinition
 from ._handles import CommandHandle as CommandHandle
+from ._robot import OPERATIONAL_TOPIC as OPERATIONAL_TOPIC
+from ._robot import OperationalTransition as OperationalTransition
 from ._robot import RegistrationAudit as RegistrationAudit
 from ._robot import Robot as Robot
 from ._settings import Settings as Settings
@@ -32,4 +34,4 @@ from ._topology import Link as Link
 
 __all__ = ["Arm", "Command", "CommandContext", "CommandHandler", "Disarm", "Result", "State", "Actuator",
            "Component", "ComponentContext", "ComponentDef", "Controller", "Sensor", "RobotDefinition",
-           "CommandHandle", "RegistrationAudit", "Robot", "Settings", "Joint", "JointDef", "Limits", "Link"]
+           "CommandHandle", "OPERATIONAL_TOPIC", "OperationalTransition", "RegistrationAudit", "Robot", "Settings", "Joint", "JointDef", "Limits", "Link"]

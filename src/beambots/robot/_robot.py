@@ -583,13 +583,17 @@ class Robot:
             self.pubsub.publish(OPERATIONAL_TOPIC, OperationalTransition(old, new))
 
     def _on_safety_transition(self, msg: Any) -> None:
-        """Pub/sub dispatcher thread: the operational state a safety transition leads
-        to, published right after that transition (so subscribers see them in order)."""
-        t = msg.payload
-        if not isinstance(t, Transition):
+        """Pub/sub dispatcher thread: after each safety transition, the operational
+        state it led to (published after the transition, so subscribers see them in
+        order). The state now is published, not the one in the message: a message
+        read late must not move the operational state back."""
+        if not isinstance(msg.payload, Transition):
             return
         with self._lock:
-            self._publish_op(self._op_for(t.to_state))
+            try:
+                self._publish_op(self.operational_state)
+            except SafetyError:
+                pass  # forgotten meanwhile (robot_down)
 
     def execute(self, name: str, **goal: Any) -> CommandHandle:
         """Run command ``name`` with ``goal`` on its own thread.
@@ -649,6 +653,7 @@ class Robot:
             t = threading.Thread(target=self._run_command, args=(cmd, handle, goal, started_from),
                                  name=f"beambots-cmd:{self.name}:{name}", daemon=True)
             self._cmd_threads.add(t)
+            self._publish_op(op)  # catch up with a safety transition not yet followed
             self._publish_op(EXECUTING)
         t.start()
         return handle
