@@ -8,9 +8,14 @@ the generated ``SafetyMachine``, the generated python-statemachine ``SafetyOracl
 and a ``transitions.Machine`` given the spec's transitions. Dispatch is timed on the
 cycle ``arm, disarm, callbacks_ok`` (disarmed -> armed -> disarming -> disarmed), so
 each machine ends where it started; state read is timed against a plain attribute
-read, the floor any reader can hope for. Goals (DESIGN.md "Generated code", the
-controller's "never blocks readers"): dispatch >= 50x faster than python-statemachine,
-state read within 1.5x of a plain attribute read.
+read, the floor any reader can hope for. Goals (docs/benchmarks.md; the controller
+never blocks readers): dispatch >= 50x faster than python-statemachine, state read
+within 1.5x of a plain attribute read.
+
+``safety.state(robot)`` is timed through the public API on a running robot, by name
+and with the robot object, idle and while a disarm is under way (a callback held on
+another thread), against the floor of a one-line function doing one dict lookup and
+one attribute read. Goal: within 1.5x of that floor in every case.
 
 Each figure is the min and the median over ``--repeat`` runs of a ``timeit`` loop
 sized to take about ``--target`` seconds, divided by the operations per loop.
@@ -21,10 +26,12 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import threading
 import timeit
 
 from transitions import Machine as TransitionsMachine
 
+from beambots import Robot, safety
 from beambots._generated.safety_machine import Event, SafetyMachine, SafetyState, step
 from beambots._generated.safety_oracle import SafetyOracle
 from beambots.spec import load_spec
@@ -74,6 +81,58 @@ def measure(setup: str, stmt: str, namespace: dict[str, object], ops: int, repea
     return min(runs), statistics.median(runs)
 
 
+class BenchRobot(Robot):
+    """A robot with no components: only its safety state matters here."""
+
+
+def _floor_table() -> tuple[object, dict[str, Plain]]:
+    table = {"bench": Plain()}
+
+    def lookup(robot: str) -> SafetyState:  # the one-line function the API is held to
+        return table[robot].state
+
+    return lookup, table
+
+
+def measure_api_reads(repeat: int, target: float) -> dict[str, tuple[float, float]]:
+    """``safety.state`` on a running robot: by name (default controller) and by object."""
+    lookup, _ = _floor_table()
+    robot = BenchRobot.start(name="bench_state_read")
+    held, release = threading.Event(), threading.Event()
+
+    def hold(opts: object) -> None:
+        held.set()
+        release.wait(60)
+
+    out: dict[str, tuple[float, float]] = {}
+    ns: dict[str, object] = {"lookup": lookup, "state": safety.state, "robot": robot, "name": robot.name}
+    calls = "; ".join(["x = f(k)"] * UNROLL)
+    try:
+        cases = {
+            "one-line dict lookup function (floor)": "f = lookup; k = 'bench'",
+            "safety.state(name), idle": "f = state; k = name",
+            "safety.state(robot object), idle": "f = state; k = robot",
+        }
+        for label, setup in cases.items():
+            out[label] = measure(setup, calls, ns, UNROLL, repeat, target)
+        safety.register(robot, ("bench", "hold"), hold)
+        safety.arm(robot)
+        t = threading.Thread(target=safety.disarm, args=(robot,), kwargs={"timeout": 60.0})
+        t.start()
+        assert held.wait(30), "the disarm never started its callback"
+        assert safety.state(robot) is SafetyState.DISARMING
+        out["safety.state(name), during a disarm"] = measure("f = state; k = name", calls, ns, UNROLL, repeat,
+                                                             target)
+        out["safety.state(robot object), during a disarm"] = measure("f = state; k = robot", calls, ns, UNROLL,
+                                                                     repeat, target)
+        release.set()
+        t.join(60)
+    finally:
+        release.set()
+        robot.stop()
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7, help="timed runs per case (default 7)")
@@ -117,13 +176,19 @@ def main(argv: list[str] | None = None) -> int:
     }
 
     results: dict[str, tuple[float, float]] = {}
+    width = 48
     print(f"python {sys.version.split()[0]}; {args.repeat} runs of ~{args.target}s each; ns per op")
-    print(f"{'case':<46} {'min ns':>10} {'median ns':>10}")
+    print(f"{'case':<{width}} {'min ns':>10} {'median ns':>10}")
     for title, cases in (("dispatch (one event)", dispatch), ("state read", read)):
         print(f"-- {title}")
         for name, (setup, stmt, ops) in cases.items():
             results[name] = measure(setup, stmt, ns, ops, args.repeat, args.target)
-            print(f"{name:<46} {results[name][0]:>10.1f} {results[name][1]:>10.1f}")
+            print(f"{name:<{width}} {results[name][0]:>10.1f} {results[name][1]:>10.1f}")
+    print("-- safety.state() through the public API (a running robot)")
+    api = measure_api_reads(args.repeat, args.target)
+    for name, figures in api.items():
+        results[name] = figures
+        print(f"{name:<{width}} {figures[0]:>10.1f} {figures[1]:>10.1f}")
     # Every dispatch case ran whole cycles, so each machine is back where it started.
     assert generated.state is SafetyState.DISARMED and pytrans.state == "disarmed"
     assert oracle.current_state_value == "disarmed"
@@ -139,9 +204,13 @@ def main(argv: list[str] | None = None) -> int:
         ("generated state read / plain attribute",
          ratio("generated SafetyMachine.state", "plain attribute read (floor)"), "<= 1.5x"),
     ]
+    floor = "one-line dict lookup function (floor)"
+    for name in api:
+        if name != floor:
+            rows.append((f"{name} / floor", ratio(name, floor), "<= 1.5x"))
     print("-- ratios (from the min figures)")
     for name, value, goal in rows:
-        print(f"{name:<46} {value:>9.2f}x {('goal ' + goal) if goal else ''}")
+        print(f"{name:<{width + 8}} {value:>9.2f}x {('goal ' + goal) if goal else ''}")
     return 0
 
 
