@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
+from ._generated import RejectCode
+
 __all__ = [
     "BeambotsError",
     "SafetyError",
@@ -56,7 +58,7 @@ class DisarmFailed(SafetyError):
         self.failures = list(failures)
         listed = "; ".join(f"{'/'.join(p)}: {k} ({d})" for p, k, d in self.failures)
         who = f"{robot}: " if robot else ""
-        super().__init__("disarm_failed", f"{who}disarm failed, robot is in error: {listed}",
+        super().__init__(RejectCode.DISARM_FAILED, f"{who}disarm failed, robot is in error: {listed}",
                          robot=robot)
 
 
@@ -119,7 +121,7 @@ class RegistrationError(SafetyError):
     """A disarm registration was refused (bad path, callback or opts)."""
 
     def __init__(self, message: str, *, robot: str | None = None) -> None:
-        super().__init__("invalid_registration", message, robot=robot)
+        super().__init__(RejectCode.INVALID_REGISTRATION, message, robot=robot)
 
 
 class DriverError(OSError, BeambotsError):

@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:97af27db5749ec6386194d24d59ed1bbc43a3a77b55d44a171557b7abda44fe4 — do not edit
+# Generated from spec/safety.toml sha256:8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -49,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "97af27db5749ec6386194d24d59ed1bbc43a3a77b55d44a171557b7abda44fe4"
+SPEC_SHA256 = "8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d"
 
 
 class SafetyState(str, enum.Enum):
@@ -155,6 +155,9 @@ class RejectCode(str, enum.Enum):
     GUARDIAN_UNAVAILABLE = "guardian_unavailable"
     # The robot is in error: an operator must force_disarm first.
     IN_ERROR = "in_error"
+    # A disarm callback registration was refused (bad path, callback or opts, or the
+    # guardian could not run it).
+    INVALID_REGISTRATION = "invalid_registration"
     # A motion target is not a finite number; the actuator does not move.
     INVALID_TARGET = "invalid_target"
     # The journal could not record the arm durably, so the arm is refused.
