@@ -21,20 +21,20 @@ from typing import Any, ClassVar
 
 from ..errors import Failed
 from ..robot._components import ComponentContext
-from ._serialbus import (BusServo, CorruptPacket, Packet, PacketReader, Protocol, SerialServoBus,
-                         Status, disarm_bus, sync_write_params)
+from . import _framing1
+from ._serialbus import BusServo, Protocol, SerialServoBus, Table, describe_bits, disarm_bus
 
 __all__ = [
     "HEADER", "BROADCAST_ID", "INST_PING", "INST_READ", "INST_WRITE", "INST_SYNC_WRITE",
     "ADDR_MODEL_NUMBER", "ADDR_TORQUE_ENABLE", "ADDR_GOAL_POSITION", "ADDR_PRESENT_POSITION",
-    "ERROR_NAMES", "checksum", "instruction_packet", "status_packet", "ping_packet", "read_packet",
+    "ERROR_NAMES", "STS", "describe_error", "checksum", "instruction_packet", "status_packet", "ping_packet", "read_packet",
     "write_packet", "sync_write_packet", "parse_packet", "packet_reader", "to_status", "PROTOCOL",
     "FeetechBus", "Servo",
 ]
 
 HEADER = b"\xff\xff"
 BROADCAST_ID = 0xFE          # 254: every servo acts, none replies
-MAX_ID = 0xFD                # 253: highest unicast id
+MAX_ID = 0xFC                # 252: highest unicast id (253 is reserved, 254 broadcast)
 
 INST_PING = 0x01             # Ping
 INST_READ = 0x02             # Read: addr(1) len(1)
@@ -48,91 +48,39 @@ ADDR_PRESENT_POSITION = 56   # 2 bytes (0x38), read-only
 
 ERROR_NAMES = {0x01: "voltage", 0x02: "angle", 0x04: "overheat", 0x08: "over-current", 0x20: "overload"}
 
-
-def checksum(body: bytes) -> int:
-    """Feetech checksum of ID..last param: ``~sum & 0xFF``."""
-    return ~sum(body) & 0xFF
-
-
-def instruction_packet(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
-    """Frame one packet: FF FF, id, length, instruction, params, checksum."""
-    if not 0 <= servo_id <= 0xFE:
-        raise ValueError(f"feetech id {servo_id!r} must be 0..254")
-    if len(params) > 250:
-        raise ValueError(f"feetech packet: {len(params)} params do not fit one packet (max 250)")
-    body = bytes([servo_id, len(params) + 2, instruction]) + bytes(params)
-    return HEADER + body + bytes([checksum(body)])
+# One table for the SCS/STS/SMS families (they share these addresses); the model
+# number is still read at start so a wrong bus is caught.
+STS = Table("STS/SCS", torque=ADDR_TORQUE_ENABLE, goal=ADDR_GOAL_POSITION, present=ADDR_PRESENT_POSITION,
+            goal_width=2, size=256)
 
 
-def status_packet(servo_id: int, error: int, params: bytes = b"") -> bytes:
-    """Frame a status packet (what a servo sends back): the error byte sits in INST's place."""
-    return instruction_packet(servo_id, error, params)
+def describe_error(error: int) -> str:
+    """A Feetech status error byte: each bit a condition of the servo."""
+    return describe_bits(error, ERROR_NAMES)
 
 
-def ping_packet(servo_id: int) -> bytes:
-    """Ping: the servo answers with an empty status packet."""
-    return instruction_packet(servo_id, INST_PING)
+_FRAMING = _framing1.Framing1("feetech")
+checksum = _framing1.checksum
+# The packet builders (ping, read, write, sync write, status) and the parser, as the
+# drivers, the simulators and the SDK cross-checks use them.
+instruction_packet = _FRAMING.instruction_packet
+status_packet = _FRAMING.status_packet
+ping_packet = _FRAMING.ping_packet
+read_packet = _FRAMING.read_packet
+write_packet = _FRAMING.write_packet
+sync_write_packet = _FRAMING.sync_write_packet
+parse_packet = _FRAMING.parse_packet
+packet_reader = _FRAMING.packet_reader
+to_status = _FRAMING.to_status
 
 
-def read_packet(servo_id: int, address: int, length: int) -> bytes:
-    """Read ``length`` bytes from ``address``."""
-    return instruction_packet(servo_id, INST_READ, bytes([address, length]))
-
-
-def write_packet(servo_id: int, address: int, data: bytes) -> bytes:
-    """Write ``data`` at ``address``."""
-    return instruction_packet(servo_id, INST_WRITE, bytes([address]) + bytes(data))
-
-
-def sync_write_packet(address: int, length: int, items: Mapping[int, bytes]) -> bytes:
-    """Sync Write (broadcast): the same register of many servos in one packet, no replies."""
-    return instruction_packet(BROADCAST_ID, INST_SYNC_WRITE, sync_write_params(bytes([address, length]), length, items))
-
-
-def parse_packet(buf: bytearray) -> Packet | CorruptPacket | None:
-    """Take one packet off the front of ``buf``; None if incomplete (see dynamixel.parse_packet)."""
-    while True:
-        start = buf.find(HEADER)
-        if start < 0:
-            keep = 1 if buf.endswith(b"\xff") else 0
-            del buf[:len(buf) - keep]
-            return None
-        del buf[:start]
-        if len(buf) < 4:
-            return None
-        if buf[2] == 0xFF:
-            # FF FF FF: the header starts one byte later.
-            del buf[:1]
-            continue
-        length = buf[3]
-        if length < 2:
-            del buf[:2]
-            return CorruptPacket(f"feetech packet length {length} is too short")
-        total = 4 + length
-        if len(buf) < total:
-            return None
-        pkt = bytes(buf[:total])
-        want, got = pkt[-1], checksum(pkt[2:-1])
-        if want != got:
-            del buf[:2]
-            return CorruptPacket(f"feetech packet from id {pkt[2]}: checksum 0x{want:02x} != computed 0x{got:02x}")
-        del buf[:total]
-        return Packet(pkt[2], pkt[4], pkt[5:-1])
-
-
-def packet_reader() -> PacketReader:
-    """A streaming reader of Feetech packets (instructions or status)."""
-    return PacketReader(parse_packet)
-
-
-def to_status(packet: Packet) -> Status:
-    """A decoded packet read as a status packet (its INST byte is the error byte)."""
-    return Status(packet.id, packet.instruction, packet.params)
-
-
-PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, torque_address=ADDR_TORQUE_ENABLE,
+PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables={777: STS}, any_model=STS,
+                    default_model=777, model_address=ADDR_MODEL_NUMBER,
                     default_baudrate=1_000_000, ping=ping_packet, read=read_packet, write=write_packet,
-                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status)
+                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status,
+                    # Every Feetech error bit is a condition of the servo (voltage,
+                    # overheat, overload...): the reply's data is valid with any of them.
+                    alert_mask=0xFF, describe_error=describe_error)
 
 
 class FeetechBus(SerialServoBus):
@@ -144,7 +92,6 @@ class FeetechBus(SerialServoBus):
     """
 
     protocol: ClassVar[Protocol] = PROTOCOL
-    goal_address: ClassVar[int] = ADDR_GOAL_POSITION
     _OPTIONS: ClassVar[frozenset[str]] = SerialServoBus._OPTIONS | {"series"}
 
     def start(self, ctx: ComponentContext) -> None:
@@ -154,18 +101,17 @@ class FeetechBus(SerialServoBus):
         self.byteorder = "little" if series == "sts" else "big"
         super().start(ctx)
 
-    def encode_position(self, ticks: int) -> bytes:
+    def encode_position(self, ticks: int, table: Table) -> bytes:
         if not 0 <= ticks <= 0x7FFF:
             raise ValueError(f"feetech bus {self.port}: goal {ticks} ticks is outside 0..32767")
         return int(ticks).to_bytes(2, self.byteorder)  # type: ignore[arg-type]
 
     @staticmethod
     def disarm(opts: Mapping[str, Any]) -> Failed | None:
-        """Torque off (register 40 = 0) for every id in one sync write on a fresh port, then confirm.
+        """Torque off (register 40 = 0): broadcast, then one sync write, on a fresh port; then confirm.
 
         Args:
-            opts: ``{"port": path or pyserial URL, "baudrate": int, "ids": [int, ...],
-                "reply_timeout": seconds (optional)}``.
+            opts: as :meth:`beambots.hardware.dynamixel.DynamixelBus.disarm`.
 
         Returns:
             None when every id read back torque off; ``Failed`` naming the port and ids
