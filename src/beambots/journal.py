@@ -1,16 +1,18 @@
 """The safety journal: every safety-relevant record of every robot, in SQLite.
 
-Issue 7: "a crash at any point leaves a readable database with every committed
+Guarantee: "a crash at any point leaves a readable database with every committed
 record". How that is kept:
 
-* stdlib ``sqlite3`` in WAL mode; every record is its own ``BEGIN IMMEDIATE`` /
-  ``INSERT`` / ``COMMIT`` transaction, so a ``kill -9`` between two records loses
-  nothing committed and a ``kill -9`` inside one rolls it back on the next open (the
-  WAL frame without a commit marker is ignored). Nothing is ever half-written.
-* safety records (transitions, disarm runs, force-disarms, clean stops, guardian
-  actions) commit with ``synchronous=FULL`` (the WAL is fsynced before ``COMMIT``
-  returns); bookkeeping records (registrations, hardware errors) with ``NORMAL``,
-  which is still atomic and crash-consistent, only not fsynced per row.
+* stdlib ``sqlite3`` in WAL mode; records are written in ``BEGIN IMMEDIATE`` /
+  ``INSERT``... / ``COMMIT`` transactions (one or a batch), so a ``kill -9`` between two
+  transactions loses nothing committed and a ``kill -9`` inside one rolls it back on
+  the next open (the WAL frame without a commit marker is ignored). Nothing is ever
+  half-written.
+* a transaction holding a safety record (transitions, arming, disarm runs,
+  force-disarms, clean stops, guardian actions) commits with ``synchronous=FULL`` (the
+  WAL is fsynced before ``COMMIT`` returns); one of bookkeeping records only
+  (registrations, hardware errors) with ``NORMAL``, which is still atomic and
+  crash-consistent, only not fsynced.
 * ``data`` holds the record's fields as a JSON object, checked by SQLite itself
   (``CHECK (json_valid(data))``), so an unreadable row cannot be committed.
 
@@ -48,7 +50,7 @@ from typing import Any
 from ._generated import INITIAL, OPERATIONAL_STATES, RESTART_AS, START_STATES, SafetyState
 
 __all__ = ["Journal", "JournalRecorder", "JournalUnavailable", "Record", "KINDS", "SAFETY_KINDS", "jsonable",
-           "journal_main", "parse_since"]
+           "journal_main", "parse_since", "read_records"]
 
 _log = logging.getLogger("beambots.journal")
 
@@ -594,11 +596,52 @@ def journal_main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"beambots journal: {exc}", file=sys.stderr)
         return 2
-    with Journal(args.journal) as j:
-        for rec in j.records(robot=args.robot, since=since):
-            if args.json:
-                print(json.dumps({"id": rec.id, "wall": rec.wall, "robot": rec.robot, "kind": rec.kind,
-                                  "fields": rec.fields}, separators=(",", ":")))
-            else:
-                print(rec.format())
+    try:
+        records = read_records(args.journal, robot=args.robot, since=since)
+    except (sqlite3.Error, ValueError) as exc:
+        print(f"beambots journal: {args.journal}: not a readable beambots journal: {exc}", file=sys.stderr)
+        return 2
+    for rec in records:
+        if args.json:
+            print(json.dumps({"id": rec.id, "wall": rec.wall, "robot": rec.robot, "kind": rec.kind,
+                              "fields": rec.fields}, separators=(",", ":")))
+        else:
+            print(rec.format())
     return 0
+
+
+def read_records(path: str | os.PathLike[str], *, robot: str | None = None,
+                 since: float | None = None) -> list[Record]:
+    """The records of the journal at ``path``, opened read-only: nothing about the file
+    is changed (a foreign or corrupt file stays as it was; no WAL conversion).
+
+    Raises:
+        sqlite3.Error: not an SQLite file, corrupt, or unreadable.
+        ValueError: an SQLite file that is not a beambots journal (no ``records``
+            table, or a schema version this beambots does not read).
+    """
+    from urllib.parse import quote
+
+    uri = f"file:{quote(os.fspath(path))}?mode=ro"
+    conn = sqlite3.connect(uri, uri=True)
+    try:
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "records" not in tables or version not in (1, SCHEMA_VERSION):
+            raise ValueError(f"no beambots records table (schema version {version}, tables "
+                             f"{sorted(tables) or 'none'})")
+        sql = "SELECT id, wall, robot, kind, data FROM records"
+        where: list[str] = []
+        args: list[Any] = []
+        if robot is not None:
+            where.append("robot = ?")
+            args.append(robot)
+        if since is not None:
+            where.append("wall >= ?")
+            args.append(float(since))
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        rows = conn.execute(sql + " ORDER BY id", args).fetchall()
+    finally:
+        conn.close()
+    return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]

@@ -1,4 +1,4 @@
-"""Definition rules, checked when the class is created (reference "DSL validation")."""
+"""Definition rules, checked when the class is created (docs/concepts.md)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Arm/disarm routed through flagged commands (reference "Failure semantics")."""
+"""Arm/disarm routed through flagged commands (docs/design.md "The flow of a disarm request")."""
 
 from __future__ import annotations
 
@@ -143,7 +143,7 @@ def test_disarm_command_failing_before_flip_escalates_to_error(start):
     assert ei.value.code == "disarm_command_failed"
     assert isinstance(ei.value.reason, RuntimeError)
     assert safety.state(r) == "error" and safety.in_error(r)
-    assert ran.is_set()  # stricter than the reference: callbacks still ran (best effort)
+    assert ran.is_set()  # stricter than the original system: callbacks still ran (best effort)
     with pytest.raises(SafetyError) as ei:
         safety.arm(r)
     assert ei.value.code == "in_error"

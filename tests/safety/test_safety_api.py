@@ -1,4 +1,4 @@
-"""The module-level public surface of DESIGN.md, on the default controller and others."""
+"""The module-level public surface, on the default controller and others."""
 
 from __future__ import annotations
 

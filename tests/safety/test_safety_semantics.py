@@ -1,4 +1,4 @@
-"""Every cell of DESIGN.md "Runtime semantics", and every (state, event) of the spec
+"""Every cell of the runtime semantics table (docs/concepts.md), and every (state, event) of the spec
 reachable through the controller's entry points, on a real controller."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ def transitions(sub) -> list[tuple[str, str, str]]:
             for m in sub.drain() if isinstance(m.payload, Transition)]
 
 
-# DESIGN.md table, row by row: None = accepted, str = SafetyError.code.
+# The semantics table, row by row: None = accepted, str = SafetyError.code.
 ARM = {"disarmed": None, "armed": "already_armed", "disarming": "disarming", "error": "in_error"}
 DISARM = {"disarmed": "already_disarmed", "armed": None, "disarming": "already_disarming",
           "error": "already_in_error"}

@@ -1,6 +1,6 @@
 """The guardian wire protocol: JSON lines over a Unix stream socket, validated strictly.
 
-Never pickle (issue 7): a message is one UTF-8 JSON object on one line, at most
+Never pickle: a message is one UTF-8 JSON object on one line, at most
 :data:`MAX_LINE` bytes. Every message has a ``type``; each type has an exact field
 set (:data:`SCHEMAS`). Anything else (bad UTF-8 or JSON, not an object, unknown
 type, a missing, unknown or mistyped field, an oversize line) raises

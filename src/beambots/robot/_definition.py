@@ -6,7 +6,7 @@ neutral model (like the spec pipeline: parse → model → validate), raising
 element and the rule it breaks. The same model feeds ``beambots verify
 module:RobotClass`` (z3, in ``proofs/robot.py``).
 
-The four rules of the reference ("DSL validation"):
+The four definition rules (docs/concepts.md):
 
 1. at most one arm-flagged command (``Arm`` counts), and at most one disarm-flagged;
 2. no command is flagged both arm and disarm;
@@ -24,15 +24,17 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .._generated.safety_machine import ADMITS_COMMANDS, SafetyState
+from .._generated import ADMITS_COMMANDS, INITIAL, SafetyState
 from ..errors import DefinitionError
-from ._commands import BUILTIN_STATES, Command, State
+from ._commands import BUILTIN_STATES, EXECUTING, IDLE, Command, State
 from ._components import ComponentDef, check_name
 from ._settings import Settings
 from ._topology import JointDef, Link, walk
 
 # Operational states in which the robot is armed (custom states are armed too).
-ARMED_BUILTIN = ("idle", "executing")
+ARMED_BUILTIN = (IDLE, EXECUTING)
+# The safety states' names: the robot shows them as operational states, never goes to them.
+_SAFETY_NAMES = frozenset(s.value for s in SafetyState)
 
 
 @dataclass(frozen=True)
@@ -132,7 +134,7 @@ class RobotDefinition:
                     raise DefinitionError(
                         f"{where}: command {c.name!r} allows state {s!r}, but the safety spec admits no "
                         f"command in {s!r} (invariant no_command_while_disarming / no_command_in_error)")
-            if c.next_state is not None and c.next_state not in known - {"disarmed", "disarming", "error", "executing"}:
+            if c.next_state is not None and c.next_state not in known - _SAFETY_NAMES - {EXECUTING}:
                 raise DefinitionError(f"{where}: command {c.name!r} has next_state {c.next_state!r}, which is not "
                                       "idle or a custom state")
 
@@ -149,10 +151,10 @@ class RobotDefinition:
             raise DefinitionError(f"{where}: commands {', '.join(repr(c.name) for c in disarms)} are all flagged "
                                   "disarm (rule: at most one disarm command; the built-in Disarm handler flags "
                                   "its command)")
-        if arms and "disarmed" not in arms[0].allowed_states:
+        if arms and INITIAL.value not in arms[0].allowed_states:
             raise DefinitionError(f"{where}: arm command {arms[0].name!r} has allowed_states "
-                                  f"{list(arms[0].allowed_states)} without 'disarmed' "
-                                  "(rule: the arm command must be runnable while disarmed)")
+                                  f"{list(arms[0].allowed_states)} without {INITIAL.value!r} "
+                                  f"(rule: the arm command must be runnable while {INITIAL.value})")
         armed_states = set(ARMED_BUILTIN) | seen_states
         if disarms and not (set(disarms[0].allowed_states) & armed_states):
             raise DefinitionError(f"{where}: disarm command {disarms[0].name!r} has allowed_states "

@@ -19,7 +19,7 @@ class CommandHandle:
         self._done = threading.Event()
         self._value: Any = None
         self._exc: BaseException | None = None
-        # Routing bookkeeping (reference "Failure semantics"), guarded by `flip_lock`:
+        # Routing bookkeeping (docs/design.md "The flow of a disarm request"), guarded by `flip_lock`:
         # the handler flips under it, and a routed caller that gives up marks the
         # handle abandoned under it, so "failed before the flip" is decided exactly once.
         self.flip_lock = threading.Lock()

@@ -67,7 +67,7 @@ class OperationalTransition:
     from_state: str
     to_state: str
 
-AUDIT_SECONDS = 1.0  # a component with a disarm must register within this (issue 4)
+AUDIT_SECONDS = 1.0  # a component with a disarm must register within this
 
 
 class RegistrationAudit:
@@ -268,7 +268,7 @@ class Robot:
         ctl = safety_controller or _safety.default_controller()
         name = name or cls.definition.name
         if name in ctl.robots():
-            raise SafetyError("already_registered", f"robot {name!r} is already running on this safety "
+            raise SafetyError(RejectCode.ALREADY_REGISTERED, f"robot {name!r} is already running on this safety "
                               "controller; stop it first or start this one with name=...", robot=name)
         robot._setup(ctl, name)
         try:
@@ -431,7 +431,7 @@ class Robot:
         """Monitor callback (runs on the stopping topology supervisor's thread)."""
         try:
             if self._stopping.is_set() or info.normal:
-                return  # the robot itself is stopping: not a failure (DESIGN.md)
+                return  # the robot itself is stopping: not a failure
             log.critical("robot %s: topology supervisor stopped (%s); running every disarm callback",
                          self.name, info.reason)
             try:
@@ -465,7 +465,7 @@ class Robot:
             self._running_cond.notify_all()
 
     def _component_starting(self, entry: ComponentEntry, instance: Any) -> None:
-        """The audit clock starts when start() begins (issue 4: within a second of starting)."""
+        """The audit clock starts when start() begins (within AUDIT_SECONDS of starting)."""
         if _static_disarm(type(instance)) is not None:
             with self._audit_cond:
                 self._audit_due[entry.path] = (time.monotonic() + AUDIT_SECONDS, type(instance).__qualname__)

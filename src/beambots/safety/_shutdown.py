@@ -1,6 +1,6 @@
 """Process-wide shutdown hooks: interpreter exit and SIGTERM/SIGINT disarm robots.
 
-DESIGN.md "Shutdown": stopping a robot, interpreter exit and SIGTERM/SIGINT disarm
+docs/safety-runtime.md "Shutdown": stopping a robot, interpreter exit and SIGTERM/SIGINT disarm
 every robot still armed or disarming (best effort). One ``atexit`` hook and one
 handler per signal are installed for the whole process (only once, signals only from
 the main thread, as Python requires); they serve every controller that enrolled.

@@ -1,0 +1,52 @@
+"""`beambots journal` on files that are not ours: named, exit 2, never modified."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from beambots.journal import Journal, journal_main
+
+
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("content", [b"this is not a database\n" * 100, b"SQLite format 3\x00" + b"\xff" * 4000])
+def test_corrupt_file_is_named_and_exits_2(tmp_path: Path, capsys, content: bytes):
+    path = tmp_path / "corrupt.db"
+    path.write_bytes(content)
+    before = _digest(path)
+    assert journal_main(["--journal", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "not a readable beambots journal" in err and "Traceback" not in err
+    assert _digest(path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["corrupt.db"]
+
+
+def test_foreign_sqlite_file_is_left_alone(tmp_path: Path, capsys):
+    path = tmp_path / "foreign.db"
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE things (x)")
+    conn.execute("INSERT INTO things VALUES (1)")
+    conn.commit()
+    conn.close()
+    before = _digest(path)
+    assert journal_main(["--journal", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert str(path) in err and "no beambots records table" in err
+    assert _digest(path) == before  # not converted to WAL, nothing created
+    conn = sqlite3.connect(path)
+    assert conn.execute("PRAGMA journal_mode").fetchone()[0] == "delete"
+    conn.close()
+
+
+def test_a_real_journal_still_prints(tmp_path: Path, capsys):
+    path = tmp_path / "journal.db"
+    with Journal(path) as j:
+        j.record("transition", "r", from_state="disarmed", to_state="armed", event="arm", cause="api")
+    assert journal_main(["--journal", str(path)]) == 0
+    assert "r transition" in capsys.readouterr().out
