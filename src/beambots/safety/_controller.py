@@ -37,7 +37,7 @@ import re
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from beambots._generated import (
     FAULT_STATES,
@@ -842,9 +842,6 @@ class SafetyController:
                               f"({st.reject.value})", robot=rec.name, reason=reason)
         target = st.target
         assert target is not None
-        if event is Event.ARM:
-            # Again under the write lock: a gate that closed meanwhile still stops the flip.
-            self._raise_gate_blockers(rec)
         moving = target is not src
         if moving:
             rec.leaving = target  # admission follows the target from the first action on
@@ -1031,11 +1028,9 @@ class SafetyController:
     def _name(robot: Any) -> str:
         if isinstance(robot, str):
             return robot
-        name = getattr(robot, "name", None)
-        if not isinstance(name, str):
-            raise TypeError(f"robot must be a robot name (str) or an object with a str .name, "
-                            f"got {robot!r}")
-        return name
+        if isinstance(robot, _Named) and isinstance(robot.name, str):
+            return robot.name
+        raise TypeError(f"robot must be a robot name (str) or an object with a str .name, got {robot!r}")
 
     def _rec(self, robot: Any) -> _Robot:
         name = self._name(robot)
@@ -1048,6 +1043,13 @@ class SafetyController:
         return SafetyError(RejectCode.NOT_REGISTERED,
                            f"robot {name!r} is not registered with this safety controller",
                            robot=name)
+
+
+@runtime_checkable
+class _Named(Protocol):
+    """Anything passed as a robot that is not its name: the running Robot, say."""
+
+    name: str
 
 
 class _Run(NamedTuple):
