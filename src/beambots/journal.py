@@ -32,6 +32,7 @@ process otherwise (through :class:`JournalRecorder`, the safety controller's
 from __future__ import annotations
 
 import argparse
+import atexit
 import collections
 import datetime as _dt
 import enum
@@ -43,6 +44,7 @@ import sqlite3
 import sys
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -101,6 +103,20 @@ _BATCH = 256
 
 class JournalUnavailable(OSError):
     """A record could not be made durable (write failed, timed out, journal closed)."""
+
+
+# Open journals, written out at interpreter exit: the shutdown disarm (an atexit hook
+# registered later, so run earlier) queues its records, and the writer thread is a
+# daemon that would otherwise die with them.
+_OPEN: weakref.WeakSet[Journal] = weakref.WeakSet()
+_OPEN_LOCK = threading.Lock()
+_flush_registered = False
+
+
+def _flush_open_journals() -> None:
+    for journal in list(_OPEN):
+        if not journal.flush(DURABLE_TIMEOUT):
+            _log.error("journal %s: records still queued at exit were not written", journal.path)
 
 
 def jsonable(value: Any) -> Any:
@@ -201,6 +217,12 @@ class Journal:
         self._listeners: list[Callable[[BaseException], None]] = []
         self._queued = 0   # records ever queued
         self._handled = 0  # of those, written or lost by the writer thread
+        global _flush_registered
+        with _OPEN_LOCK:
+            _OPEN.add(self)
+            if not _flush_registered:
+                atexit.register(_flush_open_journals)
+                _flush_registered = True
         #: Records lost: their write failed or the queue was full.
         self.lost = 0
         #: The last write failure, None once a write succeeds again.
