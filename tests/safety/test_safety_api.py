@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from safety_helpers import expect_code
+from safety_helpers import Disarming, expect_code
 
 import beambots.safety as safety
 from beambots._generated import safety_machine
@@ -83,3 +83,17 @@ def test_unknown_robot_and_bad_robot_argument() -> None:
         safety.state(42)
     with pytest.raises(SafetyError):
         safety.register("nobody", ("a",), lambda o: None)
+
+
+def test_fire_applies_the_table_and_refuses_outcomes_during_a_run(ctl, disarmings) -> None:
+    assert ctl.fire("r", "process_lost", cause="guardian") is SafetyState.DISARMED  # a no-op in disarmed
+    with pytest.raises(SafetyError) as ei:
+        ctl.fire("r", "callbacks_ok", cause="api")
+    assert ei.value.code == "no_disarm_in_progress"
+    d = Disarming(ctl, "r")
+    disarmings.append(d)
+    with pytest.raises(ValueError, match="comes from the disarm run"):
+        ctl.fire("r", "callbacks_ok", cause="api")
+    assert ctl.state("r") is SafetyState.DISARMING
+    with pytest.raises(ValueError, match="cause must be"):
+        ctl.fire("r", "escalate", cause="Not A Cause")
