@@ -253,23 +253,28 @@ class Journal:
         item = self._item(kind, robot, fields)
         self._enqueue(item)
 
-    def record(self, kind: str, robot: str, /, *, timeout: float = DURABLE_TIMEOUT, **fields: Any) -> int:
+    def record(self, kind: str, robot: str, /, **fields: Any) -> int:
         """Write one record, after every record queued before it; returns its id once
-        it is committed (fsynced for :data:`SAFETY_KINDS`).
+        it is committed (fsynced for :data:`SAFETY_KINDS`), waiting at most
+        :data:`DURABLE_TIMEOUT` seconds (:meth:`record_within` takes another bound).
 
         Args:
             kind: one of :data:`KINDS`.
             robot: the robot's name.
-            timeout: how long to wait for the commit (another process may hold the
-                write lock).
             **fields: the record's fields (see docs/guardian.md "Journal records");
                 converted with :func:`jsonable`. ``wall`` overrides the timestamp.
 
         Raises:
             ValueError: unknown kind, empty robot name, or the journal is closed.
-            JournalUnavailable: the write failed or did not commit within ``timeout``
-                (the record may still be committed later, in order).
+            JournalUnavailable: the write failed or did not commit in time (the
+                record may still be committed later, in order).
         """
+        return self.record_within(DURABLE_TIMEOUT, kind, robot, **fields)
+
+    def record_within(self, timeout: float, kind: str, robot: str, /, **fields: Any) -> int:
+        """:meth:`record`, waiting at most ``timeout`` seconds for the commit (another
+        process may hold the write lock). Every field name is free, ``timeout``
+        included."""
         item = self._item(kind, robot, fields)
         item.done = threading.Event()
         self._enqueue(item)
@@ -562,7 +567,7 @@ class JournalRecorder:
         Raises:
             JournalUnavailable: not durable within :attr:`timeout`, or the write failed.
         """
-        self.journal.record(kind, robot, timeout=self.timeout, **fields)
+        self.journal.record_within(self.timeout, kind, robot, **fields)
 
     def __repr__(self) -> str:
         return f"<JournalRecorder {self.journal.path}{' durable only' if self.durable_only else ''}>"

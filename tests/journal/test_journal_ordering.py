@@ -176,3 +176,11 @@ def test_a_journal_that_fails_while_armed_disarms_the_robot(journal_path: Path, 
             h.release()
         holders.clear()
         robot.stop()
+
+
+def test_a_record_may_have_a_field_named_timeout(journal_path: Path):
+    with Journal(journal_path) as j:
+        j.record("disarm_run", "r", ok=True, timeout=2.5, seconds=0.1, results=[])
+        j.submit("disarm_run", "r", ok=True, timeout=7.0, seconds=0.1, results=[])
+        assert j.flush(30)
+        assert [r.fields["timeout"] for r in j.records(robot="r")] == [2.5, 7.0]
