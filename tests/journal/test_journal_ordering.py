@@ -184,3 +184,26 @@ def test_a_record_may_have_a_field_named_timeout(journal_path: Path):
         j.submit("disarm_run", "r", ok=True, timeout=7.0, seconds=0.1, results=[])
         assert j.flush(30)
         assert [r.fields["timeout"] for r in j.records(robot="r")] == [2.5, 7.0]
+
+
+def test_a_full_queue_drops_records_counts_them_and_tells_the_listeners(journal_path: Path, holders, monkeypatch):
+    import beambots.journal as journal_module
+
+    monkeypatch.setattr(journal_module, "QUEUE_LIMIT", 3)
+    failures: list[BaseException] = []
+    j = Journal(journal_path, busy_timeout=30.0)
+    try:
+        j.add_failure_listener(failures.append)
+        holders.append(LockHolder(journal_path))
+        for n in range(10):  # the writer is stuck behind the other process's lock
+            j.submit("hardware_error", "r", path=["x"], error=str(n))
+        assert j.lost >= 6 and failures and "records waiting" in str(failures[0])
+        assert j.failure is not None
+        holders.pop().release()
+        assert j.flush(30)
+        kept = [r.fields["error"] for r in j.records(robot="r")]
+        assert kept == sorted(kept) and len(kept) == 10 - j.lost  # in order, none duplicated
+        j.submit("hardware_error", "r", path=["x"], error="after")
+        assert j.flush(30) and j.failure is None  # a write that succeeds clears the failure
+    finally:
+        j.close()
