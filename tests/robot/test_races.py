@@ -157,3 +157,28 @@ def test_second_start_of_a_running_name_is_refused_before_anything_starts(start)
         start(R, name="solo")
     assert ei.value.code == "already_registered"
     assert set(threading.enumerate()) - before == set()
+
+
+def test_leaving_armed_is_true_only_while_a_transition_out_of_armed_runs(start):
+    entered, release = threading.Event(), threading.Event()
+
+    class R(Robot):
+        pass
+
+    r = start(R)
+    ctl = r.safety_controller
+
+    def slow(opts):
+        entered.set()
+        release.wait(30)
+
+    safety.register(r, ("base", "slow"), slow)
+    safety.arm(r)
+    assert not ctl.leaving_armed(r.name)
+    t = threading.Thread(target=ctl.topology_down, args=(r.name, "test"))
+    t.start()
+    assert entered.wait(10)
+    assert ctl.leaving_armed(r.name) and ctl.admission_state(r.name) == "error"
+    release.set()
+    t.join(10)
+    assert not ctl.leaving_armed(r.name) and safety.state(r) == "error"

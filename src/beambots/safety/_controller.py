@@ -356,6 +356,14 @@ class SafetyController:
         leaving = rec.leaving  # read before the state: set before the first action runs
         return leaving if leaving is not None else rec.state
 
+    def leaving_armed(self, robot: Any) -> bool:
+        """True while a transition out of an operational state is under way and not yet
+        committed (the state still reads ``armed``; admission already follows the
+        target, see :meth:`admission_state`)."""
+        rec = self._rec(robot)
+        leaving = rec.leaving
+        return leaving is not None and leaving not in OPERATIONAL_STATES and rec.state in OPERATIONAL_STATES
+
     def is_stopping(self, robot: Any) -> bool:
         """Whether a stop of the robot has begun (every arm is then refused)."""
         return self._rec(robot).stopping
