@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from beambots.errors import SafetyError
 from beambots.safety import SafetyController, SafetyState
 
 PROGRAM = textwrap.dedent('''
@@ -149,3 +150,32 @@ def test_importing_beambots_installs_no_signal_handler() -> None:
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120, env={**os.environ})
     assert res.stdout.strip() == "True", res.stderr
+
+
+def test_a_stop_from_a_signal_handler_on_the_thread_holding_the_write_lock_does_not_deadlock():
+    # A handler runs on the thread it interrupted: here the cancel_commands hook, which
+    # runs under the robot's write lock (topology_down from armed), calls stop_robot on
+    # that very thread, as a SIGTERM handler chained after ours might.
+    ctl = SafetyController(install_shutdown_hooks=False)
+    ctl.add_robot("r")
+    calls: list[str] = []
+
+    class Hooks:
+        def cancel_commands(self):
+            calls.append("cancel_commands")
+            ctl.stop_robot("r")  # would wait for the lock this very thread holds
+
+        def prearm_blockers(self):
+            return []
+
+    ctl.set_router("r", None, Hooks())
+    ctl.register("r", ("base", "brake"), lambda opts: calls.append("callback"))
+    ctl.arm("r")
+    ctl.topology_down("r", "test")
+    # the stop ran the callbacks at once, then topology_down ran them as its row says
+    assert calls == ["cancel_commands", "callback", "callback"]
+    assert ctl.state("r") == "error"
+    assert "r" in ctl.robots()  # the stop found it still live: it was not forgotten
+    with pytest.raises(SafetyError) as ei:
+        ctl.arm("r")
+    assert ei.value.code == "stopping"

@@ -649,8 +649,13 @@ class SafetyController:
         """
         rec = self._rec(robot)
         _check_cause(cause)
-        with rec.lock:
-            rec.stopping = True  # before anything else: no arm may slip in after the disarm
+        if rec.owner == threading.get_ident():
+            # A signal handler on the thread that holds the write lock (see
+            # _shutdown_one): taking the lock would wait for ourselves.
+            rec.stopping = True
+        else:
+            with rec.lock:
+                rec.stopping = True  # before anything else: no arm may slip in after the disarm
         try:
             report = self._shutdown_one(rec, cause)
             rec.stop_report = report
