@@ -10,6 +10,7 @@ import pwd
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -217,11 +218,19 @@ def test_journal_of_the_running_robot(spawn, capsys, tmp_path):
     assert main(["arm", "tiny"]) == 0
     assert main(["disarm", "tiny"]) == 0
     capsys.readouterr()
-    # No --journal, no $BEAMBOTS_JOURNAL: the running robot's journal is used.
-    assert main(["journal", "--robot", "tiny", "--json"]) == 0
-    recs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    moves = [(r["fields"]["from_state"], r["fields"]["to_state"]) for r in recs if r["kind"] == "transition"]
-    assert moves == [("disarmed", "armed"), ("armed", "disarming"), ("disarming", "disarmed")]
+    # Records toward safety are written by the journal's own thread after the disarm
+    # returned (the disarm never waits for a disk): read until the last one is there.
+    want = [("disarmed", "armed"), ("armed", "disarming"), ("disarming", "disarmed")]
+    deadline = time.monotonic() + 30
+    while True:
+        # No --journal, no $BEAMBOTS_JOURNAL: the running robot's journal is used.
+        assert main(["journal", "--robot", "tiny", "--json"]) == 0
+        recs = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+        moves = [(r["fields"]["from_state"], r["fields"]["to_state"]) for r in recs if r["kind"] == "transition"]
+        if moves == want or len(moves) >= len(want) or time.monotonic() > deadline:
+            break
+        time.sleep(0.01)
+    assert moves == want
     assert robot(capsys)["journal"] == str(journal)
 
 
