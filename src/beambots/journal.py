@@ -266,8 +266,9 @@ class Journal:
 
         Raises:
             ValueError: unknown kind, empty robot name, or the journal is closed.
-            JournalUnavailable: the write failed or did not commit in time (the
-                record may still be committed later, in order).
+            sqlite3.Error: the write failed (nothing of this record was committed).
+            JournalUnavailable: it did not commit in time (the record may still be
+                committed later, in order), or the queue was full.
         """
         return self.record_within(DURABLE_TIMEOUT, kind, robot, **fields)
 
@@ -282,8 +283,9 @@ class Journal:
             raise JournalUnavailable(f"journal {self.path}: {kind} record not committed within {timeout:g} s "
                                      "(another process holds the write lock, or the disk is stuck)")
         if item.error is not None:
-            raise JournalUnavailable(f"journal {self.path}: {kind} record not written: {item.error}") \
-                from item.error
+            # The write itself failed (nothing of it committed): the caller gets the
+            # database's own error, as from a write on its own thread.
+            raise item.error
         assert item.rowid is not None
         return item.rowid
 

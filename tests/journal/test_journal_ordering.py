@@ -207,3 +207,15 @@ def test_a_full_queue_drops_records_counts_them_and_tells_the_listeners(journal_
         assert j.flush(30) and j.failure is None  # a write that succeeds clears the failure
     finally:
         j.close()
+
+
+def test_a_failed_durable_write_raises_the_databases_own_error(journal_path: Path, holders):
+    import sqlite3
+
+    with Journal(journal_path, busy_timeout=0.05) as j:
+        holders.append(LockHolder(journal_path))
+        with pytest.raises(sqlite3.OperationalError, match="locked"):
+            j.record("transition", "a", from_state="armed", to_state="disarming", event="disarm", cause="api")
+        holders.pop().release()
+        j.record("transition", "a", from_state="armed", to_state="disarming", event="disarm", cause="api")
+        assert [r.fields["to_state"] for r in j.records("a")] == ["disarming"]
