@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
+# Generated from spec/safety.toml sha256:8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -49,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa"
+SPEC_SHA256 = "8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d"
 
 
 class SafetyState(str, enum.Enum):
@@ -155,6 +155,9 @@ class RejectCode(str, enum.Enum):
     GUARDIAN_UNAVAILABLE = "guardian_unavailable"
     # The robot is in error: an operator must force_disarm first.
     IN_ERROR = "in_error"
+    # A disarm callback registration was refused (bad path, callback or opts, or the
+    # guardian could not run it).
+    INVALID_REGISTRATION = "invalid_registration"
     # A motion target is not a finite number; the actuator does not move.
     INVALID_TARGET = "invalid_target"
     # The journal could not record the arm durably, so the arm is refused.
@@ -173,6 +176,8 @@ class RejectCode(str, enum.Enum):
     OUT_OF_LIMITS = "out_of_limits"
     # A pre-arm check refused the arm.
     PREARM_FAILED = "prearm_failed"
+    # The robot is armed or disarming: it cannot be forgotten until it is safe.
+    ROBOT_LIVE = "robot_live"
     # The robot is in error: no command is admitted.
     SAFETY_ERROR = "safety_error"
     # The robot is stopping: arm is refused and the stop's own disarm is under way.
