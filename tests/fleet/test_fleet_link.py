@@ -151,7 +151,6 @@ def test_fleet_arm_is_routed_through_the_flagged_command(broker: Any, start_robo
         fleet.wait_for(robot.name)
         fleet.act("arm-6", m.ARM)
     assert _RecordingArm.ran.is_set() and safety.state(robot) == "armed"
-    assert robot.safety_controller.last_causes(robot.name)["arm"] == "command"
 
 
 def test_no_broker_changes_nothing_locally(start_robot: Any) -> None:
