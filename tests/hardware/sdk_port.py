@@ -37,3 +37,15 @@ def sdk_bytes(fn, *args) -> bytes:
     port = RecordingPort()
     fn(port, *args)
     return port.sent[0]
+
+
+def patient_port(sdk, path: str, timeout_ms: float = 5000.0):
+    """An open SDK ``PortHandler`` on ``path`` that waits ``timeout_ms`` for every reply.
+
+    The SDK resets its deadline per packet to ~34 ms (``setPacketTimeout``), which a
+    simulator thread on a loaded machine misses; the cross-check is about bytes, not speed.
+    """
+    port = sdk.PortHandler(path)
+    port.setPacketTimeout = lambda _length: port.setPacketTimeoutMillis(timeout_ms)
+    assert port.openPort()
+    return port

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from sdk_port import sdk_bytes
+from sdk_port import patient_port, sdk_bytes
 
 from beambots.hardware import dynamixel1 as dxl1
 from beambots.hardware._serialbus import CorruptPacket, Packet, Status
@@ -71,10 +71,8 @@ def test_corrupt_checksum_is_reported_and_stream_resyncs():
 
 def test_simulator_answers_the_sdk_as_an_independent_client():
     with SimulatedDynamixel1Bus(ids=[3], models={3: 29}) as sim:
-        port = sdk.PortHandler(sim.port)
-        assert port.openPort()
+        port = patient_port(sdk, sim.port)
         try:
-            port.setPacketTimeoutMillis(5000)
             h = sdk.PacketHandler(1.0)
             model, result, error = h.ping(port, 3)
             assert (model, result, error) == (29, sdk.COMM_SUCCESS, 0)

@@ -145,3 +145,23 @@ def test_gpiozero_disarm_of_a_pin_nobody_holds(mock_pins):
     assert mock_pins.pin(4).state
     result = GpioOutputs.disarm({"backend": "gpiozero", "lines": [{"line": "GPIO99", "safe": "low"}]})
     assert isinstance(result, Failed) and "GPIO99" in result.reason
+
+
+# -- GPIO lines and the guardian process -------------------------------------------------------
+
+@pytest.mark.parametrize("backend", ["gpiod", "gpiozero"])
+def test_guardian_robot_with_gpio_lines_is_refused_when_the_class_is_created(backend):
+    # The guardian cannot take a line the live robot process holds, so every disarm
+    # would end in error: refuse the combination, naming the component and why.
+    from beambots import Controller, Robot, Settings
+    from beambots.errors import DefinitionError
+
+    chip = {"chip": CHIP} if backend == "gpiod" else {}
+    with pytest.raises(DefinitionError, match=r"controller 'enables'.*GpioOutputs.*guardian=True.*pull resistor"):
+        class Plotter(Robot):
+            settings = Settings(guardian=True)
+            controllers = [Controller("enables", GpioOutputs, backend=backend, lines=LINES, **chip)]
+
+    class Fine(Robot):   # the same board without the guardian is accepted
+        controllers = [Controller("enables", GpioOutputs, backend=backend, lines=LINES, **chip)]
+    assert Fine.definition.components[0].path == ("controller", "enables")

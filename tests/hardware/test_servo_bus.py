@@ -6,6 +6,7 @@ import json
 import math
 
 import pytest
+from sdk_port import patient_port
 
 from beambots.errors import Failed
 from beambots.hardware import MotionRefused
@@ -239,10 +240,8 @@ def test_simulator_answers_an_independent_client():
     """dynamixel_sdk's own PortHandler/PacketHandler on the simulator's pty (dev cross-check)."""
     sdk = pytest.importorskip("dynamixel_sdk")
     with SimulatedDynamixelBus(ids=[3]) as sim:
-        port = sdk.PortHandler(sim.port)
-        assert port.openPort()
+        port = patient_port(sdk, sim.port)
         try:
-            port.setPacketTimeoutMillis(5000)
             h = sdk.PacketHandler(2.0)
             model, result, error = h.ping(port, 3)
             assert (model, result, error) == (SimulatedDynamixelBus.MODEL, sdk.COMM_SUCCESS, 0)

@@ -18,9 +18,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from .._generated import SafetyState
 from ..errors import BeambotsError
+from ..pubsub import Message, Transition
 
-__all__ = ["MotionRefused", "guard_target", "is_armed", "still_armed"]
+__all__ = ["MotionRefused", "guard_target", "is_armed", "still_armed", "leaves_armed"]
 
 
 class MotionRefused(BeambotsError):
@@ -53,6 +55,16 @@ def is_armed(robot: Any) -> bool:
 def still_armed(ctx: Any) -> bool:
     """Re-check after a write (the *write, then re-check* rule in the module docstring)."""
     return is_armed(ctx.robot)
+
+
+def leaves_armed(message: Any) -> bool:
+    """Whether a ``("state_machine",)`` message is a transition to a state other than armed.
+
+    The boards' transition subscribers make their outputs safe on it, in the robot's
+    own process, without waiting for the disarm callbacks.
+    """
+    payload = message.payload if isinstance(message, Message) else message
+    return isinstance(payload, Transition) and payload.to_state != SafetyState.ARMED
 
 
 def guard_target(ctx: Any, value: object, *, clamp: bool = False) -> float:

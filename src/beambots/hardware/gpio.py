@@ -29,8 +29,10 @@ factory returns the pin it already made) and drives the line through it. In
 another process (the guardian) the disarm can request the line only once the
 owner let go (the robot process died); while the robot process still holds it
 the kernel refuses (EBUSY) and the disarm fails naming the holder, because it
-cannot confirm anything. The controller also drives its lines safe itself on
-every transition out of ``armed``, in its own process.
+cannot confirm anything. So ``GpioOutputs`` refuses ``Settings(guardian=True)``
+when the robot class is created (every disarm would end in error, and a dead
+process's lines are released to their pull resistors anyway). The controller also
+drives its lines safe itself on every transition out of ``armed``.
 """
 
 from __future__ import annotations
@@ -40,9 +42,9 @@ import threading
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
-from ..errors import Failed
+from ..errors import DefinitionError, Failed
 from ..robot._components import Actuator, ComponentContext, Controller
-from ._motion import MotionRefused, is_armed, still_armed
+from ._motion import MotionRefused, is_armed, leaves_armed, still_armed
 from ._options import reject_unknown
 
 __all__ = ["BACKENDS", "LEVELS", "check_lines_opts", "drive_lines", "HeldLines", "GpioOutputs", "OutputLine"]
@@ -237,6 +239,23 @@ class GpioOutputs(Controller):
 
     _OPTIONS: ClassVar[frozenset[str]] = frozenset({"backend", "chip", "lines"})
 
+    @classmethod
+    def check_definition(cls, options: Mapping[str, Any], settings: Any, where: str) -> None:
+        """Refuse ``Settings(guardian=True)``: the guardian could never confirm these lines.
+
+        Its disarm callbacks run in the guardian process, and the kernel refuses it a
+        line the live robot process holds, so every disarm would end in ``error``.
+        Nor would it add anything: when the robot process dies the kernel releases the
+        lines and the pull resistors make them safe.
+        """
+        if settings.guardian:
+            raise DefinitionError(
+                f"{where}: GpioOutputs cannot run with Settings(guardian=True): the guardian process "
+                f"cannot take a line the live robot process holds (the kernel refuses it), so every "
+                f"disarm would end in error; when the robot process dies the kernel releases the lines "
+                f"and only their pull resistor holds them safe, which needs no guardian. Use "
+                f"guardian=False for a robot with GPIO output lines")
+
     def start(self, ctx: ComponentContext) -> None:
         """Register the disarm, then claim every line at its safe level (component thread)."""
         o = ctx.options
@@ -286,8 +305,7 @@ class GpioOutputs(Controller):
     def _on_message(self, message: Any) -> None:
         # Leaving armed: drive every line safe in this process at once (the disarm
         # callback may run in the guardian, which cannot reach a held line).
-        payload = getattr(message, "payload", message)
-        if str(getattr(payload, "to_state", "armed")) != "armed":
+        if leaves_armed(message):
             with self._lock:
                 if self._held is not None:
                     self._all_safe()

@@ -63,7 +63,7 @@ import serial
 
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
-from ._motion import is_armed
+from ._motion import is_armed, leaves_armed
 from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
 __all__ = ["PULSE", "ENABLE", "DISABLE", "ENABLE_LINES", "ENABLE_ACTIVE", "Heartbeat", "open_port_lines_low"]
@@ -215,8 +215,7 @@ class Heartbeat(Controller):
     def _on_message(self, message: Any) -> None:
         # Transition subscriber (path 1 in the module docstring); runs on whatever
         # thread the pub/sub delivers on.
-        payload = getattr(message, "payload", message)
-        if str(getattr(payload, "to_state", "armed")) != "armed":
+        if leaves_armed(message):
             with self._lock:
                 if not self._ser.is_open:
                     return

@@ -77,6 +77,17 @@ class Component:
             raise TypeError(f"{cls.__name__}() takes no arguments; options arrive in start(ctx) as ctx.options")
         return super().__new__(cls)
 
+    @classmethod
+    def check_definition(cls, options: Mapping[str, Any], settings: Any, where: str) -> None:
+        """Refuse, when the robot class is created, a placement this class cannot run under.
+
+        Called once per placement with the definition's options and the robot's
+        ``Settings``; raise :class:`~beambots.errors.DefinitionError` starting with
+        ``where`` (it names the robot and the component). The default accepts all:
+        override it for combinations that could never disarm (e.g. a driver whose
+        disarm cannot run in the guardian process).
+        """
+
     def start(self, ctx: ComponentContext) -> None:
         """Called once on the component's own thread when it starts (or restarts).
 

@@ -198,6 +198,12 @@ class RobotDefinition:
                 if isinstance(node, ComponentDef):
                     entries.append(ComponentEntry(p, node, joint if node.kind == "actuator" else joint))
 
+        for e in entries:
+            # Each component class may refuse a placement it could never disarm under.
+            e.definition.impl.check_definition(
+                e.definition.options, settings, f"{where}: {e.definition.kind} {e.definition.name!r} "
+                f"({e.definition.impl.__name__}) at {'/'.join(e.path)}")
+
         checks = tuple(_as_list(getattr(robot_cls, "prearm_checks", ()), "prearm_checks", where))
         for chk in checks:
             if not callable(chk):
