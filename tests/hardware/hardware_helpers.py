@@ -60,6 +60,7 @@ class FakeRobot:
         self.controllers: dict[str, Any] = {}
         self.components: dict[tuple[str, ...], Any] = {}
         self.registrations: dict[tuple[str, ...], tuple[Any, Any]] = {}
+        self.registration_history: list[tuple[tuple[str, ...], Any]] = []   # every registration, in order
         self.errors: list[tuple[tuple[str, ...], object]] = []
         self.emergencies: list[tuple[str, object]] = []
         self.emergency = threading.Event()
@@ -83,6 +84,7 @@ class FakeRobot:
         cls_name, meth = disarm.__qualname__.split(".")
         assert getattr(getattr(owner, cls_name), meth) is disarm
         self.registrations[cctx.path] = (disarm, opts)
+        self.registration_history.append((cctx.path, json.loads(json.dumps(opts))))
 
     def _report_error(self, path: tuple[str, ...], error: object) -> None:
         self.errors.append((path, error))

@@ -10,6 +10,7 @@ import pytest
 from hardware_helpers import start_component
 
 from beambots.errors import Failed
+from beambots.hardware._serialbus import NoReply
 from beambots.hardware import dynamixel as dxl
 from beambots.hardware import dynamixel1 as dxl1
 from beambots.hardware import feetech as ft
@@ -226,3 +227,44 @@ def test_a_bus_that_fails_start_on_an_unknown_model_leaves_a_disarm_that_says_so
         disarm, registered = robot.registrations[("controller", "bus")]
         result = disarm(registered)
         assert isinstance(result, Failed) and "model 4242" in result.reason
+
+
+def test_no_disarm_is_ever_registered_with_a_guessed_model(robot):
+    # The models are read before the first registration: no window in which a disarm
+    # would write the X-series register 64 to an XL-320 (whose torque is at 24).
+    with SimulatedDynamixelBus(ids=[1, 2], models={1: 350, 2: 350}) as sim:
+        bus = dxl.DynamixelBus()
+        start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1, 2], reply_timeout=RT)
+        bus._ser.close()
+    registered = [o["models"] for p, o in robot.registration_history if p == ("controller", "bus")]
+    assert registered == [{"1": 350, "2": 350}]
+    # Unchecked and undeclared: refused before anything is registered.
+    with pytest.raises(ValueError, match="check_ids=False needs models"):
+        start_component(robot, dxl.DynamixelBus(), ("controller", "unchecked"), port="loop://", ids=[1],
+                        check_ids=False)
+    assert ("controller", "unchecked") not in robot.registrations
+
+
+def test_a_missing_servo_at_start_leaves_a_disarm_for_the_others_at_their_own_register(robot):
+    with SimulatedDynamixelBus(ids=[1], models={1: 350}) as sim:   # servo 2 is not there
+        with pytest.raises(NoReply, match=r"ids \[2\]"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT)
+        disarm, registered = robot.registrations[("controller", "bus")]
+        assert registered["models"] == {"1": 350, "2": 350}   # the bus's one table, not the X-series guess
+        sim.set_torque(1, True)
+        result = disarm(registered)
+        assert isinstance(result, Failed) and "no answer from ids [2]" in result.reason
+        assert sim.torque()[1] is False
+
+
+def test_a_mixed_bus_refused_at_start_still_leaves_a_disarm_that_turns_every_id_off(robot):
+    with SimulatedDynamixelBus(ids=[1, 2], models={2: 350}) as sim:
+        with pytest.raises(ValueError, match="different control tables"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT)
+        disarm, registered = robot.registrations[("controller", "bus")]
+        sim.set_torque(1, True)
+        sim.set_torque(2, True)
+        assert disarm(registered) is None
+        assert sim.torque() == {1: False, 2: False}

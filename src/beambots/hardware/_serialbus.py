@@ -490,43 +490,58 @@ class SerialServoBus(Controller):
         self.models = plan.models
         self._lock = threading.Lock()
         self._ctx = ctx
-        self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
-        # Register before talking to the servos: from here on the hardware may be live.
-        ctx.register_disarm(plan.opts())
+        declared = {int(k): m for k, m in (o.get("models") or {}).items()}
         if not o.get("check_ids", True):
-            undeclared = [i for i in self.ids if i not in (o.get("models") or {})]
+            undeclared = [i for i in self.ids if i not in declared]
             if self.protocol.any_model is None and undeclared:
                 # Unchecked and undeclared, the disarm would write a guessed torque register.
                 raise ValueError(f"{where}: check_ids=False needs models={{id: model number}} for ids "
                                  f"{undeclared}: the torque register depends on the model")
-        else:
-            missing = []
-            declared = o.get("models") or {}
-            found: dict[int, int] = {}
-            for i in self.ids:
-                try:
-                    found[i] = int.from_bytes(self.read(i, self.protocol.model_address, 2),
-                                              self.protocol.model_byteorder)  # type: ignore[arg-type]
-                except (NoReply, CorruptPacket):
-                    missing.append(i)
-            if missing:
-                raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer")
-            for i, model in found.items():
-                said = declared.get(i, declared.get(str(i)))
-                if said is not None and said != model:
-                    raise ValueError(f"{where}: id {i} reports model {model}, declared {said}")
-            discovered = {**plan.opts(), "models": {str(i): m for i, m in found.items()}}
-            try:
-                plan = check_disarm_opts(self.protocol, discovered)
-            except ValueError:
-                # An unknown model (or mixed tables with broadcast on): register what the
-                # servos said anyway, so the disarm fails naming it instead of
-                # "confirming" torque off at a guessed register.
-                ctx.register_disarm(discovered)
-                raise
-            self.models = plan.models
-            # The disarm now writes each id's own torque register.
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
             ctx.register_disarm(plan.opts())
+            return
+        self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
+        # Read every model BEFORE the first registration (reading energises nothing), so
+        # no disarm is ever registered at a guessed torque register; register before
+        # anything that could return or raise.
+        missing, found = [], {}
+        for i in self.ids:
+            try:
+                found[i] = int.from_bytes(self.read(i, self.protocol.model_address, 2),
+                                          self.protocol.model_byteorder)  # type: ignore[arg-type]
+            except (NoReply, CorruptPacket, StatusError):
+                missing.append(i)
+        models = {**found, **{i: declared[i] for i in missing if i in declared}}
+        known = {self.protocol.table(m) for m in models.values()} - {None}
+        for i in missing:
+            if i not in models and len(known) == 1:
+                # A silent servo's model is unknown: give it the table every answering
+                # servo uses (a bus is one model family) rather than the factory guess.
+                models[i] = next(m for m in models.values() if self.protocol.table(m) in known)
+        discovered = {**plan.opts(), "models": {str(i): m for i, m in models.items()}}
+        wrong = [f"id {i} reports model {m}, declared {declared[i]}"
+                 for i, m in found.items() if i in declared and declared[i] != m]
+        try:
+            plan = check_disarm_opts(self.protocol, discovered)
+        except ValueError:
+            try:
+                # A bus that mixes tables is refused, but its disarm still turns every
+                # listed id off, each at its own register (no broadcast).
+                check_disarm_opts(self.protocol, {**discovered, "broadcast": False})
+                ctx.register_disarm({**discovered, "broadcast": False})
+            except ValueError:
+                # An unknown model: register what the servos said anyway, so the disarm
+                # fails naming it instead of "confirming" torque off at a guessed register.
+                ctx.register_disarm(discovered)
+            if wrong:
+                raise ValueError(f"{where}: {'; '.join(wrong)}") from None
+            raise
+        ctx.register_disarm(plan.opts())
+        if wrong:
+            raise ValueError(f"{where}: {'; '.join(wrong)}")
+        if missing:
+            raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer")
+        self.models = plan.models
 
     def run(self, ctx: ComponentContext) -> None:
         """Hold the port open until the component stops, then close it (component thread)."""
