@@ -147,3 +147,61 @@ def test_a_refused_send_does_not_keep_the_other_motors_from_their_frame(bus, mon
     result = bcan.CanBus.disarm({**opts(bus), "reply_timeout": 1.0})
     assert isinstance(result, Failed) and "frame not sent (mit id 2: transmit buffer full)" in result.reason
     assert not bus.enabled("damiao", 1) and not bus.enabled("odrive", 3)
+
+
+# -- whose reply confirms whom ---------------------------------------------------------------
+
+def test_motors_sharing_a_master_id_are_confirmed_only_by_their_own_reply():
+    with SimulatedCanMotors(f"beambots-test-{next(_channels)}") as sim:
+        sim.add_mit(2, master_id=0)
+        sim.add_mit(5, master_id=0)
+        sim.add_damiao(1, master_id=0x11)
+        sim.add_damiao(4, master_id=0x11)
+        sim.mute("mit", 5)
+        sim.mute("damiao", 4)
+        motors = [{"protocol": "mit", "id": 2}, {"protocol": "mit", "id": 5},
+                  {"protocol": "damiao", "id": 1, "master_id": 0x11}, {"protocol": "damiao", "id": 4, "master_id": 0x11}]
+        result = bcan.CanBus.disarm({"interface": "virtual", "channel": sim.channel, "motors": motors,
+                                     "reply_timeout": 2.0})
+        assert isinstance(result, Failed) and "no answer from ['mit id 5', 'damiao id 4']" in result.reason, result
+
+
+def test_an_odrive_still_leaving_closed_loop_is_confirmed_by_its_next_heartbeat(bus):
+    bus.set_enabled("odrive", 3, True)
+    bus.slow_to_idle(3)     # the first heartbeat after the request still says closed loop
+    assert bcan.CanBus.disarm(opts(bus)) is None
+    assert not bus.enabled("odrive", 3)
+
+
+def test_an_odrive_that_faulted_to_idle_is_confirmed_and_the_error_logged(bus, caplog):
+    bus.axis_fault(3, 0x40)
+    with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+        assert bcan.CanBus.disarm(opts(bus)) is None
+    assert "odrive id 3: axis_error 0x00000040" in caplog.text
+
+
+def test_some_motors_answering_is_a_failure_even_with_the_power_input_open(bus):
+    bus.mute("mit", 2)
+    with SimulatedWatchdog() as sense, patch_modem_lines(sense.port) as lines:
+        lines.set(sense.port, cts=False)
+        result = bcan.CanBus.disarm({**opts(bus), "reply_timeout": 2.0,
+                                     "power_sense": {"port": sense.port, "line": "cts"}})
+    assert isinstance(result, Failed) and "no answer from ['mit id 2']" in result.reason, result
+
+
+def test_disarm_during_a_command_frame_sends_the_motors_disarm_frame(bus, robot):
+    ctl = bcan.CanBus()
+    ctx = start_component(robot, ctl, ("controller", "can"), interface="virtual", channel=bus.channel,
+                          motors=MOTORS, reply_timeout=5.0)
+    robot.safety.state = "armed"
+    real = ctl._bus.send
+
+    def send_then_disarm(msg, *args, **kwargs):
+        real(msg, *args, **kwargs)
+        robot.safety.state = "disarming"   # the disarm began as the enable frame went out
+    ctl._bus.send = send_then_disarm
+    ctl.enable(1)
+    assert bus.wait_for(lambda: bus.motors[("damiao", 1)].frames[-1:] == [bcan.MIT_EXIT])
+    assert not bus.enabled("damiao", 1)
+    ctx.stopping.set()
+    ctl.run(ctx)

@@ -165,3 +165,24 @@ def test_guardian_robot_with_gpio_lines_is_refused_when_the_class_is_created(bac
     class Fine(Robot):   # the same board without the guardian is accepted
         controllers = [Controller("enables", GpioOutputs, backend=backend, lines=LINES, **chip)]
     assert Fine.definition.components[0].path == ("controller", "enables")
+
+
+def test_a_line_that_does_not_follow_is_not_confirmed(chip):
+    chip.shorted[27] = "high"    # the relay line is held high by the circuit (a short)
+    result = GpioOutputs.disarm(gpiod_opts(**{"17": "high", "27": "low"}))
+    assert isinstance(result, Failed) and "line 27: reads high after driving low" in result.reason, result
+    assert "line 17" not in result.reason
+
+
+def test_disarm_during_set_line_leaves_the_line_safe(chip, robot, start_board):
+    # Write, then re-check: the robot leaves armed while the line is being activated.
+    board = start_board(backend="gpiod", chip=CHIP, lines=LINES)
+    robot.safety.state = "armed"
+    held, real = board._held, board._held.drive
+
+    def drive_then_disarm(ident, level):
+        real(ident, level)
+        robot.safety.state = "disarming"
+    held.drive = drive_then_disarm
+    board.set_line("relay", True)
+    assert chip.level(27) == "low"

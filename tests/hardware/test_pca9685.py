@@ -273,3 +273,53 @@ def test_board_holds_oe_low_while_running(robot):
         ctx.stopping.set()
         b.run(ctx)
         assert gpio.consumer(4) == "" and gpio.level(4) == "high"   # let go: the pull-up holds it
+
+
+# -- read-back: what the chip really does, not what we wrote -----------------------------------
+
+def test_inverted_outputs_that_stay_inverted_are_a_failure(chip):
+    _, sim = chip
+    sim.regs[pca.MODE2] = pca.MODE2_INVRT | pca.MODE2_OUTDRV
+    sim.ignored_registers.add(pca.MODE2)    # another program keeps MODE2 inverted
+    result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [2]})
+    assert isinstance(result, Failed) and "outputs still inverted" in result.reason, result
+    assert sim.output(2) == "high"          # full off on an inverted output: the pin sits high
+
+
+def test_a_neutral_that_did_not_land_is_a_failure(chip):
+    _, sim = chip
+    sim.ignored_registers.add(pca.LED0_ON_L + 4 * 4 + 2)   # channel 4's LEDn_OFF_L
+    result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [4], "disarm_us": {"4": 1000}})
+    assert isinstance(result, Failed) and "channel 4: LED registers read" in result.reason, result
+
+
+def test_a_sleeping_chip_is_woken_for_its_neutral_pulses(chip):
+    # Asleep at the right PRE_SCALE (other software put it to sleep): the LED registers
+    # may hold the neutral, but no pulse goes out until MODE1 is woken.
+    _, sim = chip
+    sim.regs[pca.MODE1] = pca.MODE1_SLEEP | pca.MODE1_AI
+    assert sim.output(4) == "low"
+    assert pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [4], "disarm_us": {"4": 1500}}) is None
+    assert sim.output(4) == pytest.approx(1500, abs=5)
+
+
+def test_a_chip_that_stays_asleep_fails_the_neutral(chip):
+    _, sim = chip
+    sim.regs[pca.MODE1] = pca.MODE1_SLEEP | pca.MODE1_AI
+    sim.ignored_registers.add(pca.MODE1)
+    result = pca.PCA9685.disarm({"bus": 1, "address": 0x40, "channels": [4], "disarm_us": {"4": 1500}})
+    assert isinstance(result, Failed) and "asleep, channels [4] get no neutral pulse" in result.reason, result
+
+
+def test_disarm_during_set_pulse_leaves_the_channel_safe(board, robot):
+    # Write, then re-check: the robot leaves armed while the pulse write is in flight.
+    _, sim, b, servo = board
+    robot.safety.state = "armed"
+    real = b._smbus.write_i2c_block_data
+
+    def write_then_disarm(address, register, data):
+        real(address, register, data)
+        robot.safety.state = "disarming"
+    b._smbus.write_i2c_block_data = write_then_disarm
+    servo.move_to(0.5)
+    assert sim.output(2) == "low"

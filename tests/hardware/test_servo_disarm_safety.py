@@ -268,3 +268,23 @@ def test_a_mixed_bus_refused_at_start_still_leaves_a_disarm_that_turns_every_id_
         sim.set_torque(2, True)
         assert disarm(registered) is None
         assert sim.torque() == {1: False, 2: False}
+
+
+def test_a_servo_that_keeps_its_torque_is_named_not_confirmed(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1, 2]) as sim:
+        sim.set_torque(1, True)
+        sim.set_torque(2, True)
+        sim.servos[2].ignores_writes = True     # the torque-off never took effect on id 2
+        result = bus_cls.disarm(opts(sim, [1, 2]))
+        assert isinstance(result, Failed) and "torque still on for ids [2]" in result.reason, result
+        assert sim.torque() == {1: False, 2: True}
+
+
+def test_a_servo_of_another_model_than_declared_fails_with_the_refused_read():
+    # Declared X-series (torque at 64), really an XL-320 (table ends before 64): the
+    # servo refuses the read, and that is a failure, never "torque off".
+    with SimulatedDynamixelBus(ids=[1], models={1: 350}) as sim:
+        sim.set_torque(1, True)
+        result = dxl.DynamixelBus.disarm(opts(sim, [1], models={"1": 1060}))
+        assert isinstance(result, Failed) and "read refused (id 1:" in result.reason, result

@@ -344,6 +344,17 @@ def _disarm_i2c(bus: int, address: int, channels: list[int], freq: float, neutra
             got = attempt(f"channel {ch} read-back", dev.read_byte_data, address, led_off_h(ch))
             if got is not None and not got & FULL_OFF:
                 problems.append(f"channel {ch}: LEDn_OFF_H reads 0x{got:02x}, full-off bit not set")
+        if neutral:
+            # A neutral pulse goes out only while the oscillator runs at our frequency:
+            # matching LED registers on a sleeping chip are no pulse at all.
+            mode1 = attempt("MODE1 read-back", dev.read_byte_data, address, MODE1)
+            pre = attempt("PRE_SCALE read-back", dev.read_byte_data, address, PRE_SCALE)
+            if mode1 is not None and mode1 & MODE1_SLEEP:
+                problems.append(f"MODE1 reads 0x{mode1:02x}: the chip is asleep, channels {sorted(neutral)} "
+                                f"get no neutral pulse")
+            if pre is not None and pre != prescale(freq):
+                problems.append(f"PRE_SCALE reads {pre}, not {prescale(freq)} ({freq:g} Hz): the neutral "
+                                f"pulses of channels {sorted(neutral)} have the wrong width")
         for ch, us in neutral.items():
             off = counts(us, freq)
             regs = [attempt(f"channel {ch} read-back", dev.read_byte_data, address, LED0_ON_L + 4 * ch + k)

@@ -12,7 +12,8 @@
 * ``add_odrive(node_id)``: an ODrive axis: Set_Axis_State (0x07) sets its state,
   answered by a Heartbeat (0x01); ``heartbeat(node_id)`` sends one more.
 
-``silent = True`` makes every motor ignore everything (power cut).
+``silent = True`` makes every motor ignore everything (power cut); ``mute(kind, id)``
+one motor; ``slow_to_idle(node)`` and ``axis_fault(node, error)`` for an ODrive.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ class _Sim:
     master_id: int = 0
     enabled: bool = False
     state: int = 0           # damiao fault state / odrive axis state
+    muted: bool = False      # this motor alone ignores everything (its cable is off)
+    slow: bool = False       # odrive: the heartbeat right after a state request still shows the old state
+    axis_error: int = 0      # odrive: reported in every heartbeat
     frames: list[bytes] = field(default_factory=list)
 
 
@@ -83,6 +87,22 @@ class SimulatedCanMotors:
             m = self.motors[("damiao", motor_id)]
             m.enabled, m.state = False, state
 
+    def mute(self, kind: str, motor_id: int) -> None:
+        """One motor stops answering (its own cable or supply is off)."""
+        with self.lock:
+            self.motors[(kind, motor_id)].muted = True
+
+    def slow_to_idle(self, node_id: int) -> None:
+        """The ODrive axis needs one more heartbeat to leave its state (it is still ramping down)."""
+        with self.lock:
+            self.motors[("odrive", node_id)].slow = True
+
+    def axis_fault(self, node_id: int, axis_error: int) -> None:
+        """An ODrive axis error: the axis goes IDLE by itself and reports ``axis_error``."""
+        with self.lock:
+            m = self.motors[("odrive", node_id)]
+            m.state, m.axis_error = AXIS_STATE_IDLE, axis_error
+
     def wait_for(self, predicate: Any, timeout: float = 10.0) -> bool:
         with self.lock:
             return self.lock.wait_for(predicate, timeout)
@@ -111,8 +131,9 @@ class SimulatedCanMotors:
     def heartbeat(self, node_id: int) -> None:
         """Send one ODrive heartbeat for ``node_id`` (axis_error 0, its state)."""
         with self.lock:
-            state = self.motors[("odrive", node_id)].state
-        self._send(odrive_id(node_id, ODRIVE_HEARTBEAT), struct.pack("<IBBBB", 0, state, 0, 1, 0))
+            m = self.motors[("odrive", node_id)]
+            state, error = m.state, m.axis_error
+        self._send(odrive_id(node_id, ODRIVE_HEARTBEAT), struct.pack("<IBBBB", error, state, 0, 1, 0))
 
     def _loop(self) -> None:
         while not self._stop.is_set():
@@ -123,12 +144,17 @@ class SimulatedCanMotors:
             replies: list[tuple[int, bytes]] = []
             with self.lock:
                 for m in self.motors.values():
+                    if m.muted:
+                        continue
                     if m.kind == "odrive":
                         if arb == odrive_id(m.id, ODRIVE_SET_AXIS_STATE) and len(data) >= 4:
-                            m.state = struct.unpack_from("<I", data)[0]
+                            before, m.state = m.state, struct.unpack_from("<I", data)[0]
                             m.frames.append(data)
-                            replies.append((odrive_id(m.id, ODRIVE_HEARTBEAT),
-                                            struct.pack("<IBBBB", 0, m.state, 0, 1, 0)))
+                            beat = odrive_id(m.id, ODRIVE_HEARTBEAT)
+                            if m.slow:
+                                m.slow = False
+                                replies.append((beat, struct.pack("<IBBBB", m.axis_error, before, 0, 1, 0)))
+                            replies.append((beat, struct.pack("<IBBBB", m.axis_error, m.state, 0, 1, 0)))
                         continue
                     if arb != m.id:
                         continue

@@ -11,6 +11,8 @@ The chip behaves like a Raspberry Pi's: one requester per line (a second request
 fails with EBUSY, naming nobody), and a released line (or one whose owning
 process died: :meth:`SimulatedGpioChip.kill_owner`) goes back to input, so its
 level is whatever the board's pull resistor makes it (``pulls=``), or floating.
+``shorted = {offset: level}`` holds a pin at a level whatever is driven (reads
+return the pin's real level, as a SoC's level register does).
 
 For gpiozero use its own ``gpiozero.pins.mock.MockFactory`` (its lowest layer).
 """
@@ -54,6 +56,10 @@ class SimulatedGpioChip:
         self.lines = {i: _Line() for i in range(num_lines)}
         self.lock = threading.Condition()
         self.history: list[tuple[int, str]] = []   # (offset, level) on every driven change
+        # Pins the circuit holds at a level whatever we drive (a short, a stronger
+        # driver): reading the line returns the pin's real level, as the SoC's
+        # level register does.
+        self.shorted: dict[int, str] = {}
 
     def level(self, offset: int) -> str:
         """What the pin is at: ``"high"``, ``"low"`` or ``"floating"`` (undriven, no pull)."""
@@ -66,6 +72,8 @@ class SimulatedGpioChip:
             return self.lock.wait_for(lambda: self._level(offset) == level, timeout)
 
     def _level(self, offset: int) -> str:
+        if offset in self.shorted:
+            return self.shorted[offset]
         line = self.lines[offset]
         if line.output:
             return "high" if line.high else "low"
@@ -133,7 +141,8 @@ class _Request:
         with self._chip.lock:
             for k, o in enumerate(offsets):
                 ln = self._chip.lines[o]
-                buf[k] = Value.ACTIVE if ln.high != ln.active_low else Value.INACTIVE
+                high = self._chip._level(o) == "high" if ln.output else ln.high
+                buf[k] = Value.ACTIVE if high != ln.active_low else Value.INACTIVE
 
     def set_values(self, values: dict[int, Any]) -> None:
         from gpiod.line import Value

@@ -6,7 +6,8 @@ registers loading every channel and reading back 0, PRE_SCALE writable only in
 SLEEP, auto-increment only with MODE1 AI), and :meth:`SimulatedPCA9685.output`
 says what a servo or ESC on a channel sees: ``"low"``, ``"high"``, ``"hi-z"`` or
 a pulse width in microseconds. Faults: ``drop_writes`` (the chip ACKs and ignores
-every write, as a chip in reset or another master's address clash would) and the
+every write, as a chip in reset or another master's address clash would),
+``ignored_registers`` (the same for some registers only) and the
 OE pin level, ``oe`` (``"low"`` enables the outputs; breakouts pull it low).
 """
 
@@ -28,6 +29,9 @@ class SimulatedPCA9685:
     def __init__(self) -> None:
         self.regs = bytearray(256)
         self.drop_writes = False
+        # Registers whose writes are ACKed and lost (another I2C master or program
+        # rewriting them): the read-back is what must notice.
+        self.ignored_registers: set[int] = set()
         self.oe: str | Callable[[], str] = "low"
         self.power_cycle()
 
@@ -51,7 +55,7 @@ class SimulatedPCA9685:
         return self.regs[register]
 
     def write(self, register: int, value: int) -> None:
-        if self.drop_writes:
+        if self.drop_writes or register in self.ignored_registers:
             return
         value &= 0xFF
         if register == PRE_SCALE and not self.regs[MODE1] & SLEEP:

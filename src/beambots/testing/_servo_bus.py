@@ -10,6 +10,8 @@ servos do. Faults a test can switch on:
 * ``corrupt = True``: every reply's CRC/checksum is damaged;
 * ``echo = True``: a one-wire adapter with TX and RX tied: every byte the driver
   writes comes straight back before any reply;
+* ``servos[id].ignores_writes = True``: the servo answers but its table does not
+  change (a write lost on the wire);
 * ``alert(id, bits)``: the servo's hardware alert (overheat, overload, low
   voltage): it drops torque and reports the bits in every status packet.
 """
@@ -40,6 +42,9 @@ class SimulatedServo:
         self.layout = layout
         self.table = bytearray(layout.size)
         self.alert_bits = 0
+        # The servo answers but keeps its table (a write lost to a bus collision, a
+        # firmware that locks the register): a disarm must not call it off.
+        self.ignores_writes = False
         self.positions: list[int] = []   # every present position the servo moved to
         self._order = goal_order
         self.table[model_address:model_address + 2] = model.to_bytes(2, model_byteorder)  # type: ignore[arg-type]
@@ -67,6 +72,8 @@ class SimulatedServo:
         """Apply a write to the control table; False if it runs off the table."""
         if address + len(data) > len(self.table):
             return False
+        if self.ignores_writes:
+            return True
         self.table[address:address + len(data)] = data
         if self.alert_bits:
             self.table[self.layout.torque] = 0   # in shutdown: torque cannot come back on
