@@ -323,3 +323,17 @@ def test_disarm_during_set_pulse_leaves_the_channel_safe(board, robot):
     b._smbus.write_i2c_block_data = write_then_disarm
     servo.move_to(0.5)
     assert sim.output(2) == "low"
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"clamp": "no"}, "clamp must be True or False, got 'no'"),
+    ({"travel": 0}, "travel must be a positive number"),
+    ({"min_us": "1000"}, "min_us must be a positive number"),
+    ({"max_us": 30000}, "max_us 30000 us does not fit"),
+    ({"channel": None}, "channel None is not one of board"),
+    ({"channel": True}, "channel True is not one of board"),
+])
+def test_servo_options_that_would_drive_it_wrongly_are_refused_by_name(board, robot, bad, message):
+    options = {"board": "pwm", "channel": 3, **bad}
+    with pytest.raises(ValueError, match=message):
+        start_component(robot, pca.Servo(), ("base", "j3", "servo"), joint=Joint("j3"), **options)

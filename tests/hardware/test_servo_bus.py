@@ -249,3 +249,20 @@ def test_simulator_answers_an_independent_client():
             assert sim.servos[3].torque_enabled
         finally:
             port.closePort()
+
+
+@pytest.mark.parametrize("bad, message", [
+    ({"clamp": "false"}, "clamp must be True or False, got 'false'"),
+    ({"ticks_per_rev": 0}, "ticks_per_rev must be a positive int"),
+    ({"ticks_per_rev": "4096"}, "ticks_per_rev must be a positive int"),
+    ({"center": 1.5}, "center must be an int"),
+    ({"bus": None}, "bus must name a controller"),
+    ({"id": None}, "id must be the servo's id"),
+])
+def test_servo_options_that_would_drive_it_wrongly_are_refused_by_name(rig, robot, family, bad, message):
+    # A config file's "false" must not turn clamping on; a zero ticks_per_rev would send
+    # every target to the centre.
+    _, _, servo_cls, _ = family
+    options = {"bus": "bus", "id": 2, **bad}
+    with pytest.raises(ValueError, match=message):
+        start_component(robot, servo_cls(), ("base", "j2", "servo"), joint=Joint("j2"), **options)

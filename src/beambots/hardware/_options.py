@@ -15,7 +15,8 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-__all__ = ["reject_unknown", "check_port", "check_baudrate", "check_seconds"]
+__all__ = ["reject_unknown", "check_port", "check_baudrate", "check_seconds", "check_bool", "check_int",
+           "check_positive"]
 
 
 def reject_unknown(given: Iterable[str], expected: Iterable[str], where: str, *,
@@ -55,6 +56,25 @@ def check_baudrate(baud: Any, where: str) -> int:
 
 def check_seconds(name: str, value: Any, where: str) -> float:
     """A duration named ``name``: a finite positive number of seconds, returned as float."""
+    return check_positive(name, value, where, unit=" of seconds")
+
+
+def check_bool(name: str, value: Any, where: str) -> bool:
+    """A flag: True or False only (a config file's ``"false"`` is a string, and truthy)."""
+    if not isinstance(value, bool):
+        raise ValueError(f"{where}: {name} must be True or False, got {value!r}")
+    return value
+
+
+def check_int(name: str, value: Any, where: str, *, positive: bool = False) -> int:
+    """A whole number (a bool or a float is not one); ``positive`` also refuses <= 0."""
+    if isinstance(value, bool) or not isinstance(value, int) or (positive and value <= 0):
+        raise ValueError(f"{where}: {name} must be {'a positive int' if positive else 'an int'}, got {value!r}")
+    return value
+
+
+def check_positive(name: str, value: Any, where: str, *, unit: str = "") -> float:
+    """A finite positive number (microseconds, radians; ``unit`` words the message), as float."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not (0 < value < math.inf):
-        raise ValueError(f"{where}: {name} must be a positive number of seconds, got {value!r}")
+        raise ValueError(f"{where}: {name} must be a positive number{unit}, got {value!r}")
     return float(value)

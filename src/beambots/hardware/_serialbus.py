@@ -29,7 +29,7 @@ import serial
 from ..errors import DriverError, Failed
 from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import guard_target, still_armed
-from ._options import check_baudrate, check_port, check_seconds, reject_unknown
+from ._options import check_baudrate, check_bool, check_int, check_port, check_seconds, reject_unknown
 
 __all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Table", "Protocol",
            "PacketReader", "describe_bits", "sync_write_params", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
@@ -632,7 +632,12 @@ class BusServo(Actuator):
     def start(self, ctx: ComponentContext) -> None:
         """Find the bus controller and check this servo belongs to it (component thread)."""
         o = ctx.options
-        reject_unknown(o, self._OPTIONS, f"{type(self).__name__} {'/'.join(ctx.path)}")
+        where = f"{type(self).__name__} {'/'.join(ctx.path)}"
+        reject_unknown(o, self._OPTIONS, where)
+        if not isinstance(o.get("bus"), str):
+            raise ValueError(f"{where}: bus must name a controller of the robot, got {o.get('bus')!r}")
+        if isinstance(o.get("id"), bool) or not isinstance(o.get("id"), int):
+            raise ValueError(f"{where}: id must be the servo's id (an int), got {o.get('id')!r}")
         self._ctx = ctx
         self.bus = ctx.robot.controller(o["bus"])
         if not isinstance(self.bus, self.bus_type):
@@ -644,9 +649,9 @@ class BusServo(Actuator):
             # would have no disarm at all.
             raise ValueError(f"{'/'.join(ctx.path)}: servo id {self.id} is not in bus {o['bus']!r} ids "
                              f"{self.bus.ids}; add it there so the bus disarm covers it")
-        self.ticks_per_rev = int(o.get("ticks_per_rev", 4096))
-        self.center = int(o.get("center", 2048))
-        self.clamp = bool(o.get("clamp", False))
+        self.ticks_per_rev = check_int("ticks_per_rev", o.get("ticks_per_rev", 4096), where, positive=True)
+        self.center = check_int("center", o.get("center", 2048), where)
+        self.clamp = check_bool("clamp", o.get("clamp", False), where)
 
     def ticks(self, position: float) -> int:
         """Encoder ticks for a joint position in radians."""

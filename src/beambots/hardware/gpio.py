@@ -17,7 +17,10 @@ low) is ``"high"``, of a relay coil ``"low"``. Every line must declare its
 
 When this process is gone nobody drives the pin: the kernel releases the line
 and (on a Raspberry Pi, and on most pinctrl-based SoCs) it returns to an input,
-so ONLY A HARDWARE PULL RESISTOR decides the level. Fit one to the safe level
+so ONLY A HARDWARE PULL RESISTOR decides the level. (gpiozero's RPi.GPIO and
+native pin factories bypass the kernel's line ownership: a killed process leaves
+the pin at its last level, and pigpio's daemon keeps driving it; see
+docs/hardware.md.) Fit one to the safe level
 (pull-up for ``safe="high"``, pull-down for ``safe="low"``) on every line; the
 SoC's internal pulls are reset by the kernel and by the bootloader, do not rely
 on them.

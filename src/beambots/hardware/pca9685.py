@@ -40,7 +40,7 @@ import smbus2
 from ..errors import Failed
 from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import MotionRefused, guard_target, is_armed, still_armed
-from ._options import reject_unknown
+from ._options import check_bool, check_positive, reject_unknown
 
 __all__ = ["MODE1", "MODE2", "LED0_ON_L", "LED0_OFF_H", "ALL_LED_OFF_H", "PRE_SCALE", "FULL_OFF",
            "MODE1_SLEEP", "MODE1_AI", "MODE1_RESTART", "MODE2_INVRT", "MODE2_OUTDRV", "CHANNELS",
@@ -390,22 +390,25 @@ class Servo(Actuator):
         board = ctx.robot.controller(o["board"])
         if not isinstance(board, PCA9685):
             raise ValueError(f"{where}: controller {o['board']!r} is not a PCA9685")
-        if o["channel"] not in board.channels:
-            raise ValueError(f"{where}: channel {o['channel']!r} is not one of board {o['board']!r} "
+        if isinstance(o.get("channel"), bool) or o.get("channel") not in board.channels:   # True == 1
+            raise ValueError(f"{where}: channel {o.get('channel')!r} is not one of board {o['board']!r} "
                              f"channels {board.channels}, so its disarm would not cover it")
         self.board, self.channel = board, o["channel"]
-        self.min_us = float(o.get("min_us", 1000))
-        self.max_us = float(o.get("max_us", 2000))
+        self.min_us = check_positive("min_us", o.get("min_us", 1000), where)
+        self.max_us = check_positive("max_us", o.get("max_us", 2000), where)
         if not self.min_us < self.max_us:
             raise ValueError(f"{where}: min_us {self.min_us:g} must be below max_us {self.max_us:g}")
+        if not counts(self.max_us, board.frequency) < 4096:
+            raise ValueError(f"{where}: max_us {self.max_us:g} us does not fit the board's "
+                             f"{board.frequency:g} Hz period")
 
     def start(self, ctx: ComponentContext) -> None:
         """Find the board and check the channel is covered by its disarm (component thread)."""
         o = ctx.options
         where = f"PCA9685 {type(self).__name__} {'/'.join(ctx.path)}"
         self._start_channel(ctx, where)
-        self.travel = float(o.get("travel", math.pi))
-        self.clamp = bool(o.get("clamp", False))
+        self.travel = check_positive("travel", o.get("travel", math.pi), where)
+        self.clamp = check_bool("clamp", o.get("clamp", False), where)
 
     def pulse_us(self, position: float) -> float:
         """Pulse width for a position in radians (0 is mid-travel)."""
