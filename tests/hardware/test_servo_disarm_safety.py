@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 
 import pytest
+import serial
 from hardware_helpers import start_component
 
 from beambots.errors import Failed
@@ -288,3 +289,24 @@ def test_a_servo_of_another_model_than_declared_fails_with_the_refused_read():
         sim.set_torque(1, True)
         result = dxl.DynamixelBus.disarm(opts(sim, [1], models={"1": 1060}))
         assert isinstance(result, Failed) and "read refused (id 1:" in result.reason, result
+
+
+def test_a_writer_killed_mid_packet_does_not_swallow_the_disarm(family):
+    # The robot process died (SIGKILL) halfway through a goal write; the guardian's
+    # disarm follows on the same wire. A servo's parser still waiting for the rest of
+    # that packet (its length field taken from our bytes) must not eat the torque-off.
+    mod, bus_cls, _, sim_cls, _ = family
+    goal = {"dynamixel": 116, "dynamixel1": 30, "feetech": 42}[mod.PROTOCOL.family]
+    with sim_cls(ids=[1, 2]) as sim:
+        pkt = mod.write_packet(1, goal, b"\x00\x08\x00\x00")
+        dying = serial.serial_for_url(sim.port, baudrate=57600)
+        try:
+            for cut in range(1, len(pkt)):
+                sim.set_torque(1, True)
+                sim.set_torque(2, True)
+                dying.write(pkt[:cut])
+                dying.flush()
+                assert bus_cls.disarm(opts(sim, [1, 2])) is None, f"cut after {cut} bytes"
+                assert sim.torque() == {1: False, 2: False}, f"cut after {cut} bytes"
+        finally:
+            dying.close()

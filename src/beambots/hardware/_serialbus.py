@@ -220,6 +220,7 @@ def _decode_one(protocol: Protocol, packet: bytes) -> Packet | None:
 
 DEFAULT_REPLY_TIMEOUT = 0.1   # s per id for the read-back; at 57600 baud a reply takes ~2 ms
 DEFAULT_BUDGET = 4.0          # s for the whole read-back: 80% of the default 5 s callback timeout
+_RESYNC = 0x110                # zeros before a disarm: a cut 8-bit length field, plus headers
 _DISARM_KEYS = ("port", "baudrate", "ids", "reply_timeout", "models", "broadcast", "budget", "power_sense")
 
 
@@ -401,11 +402,18 @@ def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
         with ser:
             ser.reset_input_buffer()
             tables = plan.tables(protocol)
+            packets = [protocol.sync_write(table.torque, 1, {i: b"\x00" for i in ids}) for table, ids in tables.items()]
             if plan.broadcast:
                 (table,) = tables
-                ser.write(protocol.write(protocol.broadcast_id, table.torque, b"\x00"))
-            for table, ids in tables.items():
-                ser.write(protocol.sync_write(table.torque, 1, {i: b"\x00" for i in ids}))
+                packets.insert(0, protocol.write(protocol.broadcast_id, table.torque, b"\x00"))
+            # A writer that died mid-packet (the robot process killed during a goal
+            # write) leaves every servo's parser waiting for the rest, with a length it
+            # would take from our own bytes. Zeros first: any length read from them is 0
+            # (refused), any length already read (<= 255 from a cut length field, or a
+            # packet no bigger than ours) is filled, and zeros never form a header.
+            ser.write(bytes(_RESYNC + max(len(p) for p in packets)))
+            for packet in packets:
+                ser.write(packet)
             ser.flush()
             r, answered = _read_back(ser, protocol, plan)
     except (serial.SerialException, OSError) as exc:
