@@ -5,6 +5,7 @@ simulator that behaves like the real servos."""
 from __future__ import annotations
 
 import logging
+import threading
 
 import pytest
 import serial
@@ -310,3 +311,35 @@ def test_a_writer_killed_mid_packet_does_not_swallow_the_disarm(family):
                 assert sim.torque() == {1: False, 2: False}, f"cut after {cut} bytes"
         finally:
             dying.close()
+
+
+def test_echo_broadcast_and_an_alert_together(family, caplog):
+    # A one-wire echoing adapter, an unlisted servo and a servo in alert, all at once.
+    _, bus_cls, _, sim_cls, alert_bits = family
+    with sim_cls(ids=[1, 2, 3]) as sim:
+        for i in (1, 2, 3):
+            sim.set_torque(i, True)
+        sim.echo = True
+        sim.alert(2, alert_bits)
+        with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+            assert bus_cls.disarm(opts(sim, [1, 2])) is None
+        assert sim.torque() == {1: False, 2: False, 3: False}
+        assert "hardware alerts: id 2" in caplog.text
+
+
+def test_unplugging_the_adapter_mid_disarm_fails_naming_the_port(family):
+    _, bus_cls, _, sim_cls, _ = family
+    sim = sim_cls(ids=[1, 2]).start()
+    handle = sim._handle
+
+    def unplug_after_the_torque_off(pkt):
+        handle(pkt)
+        if pkt.id == sim.wire.PROTOCOL.broadcast_id and len(sim.packets) >= 2:
+            threading.Thread(target=sim.stop).start()   # the pty goes away under the read-back
+    sim._handle = unplug_after_the_torque_off
+    try:
+        result = bus_cls.disarm(opts(sim, [1, 2]))
+    finally:
+        sim.stop()
+    assert isinstance(result, Failed) and f"bus {sim.port}" in result.reason, result
+    assert "port failed during disarm" in result.reason or "no answer" in result.reason, result
