@@ -12,12 +12,13 @@ byte stuffing. The two families differ only in their error bits and tables.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
-from ._serialbus import CorruptPacket, Packet, PacketReader, Status, sync_write_params
+from ._serialbus import CorruptPacket, Packet, PacketReader, Protocol, Status, sync_write_params
 
-__all__ = ["HEADER", "checksum", "frame", "parse", "Framing1"]
+__all__ = ["HEADER", "checksum", "frame", "parse", "Builders", "Framing1"]
 
 INST_PING = 0x01      # the instruction codes both families share
 INST_READ = 0x02      # addr(1) len(1)
@@ -78,6 +79,20 @@ def parse(family: str, buf: bytearray) -> Packet | CorruptPacket | None:
         return Packet(pkt[2], pkt[4], pkt[5:-1])
 
 
+class Builders(NamedTuple):
+    """One family's packet builders and parser, in the order a module binds them."""
+
+    instruction_packet: Callable[..., bytes]
+    status_packet: Callable[..., bytes]
+    ping_packet: Callable[[int], bytes]
+    read_packet: Callable[[int, int, int], bytes]
+    write_packet: Callable[[int, int, bytes], bytes]
+    sync_write_packet: Callable[[int, int, Mapping[int, bytes]], bytes]
+    parse_packet: Callable[[bytearray], Packet | CorruptPacket | None]
+    packet_reader: Callable[[], PacketReader]
+    to_status: Callable[[Packet], Status]
+
+
 @dataclass(frozen=True)
 class Framing1:
     """The packet builders and parser of one family on this framing (one-byte addresses)."""
@@ -115,3 +130,15 @@ class Framing1:
     def to_status(packet: Packet) -> Status:
         """A decoded packet read as a status packet (its INST byte is the error byte)."""
         return Status(packet.id, packet.instruction, packet.params)
+
+    def builders(self) -> Builders:
+        """The builders and parser, for a family module to bind under their own names."""
+        return Builders(self.instruction_packet, self.status_packet, self.ping_packet, self.read_packet,
+                        self.write_packet, self.sync_write_packet, self.parse_packet, self.packet_reader,
+                        self.to_status)
+
+    def protocol(self, **family: Any) -> Protocol:
+        """The family's :class:`Protocol` on this framing: ``family`` gives the rest (ids, tables...)."""
+        return Protocol(family=self.family, ping=self.ping_packet, read=self.read_packet, write=self.write_packet,
+                        sync_write=self.sync_write_packet, reader=self.packet_reader, to_status=self.to_status,
+                        **family)

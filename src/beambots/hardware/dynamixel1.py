@@ -79,24 +79,14 @@ def describe_error(error: int) -> str:
 
 _FRAMING = _framing1.Framing1("dynamixel1")
 checksum = _framing1.checksum
-# The packet builders (ping, read, write, sync write, status) and the parser, as the
-# drivers, the simulators and the SDK cross-checks use them.
-instruction_packet = _FRAMING.instruction_packet
-status_packet = _FRAMING.status_packet
-ping_packet = _FRAMING.ping_packet
-read_packet = _FRAMING.read_packet
-write_packet = _FRAMING.write_packet
-sync_write_packet = _FRAMING.sync_write_packet
-parse_packet = _FRAMING.parse_packet
-packet_reader = _FRAMING.packet_reader
-to_status = _FRAMING.to_status
+# The packet builders and the parser, as the drivers, simulators and SDK cross-checks use them.
+(instruction_packet, status_packet, ping_packet, read_packet, write_packet, sync_write_packet,
+ parse_packet, packet_reader, to_status) = _FRAMING.builders()
 
 
-PROTOCOL = Protocol(family="dynamixel1", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables=TABLES,
-                    default_model=12, model_address=ADDR_MODEL_NUMBER, default_baudrate=1_000_000,
-                    ping=ping_packet, read=read_packet, write=write_packet, sync_write=sync_write_packet,
-                    reader=packet_reader, to_status=to_status, alert_mask=_ALERTS,
-                    describe_error=describe_error)
+PROTOCOL = _FRAMING.protocol(max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables=TABLES, default_model=12,
+                             model_address=ADDR_MODEL_NUMBER, default_baudrate=1_000_000, alert_mask=_ALERTS,
+                             describe_error=describe_error)
 
 
 class Dynamixel1Bus(SerialServoBus):

@@ -61,26 +61,16 @@ def describe_error(error: int) -> str:
 
 _FRAMING = _framing1.Framing1("feetech")
 checksum = _framing1.checksum
-# The packet builders (ping, read, write, sync write, status) and the parser, as the
-# drivers, the simulators and the SDK cross-checks use them.
-instruction_packet = _FRAMING.instruction_packet
-status_packet = _FRAMING.status_packet
-ping_packet = _FRAMING.ping_packet
-read_packet = _FRAMING.read_packet
-write_packet = _FRAMING.write_packet
-sync_write_packet = _FRAMING.sync_write_packet
-parse_packet = _FRAMING.parse_packet
-packet_reader = _FRAMING.packet_reader
-to_status = _FRAMING.to_status
+# The packet builders and the parser, as the drivers, simulators and SDK cross-checks use them.
+(instruction_packet, status_packet, ping_packet, read_packet, write_packet, sync_write_packet,
+ parse_packet, packet_reader, to_status) = _FRAMING.builders()
 
 
-PROTOCOL = Protocol(family="feetech", max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables={777: STS}, any_model=STS,
-                    default_model=777, model_address=ADDR_MODEL_NUMBER,
-                    default_baudrate=1_000_000, ping=ping_packet, read=read_packet, write=write_packet,
-                    sync_write=sync_write_packet, reader=packet_reader, to_status=to_status,
-                    # Every Feetech error bit is a condition of the servo (voltage,
-                    # overheat, overload...): the reply's data is valid with any of them.
-                    alert_mask=0xFF, describe_error=describe_error)
+PROTOCOL = _FRAMING.protocol(max_id=MAX_ID, broadcast_id=BROADCAST_ID, tables={777: STS}, any_model=STS,
+                             default_model=777, model_address=ADDR_MODEL_NUMBER, default_baudrate=1_000_000,
+                             # Every Feetech error bit is a condition of the servo (voltage,
+                             # overheat, overload...): the reply's data is valid with any of them.
+                             alert_mask=0xFF, describe_error=describe_error)
 
 
 class FeetechBus(SerialServoBus):
