@@ -122,3 +122,16 @@ def test_the_estop_gate_refuses_arm_while_the_contact_is_open_and_follows_restar
         ctx.stopping.set()
         again.run(ctx)                           # an orderly stop removes the gate
         assert robot.safety_controller.gates == []
+
+
+@pytest.mark.parametrize("drive", ["baudrate", "cts", "RTS", 1])
+def test_a_drive_that_is_not_an_output_line_is_rejected(robot, drive):
+    # setattr(port, drive, True) would set some other attribute of the port (or its
+    # baud rate), and the contact loop would never get its source.
+    with pytest.raises(ValueError, match=r"drive .* must be 'rts', 'dtr' or None"):
+        start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="cts", drive=drive)
+
+
+def test_a_bad_baudrate_is_rejected_by_name(robot):
+    with pytest.raises(ValueError, match="baudrate must be a positive int, got '9600'"):
+        start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="bytes", baudrate="9600")

@@ -44,7 +44,7 @@ from .._generated import RejectCode
 from ..robot._components import ComponentContext, Sensor
 from ..safety import Blocker
 from ._motion import is_armed
-from ._options import check_port, check_seconds, reject_unknown
+from ._options import check_baudrate, check_port, check_seconds, reject_unknown
 
 __all__ = ["CLOSED", "OPEN", "LINES", "LineReader", "ModemLineReader", "ByteReader", "EStop", "EStopGate",
            "check_contact", "read_contact"]
@@ -185,10 +185,14 @@ class EStop(Sensor):
             raise ValueError(f"{where}: line {self.line!r} must be one of {', '.join(LINES)}")
         for name, default in (("poll", 0.01), ("window", 0.5)):
             setattr(self, name, check_seconds(name, o.get(name, default), where))
+        drive = o.get("drive", _default_drive(self.line))
+        if drive is not None and drive not in _DRIVES:
+            raise ValueError(f"{where}: drive {drive!r} must be 'rts', 'dtr' or None (the output raised as "
+                             f"the contact loop's source)")
         self._ctx = ctx
-        self._ser = serial.serial_for_url(self.port, baudrate=o.get("baudrate", 9600), timeout=0)
-        if self.line in ("cts", "dsr", "cd"):
-            drive = o.get("drive", "rts" if self.line == "cts" else "dtr")
+        baudrate = check_baudrate(o.get("baudrate", 9600), where)
+        self._ser = serial.serial_for_url(self.port, baudrate=baudrate, timeout=0)
+        if self.line in MODEM_INPUTS:
             if drive is not None:
                 setattr(self._ser, drive, True)   # the source end of the contact loop
         factory = o.get("reader")
