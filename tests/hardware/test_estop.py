@@ -112,7 +112,7 @@ def test_the_estop_gate_refuses_arm_while_the_contact_is_open_and_follows_restar
         assert gate.arm_blockers() == []
         lines.set(box.port, cts=False)
         (blocker,) = gate.arm_blockers()
-        assert blocker.code == "prearm_failed" and "is open" in blocker.reason and box.port in blocker.reason
+        assert blocker.code == "estop_open" and "is open" in blocker.reason and box.port in blocker.reason
         lines.set(box.port, cts=True)
         es._ser.close()                          # the sensor crashed: its closed port reads open
         assert "is open" in gate.arm_blockers()[0].reason

@@ -136,7 +136,7 @@ def test_arm_is_refused_while_the_estop_contact_is_open(controller):
         with _estop_cuts_power_robot(sim, box, True).start(safety_controller=controller) as robot:
             with pytest.raises(SafetyError) as exc:
                 safety.arm(robot)
-            assert exc.value.code == "prearm_failed" and "is open" in str(exc.value)
+            assert exc.value.code == "estop_open" and "is open" in str(exc.value)
             assert safety.state(robot) == "disarmed"
             assert any("e-stop cts" in r for r in safety.arm_blockers(robot))
             lines.set(box.port, cts=True)

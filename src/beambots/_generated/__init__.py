@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d — do not edit
+# Generated from spec/safety.toml sha256:6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9 — do not edit
 """Code and documents generated from the safety spec by ``generator/``.
 
 Every file in this folder is generator output (``make generate``); ``make verify``

@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d — do not edit
+# Generated from spec/safety.toml sha256:6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9 — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -49,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "8d3f5b6f06390b4a393fd924137f1d244a0ac24bceaa62a7004efa5f36c3e23d"
+SPEC_SHA256 = "6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9"
 
 
 class SafetyState(str, enum.Enum):
@@ -147,6 +147,9 @@ class RejectCode(str, enum.Enum):
     DISARM_FAILED = "disarm_failed"
     # A disarm is under way: no arm and no command until it ends.
     DISARMING = "disarming"
+    # The robot's e-stop input is open (pressed, cable cut, or unreadable): arm is
+    # refused until it closes.
+    ESTOP_OPEN = "estop_open"
     # A fleet emergency stop holds the robot: arm is refused until it is released.
     FLEET_ESTOP = "fleet_estop"
     # The guardian process could not be started.

@@ -231,11 +231,11 @@ class EStop(Sensor):
         try:
             closed = self._read()
         except Exception as exc:  # a reader that cannot answer blocks, never passes  # noqa: BLE001
-            return [Blocker(RejectCode.PREARM_FAILED, f"e-stop {self.line} on {self.port} unreadable: {exc}")]
+            return [Blocker(RejectCode.ESTOP_OPEN, f"e-stop {self.line} on {self.port} unreadable: {exc}")]
         self.is_closed = closed
         if closed:
             return []
-        return [Blocker(RejectCode.PREARM_FAILED, f"e-stop {self.line} on {self.port} is open (pressed or cable cut)")]
+        return [Blocker(RejectCode.ESTOP_OPEN, f"e-stop {self.line} on {self.port} is open (pressed or cable cut)")]
 
     def poll_once(self) -> bool:
         """Read the line once; disarm if it is open while armed. Returns the reading."""
@@ -272,5 +272,5 @@ class EStopGate:
         """The current sensor's blockers (on the arming thread; a line read, never blocks)."""
         sensor = self.sensor
         if sensor is None:
-            return [Blocker(RejectCode.PREARM_FAILED, "e-stop sensor has not started")]
+            return [Blocker(RejectCode.ESTOP_OPEN, "e-stop sensor has not started")]
         return sensor.arm_blockers()
