@@ -4,13 +4,10 @@ published on it against the VDA 5050 schemas, in-process and subprocess robots."
 from __future__ import annotations
 
 import json
-import re
 import threading
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
-import jsonschema
 import paho.mqtt.client as mqtt
 import pytest
 
@@ -18,27 +15,9 @@ from beambots import Actuator, Joint, Link, Robot, Settings
 from beambots.fleet import Fleet, FleetClient, LocalBroker
 from beambots.fleet._sim import SimProcess
 
-SCHEMAS = Path(__file__).with_name("vda5050")
-WAIT = 30.0  # a bound for a loaded machine, never a timing claim
-TIMESTAMP = re.compile(r"\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z")
-
 # No skip without a broker: the fleet tests must run wherever the suite runs (.ci/run
 # installs Mosquitto); LocalBroker then fails with "mosquitto is not installed".
-
-
-def _validator(name: str) -> jsonschema.protocols.Validator:
-    schema = json.loads((SCHEMAS / f"{name}.schema").read_text())
-    cls = jsonschema.validators.validator_for(schema)
-    return cls(schema, format_checker=cls.FORMAT_CHECKER)
-
-
-VALIDATORS = {n: _validator(n) for n in ("connection", "state", "instantActions", "factsheet")}
-
-
-def validate(topic_kind: str, msg: dict[str, Any]) -> None:
-    """Validate one message against its VDA 5050 schema, and the header's timestamp form."""
-    VALIDATORS[topic_kind].validate(msg)
-    assert TIMESTAMP.fullmatch(msg["timestamp"]), msg["timestamp"]
+from fleet_helpers import USERS, VALIDATORS, WAIT, validate
 
 
 class Recorder:
@@ -132,9 +111,6 @@ def broker() -> Any:
         rec.check_all()
 
 
-USERS = {"sec1": "pw-sec1", "sec2": "pw-sec2", "op": "pw-op"}
-
-
 @pytest.fixture
 def secure_broker_factory() -> Any:
     """``make(tls=None | (cert, key), ca_file=None)``: a broker with the documented
@@ -198,12 +174,3 @@ def start_robot() -> Any:
 def sims() -> Any:
     """``start(url, serial, *args)``: a simulated robot as its own process."""
     yield from _started(SimProcess, lambda s: s.stop())
-
-
-def refused(fleet: FleetClient, robot: str, action_type: str, **parameters: str) -> str:
-    """Run an action that must fail; return the robot's failure code."""
-    from beambots.fleet._client import ActionFailed
-
-    with pytest.raises(ActionFailed) as e:
-        fleet.act(robot, action_type, **parameters)
-    return e.value.code

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from conftest import WAIT, refused
+from fleet_helpers import WAIT, refused
 
 from beambots import safety
 from beambots.fleet import Fleet, FleetClient

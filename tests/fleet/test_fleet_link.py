@@ -7,7 +7,7 @@ import json
 import threading
 from typing import Any
 
-from conftest import WAIT, refused
+from fleet_helpers import WAIT, refused
 
 from beambots import Command, CommandHandler, safety
 from beambots.fleet import Fleet, FleetClient

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import TIMESTAMP, validate
+from fleet_helpers import TIMESTAMP, validate
 
 from beambots.fleet import _messages as m
 

@@ -11,7 +11,7 @@ from typing import Any
 import paho.mqtt.client as mqtt
 import pytest
 import trustme
-from conftest import USERS, WAIT
+from fleet_helpers import USERS, WAIT
 
 from beambots import safety
 from beambots.fleet import Fleet, FleetClient, FleetUnavailable
