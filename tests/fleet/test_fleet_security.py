@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import logging
 import threading
 import warnings
 from pathlib import Path
@@ -147,3 +148,50 @@ def test_tls_with_acl(secure_broker_factory: Any, start_robot: Any, certificates
             FleetClient(broker.url_for("op"), ca_file=str(wrong_ca), timeout=5.0).connect()
         gc.collect()
     assert e.value.code == "unreachable" and "CERTIFICATE_VERIFY_FAILED" in str(e.value)
+
+
+class _Watch(logging.Handler):
+    """Every log record of the process; an event once one says ``words``."""
+
+    def __init__(self, words: str) -> None:
+        super().__init__(logging.DEBUG)
+        self.words = words
+        self.texts: list[str] = []
+        self.seen = threading.Event()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage() + (logging.Formatter().formatException(record.exc_info) if record.exc_info else "")
+        self.texts.append(text)
+        if self.words in text:
+            self.seen.set()
+
+
+def test_a_robot_with_the_wrong_ca_says_why_and_never_falls_back_to_plaintext(
+        secure_broker_factory: Any, start_robot: Any, certificates: Any, tmp_path: Path) -> None:
+    tls, ca_file = certificates
+    broker = secure_broker_factory(tls=tls, ca_file=ca_file)
+    other = trustme.CA()
+    wrong_ca = tmp_path / "other-ca.pem"
+    other.cert_pem.write_to_path(str(wrong_ca))
+    watch = _Watch("CERTIFICATE_VERIFY_FAILED")
+    root = logging.getLogger()
+    old_level = root.level
+    root.addHandler(watch)
+    root.setLevel(logging.DEBUG)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ResourceWarning)
+            robot = start_robot(Fleet(url=broker.url_for("sec1"), serial_number="sec1", ca_file=str(wrong_ca)),
+                                "sec1")
+            assert watch.seen.wait(WAIT), f"no log names the certificate failure: {watch.texts[-5:]}"
+            assert "CERTIFICATE_VERIFY_FAILED" in (robot.fleet_link.last_error or "")
+            assert not robot.fleet_link.connected
+            safety.arm(robot)  # the local safety path does not care
+            safety.disarm(robot)
+            robot.stop()  # here: paho leaves the failed handshakes' sockets to the collector
+            gc.collect()
+    finally:
+        root.removeHandler(watch)
+        root.setLevel(old_level)
+    leaked = [t for t in watch.texts if USERS["sec1"] in t]
+    assert not leaked, f"the broker password is in the log: {leaked[:3]}"

@@ -23,9 +23,11 @@ import collections
 import json
 import logging
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from datetime import datetime
 from typing import Any, Protocol
 
 from .. import safety as _safety
@@ -89,6 +91,7 @@ class FleetLink:
         self._lock = threading.Lock()  # guards the small records below, never held while calling out
         self._publish_lock = threading.Lock()  # builds and sends one state message at a time
         self._hold: dict[str, Any] | None = None
+        self._hold_stamp: datetime | None = None  # header timestamp of the e-stop message that holds us
         self._actions: collections.OrderedDict[str, m.ActionRecord] = collections.OrderedDict()
         self._seen: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._hw_errors: collections.deque[dict[str, Any]] = collections.deque(maxlen=KEEP_ERRORS)
@@ -118,6 +121,8 @@ class FleetLink:
         self._client.on_disconnect = self._on_disconnect
         self._client.on_message = self._on_message
         self._client.on_publish = self._on_publish
+        self._client.on_connect_fail = self._on_connect_fail
+        self._last_error: str | None = None  # why the last connection attempt failed
         self._thread = threading.Thread(target=self._loop, name=f"beambots-fleet:{robot.name}", daemon=True)
 
     # ------------------------------------------------------------- lifecycle
@@ -182,6 +187,11 @@ class FleetLink:
         return self._online.wait(timeout)
 
     @property
+    def last_error(self) -> str | None:
+        """Why the last attempt to reach the broker failed (None once connected)."""
+        return self._last_error
+
+    @property
     def hold(self) -> dict[str, Any] | None:
         """The fleet e-stop holding this robot ({operator, reason, actionId, since}) or None."""
         h = self._hold
@@ -201,8 +211,23 @@ class FleetLink:
             log.warning("robot %s: broker %s refused the connection: %s", self.robot.name, self.fleet.address,
                         reason_text(reason))
             return
+        self._last_error = None
         client.subscribe([(self._t["instantActions"], 0), (self.topics.estop, 1)])
         self._events.put(("connected", None))
+
+    def _on_connect_fail(self, client: Any, userdata: Any) -> None:
+        # paho calls this from inside the ``except OSError`` around its connect attempt
+        # and then retries silently; the exception is the only place the cause (a wrong
+        # CA, a refused port) is named, so read it here and say it once per cause.
+        exc = sys.exc_info()[1]
+        text = f"{type(exc).__name__}: {exc}" if exc is not None else "the connection attempt failed"
+        if text != self._last_error:
+            self._last_error = text
+            hint = ""
+            if self.fleet.address.tls:
+                hint = f" (TLS, CA file {self.fleet.ca_file or 'the system default'})"
+            log.error("robot %s: cannot connect to fleet broker %s%s: %s; retrying", self.robot.name,
+                      self.fleet.address, hint, text)
 
     def _on_disconnect(self, client: Any, userdata: Any, flags: Any, reason: Any, properties: Any) -> None:
         self._events.put(("disconnected", reason_text(reason)))
@@ -213,18 +238,23 @@ class FleetLink:
                 self._online.set()
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
-        if msg.topic == self.topics.estop:
-            self._on_estop(msg.payload)
-        else:
+        if msg.topic != self.topics.estop:
             self._events.put(("actions", msg.payload))
+            return
+        try:
+            self._on_estop(msg.payload)
+        except Exception:
+            # An exception out of a callback ends paho's network thread: no more e-stops,
+            # no reconnects. Say it loudly and keep the thread.
+            log.critical("robot %s: handling a fleet e-stop message raised", self.robot.name, exc_info=True)
 
     def _on_estop(self, payload: bytes) -> None:
-        """Hold first (here, on the network thread), then let the link thread disarm."""
+        """Hold first, then disarm, both here on the network thread (no thread hop)."""
         if not payload:
-            return  # a cleared retained message: nothing is asserted
+            return  # a cleared retained message: nothing is asserted (a hold stays)
         try:
-            _, actions = m.parse_instant_actions(payload, manufacturer=None, serial=None,
-                                                 known=(m.FLEET_ESTOP, m.FLEET_RELEASE))
+            header, actions = m.parse_instant_actions(payload, manufacturer=None, serial=None,
+                                                      known=(m.FLEET_ESTOP, m.FLEET_RELEASE))
         except m.MessageError as exc:
             self._events.put(("message_error", (f"fleet e-stop message refused: {exc}", None)))
             return
@@ -235,14 +265,26 @@ class FleetLink:
         if not good:
             return
         last = good[-1]  # one message says one thing: its last valid action wins
+        stamp = m.parse_timestamp(header["timestamp"])
         if last.action_type == m.FLEET_ESTOP:
             self._hold = {"operator": last.parameters["operator"], "reason": str(last.parameters.get("reason", "")),
                           "actionId": last.action_id, "since": m.timestamp()}
-            # The disarm starts from here too: the link thread may be busy publishing.
-            self._spawn(f"estop:{last.action_id}", self._disarm, ESTOP_CAUSE, self._hold)
-            self._events.put(("publish", None))
+            self._hold_stamp = stamp
+            self.estop_disarms += 1
+            # Disarm here: a hop to another thread costs a wake-up and a GIL hand-over
+            # on a loaded machine. This blocks paho's thread for the disarm (bounded by
+            # the robot's disarm timeout); the hold above already refuses every arm.
+            self._disarm(ESTOP_CAUSE, self._hold)
         else:
-            was, self._hold = self._hold, None
+            held = self._hold_stamp
+            if self._hold is not None and held is not None and (stamp is None or stamp < held):
+                # An older release (a replay, or one that crossed a newer e-stop) must not
+                # lift a newer hold; nor may one whose age cannot be read. Fail safe: held.
+                self._events.put(("message_error", (
+                    f"fleet release {last.action_id!r} refused: its timestamp {header['timestamp']!r} is not "
+                    f"after that of the e-stop holding this robot ({held.isoformat()})", last.action_id)))
+                return
+            was, self._hold, self._hold_stamp = self._hold, None, None
             if was is not None:
                 log.warning("robot %s: fleet e-stop released by %s: %s", self.robot.name,
                             last.parameters["operator"], last.parameters["reason"])
@@ -383,8 +425,6 @@ class FleetLink:
 
     def _disarm(self, cause: str, reason: object) -> None:
         """E-stop and deadman: a direct disarm (no command routing), like any e-stop."""
-        if cause == ESTOP_CAUSE:
-            self.estop_disarms += 1
         try:
             self.robot.emergency_disarm(cause=cause, reason=reason)
         except DisarmFailed as exc:

@@ -59,6 +59,15 @@ def timestamp(wall: float | None = None) -> str:
     return t.strftime("%Y-%m-%dT%H:%M:%S.") + f"{t.microsecond // 1000:03d}Z"
 
 
+def parse_timestamp(text: str) -> datetime | None:
+    """A header timestamp as an aware UTC datetime; None when it is not ISO 8601 with a zone."""
+    try:
+        t = datetime.fromisoformat(text.replace("Z", "+00:00") if text.endswith("Z") else text)
+    except ValueError:
+        return None
+    return t.astimezone(timezone.utc) if t.tzinfo is not None else None
+
+
 class Headers:
     """Per-topic headerIds: VDA 5050 counts 0, 1, 2... on each topic a sender publishes.
 
