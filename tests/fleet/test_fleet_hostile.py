@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import os
+import signal
 from typing import Any
 
 import paho.mqtt.client as mqtt
+import pytest
 
 from fleet_helpers import WAIT
 
 from beambots import safety
 from beambots.errors import SafetyError
-from beambots.fleet import Fleet, FleetClient
+from beambots.fleet import Fleet, FleetClient, FleetUnavailable
 from beambots.fleet import _messages as m
 from beambots.fleet._mqtt import VERSION, Topics
 
@@ -128,3 +131,42 @@ def test_a_hold_survives_a_broker_that_lost_its_retained_store(broker: Any, star
         assert fleet.wait_until(lambda vs: any(v.serial == "kept" and v.connection == m.ONLINE and v.held
                                                for v in vs), WAIT)
     assert _refused_arm(robot) == "fleet_estop"
+
+
+def test_acting_on_a_killed_robot_fails_at_once_not_at_the_timeout(broker: Any, sims: Any) -> None:
+    r = sims(broker.url, "killed")
+    # A timeout far past any test's patience: only the fail-fast path can pass this test.
+    with FleetClient(broker.url, timeout=3600.0) as fleet:
+        fleet.wait_for("killed")
+        fleet.act("killed", m.ARM, timeout=WAIT)
+        r.kill()
+        assert fleet.wait_until(lambda vs: any(v.serial == "killed" and v.connection == m.CONNECTION_BROKEN
+                                               for v in vs), WAIT)
+        with pytest.raises(FleetUnavailable) as e:
+            fleet.act("killed", m.DISARM)
+        assert e.value.code == "robot_offline"
+
+
+def test_a_frozen_broker_changes_nothing_locally_and_the_deadman_fires(broker: Any, start_robot: Any) -> None:
+    guarded = start_robot(Fleet(url=broker.url, serial_number="frozen-g", deadman=0.3, keepalive=1), "frozen-g")
+    plain = start_robot(Fleet(url=broker.url, serial_number="frozen-p", keepalive=1), "frozen-p")
+    for r in (guarded, plain):
+        assert r.fleet_link.wait_connected(WAIT)
+        safety.arm(r)
+    sub = guarded.subscribe(("state_machine",))
+    os.kill(broker.pid, signal.SIGSTOP)  # alive, socket open, answering nothing
+    try:
+        for _ in range(20):  # the local safety path runs while the broker is frozen
+            safety.disarm(plain)
+            safety.arm(plain)
+        while True:
+            msg = sub.get(timeout=WAIT)
+            assert msg is not None, "the deadman did not disarm while the broker was frozen"
+            if msg.payload.to_state == "disarmed":
+                break
+        assert guarded.safety_controller.last_causes("frozen-g")["disarm"] == "fleet_link_lost"
+        assert safety.state(plain) == "armed"
+    finally:
+        os.kill(broker.pid, signal.SIGCONT)
+    assert guarded.fleet_link.wait_connected(WAIT)
+    safety.disarm(plain)

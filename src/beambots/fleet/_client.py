@@ -304,22 +304,35 @@ class FleetClient:
 
         Raises:
             ActionFailed: FAILED (``code`` is the robot's ``actionResult``).
-            FleetUnavailable: ``timeout`` (no final state in time).
+            FleetUnavailable: ``timeout`` (no final state in time), ``robot_offline``
+                (the robot is, or went, OFFLINE or CONNECTION_BROKEN first).
             LookupError: unknown robot.
         """
         action_id = uuid.uuid4().hex
+        gone = (m.OFFLINE, m.CONNECTION_BROKEN)
+        view = self.find(robot)
+        if view.connection in gone:
+            raise FleetUnavailable("robot_offline", f"robot {view.key} is {view.connection}: nothing would "
+                                   f"receive {action_type}")
         view = self.send_actions(robot, [m.action(action_type, action_id, **parameters)])
         key = (view.manufacturer, view.serial)
         final = (m.FINISHED, m.FAILED)
 
         def done(_: Any) -> bool:
             a = self._robots[key].action(action_id)
-            return a is not None and a.get("actionStatus") in final
+            # A robot that drops off mid-action will never report it (a restarted one
+            # forgot it): stop waiting at once instead of at the timeout.
+            return (a is not None and a.get("actionStatus") in final) or self._robots[key].connection in gone
 
         if not self.wait_until(done, timeout):
             raise FleetUnavailable("timeout", f"robot {view.key}: no final state for {action_type} "
                                    f"(actionId {action_id}) within {self.timeout if timeout is None else timeout:g} s")
-        a = self.find(view.key).action(action_id) or {}
+        now = self.find(view.key)
+        a = now.action(action_id) or {}
+        if a.get("actionStatus") not in final:
+            raise FleetUnavailable("robot_offline", f"robot {view.key} went {now.connection} before reporting "
+                                   f"{action_type} (actionId {action_id}) done: its outcome is unknown, "
+                                   "read its state when it is back")
         if a.get("actionStatus") == m.FAILED:
             raise ActionFailed(str(a.get("actionResult")), f"robot {view.key}: {action_type} failed: "
                                f"{a.get('resultDescription') or a.get('actionResult')}")

@@ -22,7 +22,8 @@ class FleetUnavailable(BeambotsError):
     """The fleet cannot be used here: the extra is missing or the broker refused us.
 
     Attributes:
-        code: ``missing_extra``, ``unreachable``, ``refused`` or ``timeout``.
+        code: ``missing_extra``, ``unreachable``, ``refused``, ``timeout`` or
+            ``robot_offline``.
     """
 
     def __init__(self, code: str, message: str) -> None:
