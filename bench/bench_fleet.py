@@ -109,6 +109,7 @@ def main() -> None:
             line = s.next_line(WAIT)
             if line != f"ready {s.serial}":
                 raise RuntimeError(f"{s.serial}: {line!r}")
+        print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
         print(f"{a.robots} robot processes online in {time.monotonic() - t:.1f} s (broker pid {broker.pid})")
         try:
             with FleetClient(broker.url, timeout=WAIT) as fleet:
@@ -124,6 +125,8 @@ def main() -> None:
                 sockets = {by_pid[pid].serial: path for pid, path in op.find_sockets(runtime) if pid in by_pid}
                 fleet_last: list[float] = []
                 fleet_each: list[float] = []
+                stages: dict[str, list[float]] = {"publish -> link callback": [], "parse + hold": [],
+                                                  "hold -> disarm callback": []}
                 sock_last: list[float] = []
                 sock_each: list[float] = []
                 for i in range(a.estops):
@@ -134,6 +137,11 @@ def main() -> None:
                     starts = first_callbacks(sims)
                     fleet_each += [s - t0 for s in starts]
                     fleet_last.append(max(starts) - t0)
+                    for s, start in zip(sims, starts):
+                        received, held = s.estop_stamps
+                        stages["publish -> link callback"].append(received - t0)
+                        stages["parse + hold"].append(held - received)
+                        stages["hold -> disarm callback"].append(start - held)
                     fleet.wait_until(lambda vs: all(v.held and v.safety_state == "disarmed" for v in vs), WAIT)
                     fleet.release(operator="bench", reason="next round", wait=WAIT)
                     arm_all(fleet, names)
@@ -150,6 +158,10 @@ def main() -> None:
                       f"      {ms(pct(fleet_each, 50)):>9} / {ms(pct(fleet_each, 99)):>9}")
                 print(f"   operator sockets, robot by robot      {ms(pct(sock_last, 50)):>9} / {ms(pct(sock_last, 99)):>9}"
                       f"      {ms(pct(sock_each, 50)):>9} / {ms(pct(sock_each, 99)):>9}")
+                print("   where the fleet e-stop's time goes (each robot, p50 / p99):")
+                for stage, xs in stages.items():
+                    print(f"     {stage:<36}  {ms(pct(xs, 50)):>9} / {ms(pct(xs, 99)):>9}")
+                print(f"   load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
                 arm_all(fleet, names)
             t0 = time.monotonic_ns()

@@ -47,6 +47,8 @@ def test_every_shape_validates() -> None:
     assert [e["errorLevel"] for e in fatal["errors"]] == ["FATAL"]
     held = m.state(h.take("state"), snap(hold={"operator": "ann"}), [], [], [])
     assert held["safetyState"]["activeEmergencyStop"] == "REMOTE"
+    # A required value beambots does not measure is named as such for a controller that reads it.
+    assert held["beambots"]["unmeasured"] == ["powerSupply"]
     validate("factsheet", m.factsheet(h.take("factsheet"), series="x.Arm", description="An arm", state_interval=30.0))
     validate("instantActions", m.instant_actions(h.take("instantActions"),
                                                  [m.action(m.FORCE_DISARM, "a9", operator="ann", reason="ok")]))
@@ -64,6 +66,7 @@ def _msg(actions: object, **header: object) -> bytes:
     (b"[1]", "expected a JSON object"),
     (_msg([], headerId="1"), "headerId"),
     (_msg([], serialNumber="arm-8"), "addressed to acme/arm-8"),
+    (_msg([], headerId=True), "headerId"),
     (_msg({}), "'actions' missing or not a list"),
     (b" " * (m.MAX_PAYLOAD + 1), "larger than"),
 ])

@@ -5,11 +5,12 @@ Threads (each owned and joined by :meth:`FleetLink.close`):
 * paho's network thread (``loop_start``): connects, reconnects, receives. Its
   callbacks only record and enqueue, except for the fleet e-stop: it sets the hold at
   once (so an arm racing the e-stop is refused at its flip, through the ArmGate) and
-  starts the e-stop's disarm thread itself.
+  runs the e-stop's disarm itself, with no hop to another thread (paho's thread is
+  blocked for the disarm, which the robot's disarm timeout bounds).
 * ``beambots-fleet:<robot>``: publishes (connection, state, factsheet), parses instant
   actions and runs the deadman clock; it learns of the robot through the robot's
   pub/sub subscriptions (``("state_machine",)``, ``("safety", "error")``).
-* one short-lived thread per running instant action and per e-stop or deadman disarm
+* one short-lived thread per running instant action and per deadman disarm
   (they block for as long as the safety API does), at most :data:`MAX_RUNNING` actions
   at once.
 
@@ -107,6 +108,10 @@ class FleetLink:
         self._last_seen: tuple[Any, Any] = (None, None)  # (state, causes) last read
         self.deadman_disarms = 0
         self.estop_disarms = 0
+        # CLOCK_MONOTONIC ns of the last e-stop message's arrival in our callback and of
+        # its hold being set (the benchmark splits the e-stop's latency with them).
+        self.estop_received_ns: int | None = None
+        self.estop_held_ns: int | None = None
         self._closing = False
         self._subs: list[Any] = []
         user, password = fleet.credentials
@@ -241,6 +246,7 @@ class FleetLink:
         if msg.topic != self.topics.estop:
             self._events.put(("actions", msg.payload))
             return
+        self.estop_received_ns = time.monotonic_ns()
         try:
             self._on_estop(msg.payload)
         except Exception:
@@ -270,6 +276,7 @@ class FleetLink:
             self._hold = {"operator": last.parameters["operator"], "reason": str(last.parameters.get("reason", "")),
                           "actionId": last.action_id, "since": m.timestamp()}
             self._hold_stamp = stamp
+            self.estop_held_ns = time.monotonic_ns()
             self.estop_disarms += 1
             # Disarm here: a hop to another thread costs a wake-up and a GIL hand-over
             # on a loaded machine. This blocks paho's thread for the disarm (bounded by

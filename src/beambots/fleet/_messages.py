@@ -49,6 +49,9 @@ MISSING_PARAMETER = "missing_parameter"
 BUSY = "busy"
 OK = "ok"
 
+# Fields the schema requires that beambots does not measure (their values are fixed).
+UNMEASURED = ("powerSupply",)
+
 # Parameters beambots.forceDisarm requires (an acknowledgement names who and why).
 FORCE_PARAMETERS = ("operator", "reason")
 
@@ -157,7 +160,9 @@ def state(header: Mapping[str, Any], snap: Snapshot, actions: Sequence[ActionRec
         "orderId": "", "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": 0,
         "nodeStates": [], "edgeStates": [], "driving": False, "actionStates": [],
         "instantActionStates": [a.as_json() for a in actions],
-        # beambots measures no battery; a robot on mains reports a full, not charging supply.
+        # Required by the schema, with no value for "unknown": beambots measures no
+        # battery, so it reports a full supply that is not charging (a fleet controller
+        # then sends no charge orders) and names the field in beambots.unmeasured.
         "powerSupply": {"stateOfCharge": 100.0, "charging": False},
         "operatingMode": "AUTOMATIC",
         "errors": errors,
@@ -170,6 +175,7 @@ def state(header: Mapping[str, Any], snap: Snapshot, actions: Sequence[ActionRec
             "fleetEstop": dict(snap.hold) if snap.hold else None,
             "deadman": snap.deadman,
             "connectedSince": snap.connected_since,
+            "unmeasured": list(UNMEASURED),
         },
     }
 

@@ -21,6 +21,7 @@ from ..robot import Actuator, Joint, Link, Robot, Settings
 from ._config import Fleet
 
 _out = threading.Lock()
+_link: Any = None  # this process's robot's fleet link, once started (for the e-stop's stage stamps)
 
 
 def say(*words: object) -> None:
@@ -37,7 +38,11 @@ class SimServo(Actuator):
 
     @staticmethod
     def disarm(opts: Any) -> None:
-        say("callback", opts["serial"], opts["path"], time.monotonic_ns())
+        now = time.monotonic_ns()
+        link = _link
+        received = getattr(link, "estop_received_ns", None) or 0
+        held = getattr(link, "estop_held_ns", None) or 0
+        say("callback", opts["serial"], opts["path"], now, received, held)
 
 
 class SimArmBase(Robot):
@@ -60,9 +65,10 @@ def main(argv: list[str] | None = None) -> int:
                   ca_file=a.ca_file, state_interval=a.state_interval)
     cls = type("SimArm", (SimArmBase,), {"settings": Settings(fleet=fleet), "__module__": __name__,
                                          "__doc__": SimArmBase.__doc__})
+    global _link
     robot = cls.start(name=a.serial)
     try:
-        link = robot.fleet_link
+        link = _link = robot.fleet_link
         if link.wait_connected(60.0):
             say("ready", a.serial)
         else:
@@ -88,6 +94,7 @@ class SimProcess:
     def __init__(self, url: str, serial: str, *extra: str, wait_ready: bool = True,
                  ready_timeout: float = 60.0, env: dict[str, str] | None = None) -> None:
         self.serial = serial
+        self.estop_stamps = (0, 0)
         self.proc = subprocess.Popen([sys.executable, "-m", "beambots.fleet._sim", "--url", url, "--serial", serial,
                                       *extra], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, text=True, env=env)
@@ -115,15 +122,20 @@ class SimProcess:
         return self.lines.get(timeout=timeout)
 
     def callbacks(self, n: int, timeout: float = 60.0) -> list[tuple[str, int]]:
-        """The next ``n`` disarm-callback starts: (path, CLOCK_MONOTONIC ns)."""
+        """The next ``n`` disarm-callback starts: (path, CLOCK_MONOTONIC ns).
+
+        ``estop_stamps`` is then (received, held) of the link's last e-stop message
+        as that robot saw them at its last callback (0 when it had none).
+        """
         got: list[tuple[str, int]] = []
         while len(got) < n:
             line = self.next_line(timeout)
             if not line:
                 raise RuntimeError(f"simulated robot {self.serial} ended")
             if line.startswith("callback "):
-                _, _, path, ns = line.split()
+                _, _, path, ns, received, held = line.split()
                 got.append((path, int(ns)))
+                self.estop_stamps = (int(received), int(held))
         return got
 
     def stop(self, timeout: float = 60.0) -> None:
