@@ -170,3 +170,24 @@ def test_a_frozen_broker_changes_nothing_locally_and_the_deadman_fires(broker: A
         os.kill(broker.pid, signal.SIGCONT)
     assert guarded.fleet_link.wait_connected(WAIT)
     safety.disarm(plain)
+
+
+def test_a_duplicate_action_id_after_a_reconnect_is_not_run_again(broker: Any, start_robot: Any) -> None:
+    robot = start_robot(Fleet(url=broker.url, serial_number="again"), "again")
+    assert robot.fleet_link.wait_connected(WAIT)
+    arm = m.action(m.ARM, "once-only")
+    with FleetClient(broker.url) as fleet:
+        fleet.wait_for("again")
+        fleet.send_actions("again", [arm])
+        assert fleet.wait_until(lambda vs: any(v.serial == "again" and (v.action("once-only") or {}).get(
+            "actionStatus") == m.FINISHED for v in vs), WAIT)
+        fleet.act("again", m.DISARM)
+    broker.recorder.close()
+    broker.kill()
+    broker.restart()
+    assert robot.fleet_link.wait_connected(WAIT)
+    with FleetClient(broker.url) as fleet:
+        fleet.wait_for("again")
+        fleet.send_actions("again", [arm])  # replayed on the new connection
+        fleet.act("again", m.STATE_REQUEST)  # answered after the duplicate was read
+    assert safety.state(robot) == "disarmed"
