@@ -1,8 +1,8 @@
 """The z3 encoding of a safety spec's transition relation.
 
 Kept small and free of any particular obligation so that robot-level checkers
-(issue 5: a robot's command table and custom operational states, checked together
-with this spec) can build on it: they get the sorts, the relation, a BMC unroller
+(a robot's command table and custom operational states, checked together with this
+spec; ``proofs/robot.py``) can build on it: they get the sorts, the relation, a BMC unroller
 and trace decoding, and add their own sorts and facts in :attr:`Encoding.ctx`.
 
 The relation is encoded as a set of *claims* rather than a function: every
@@ -24,10 +24,14 @@ import z3
 from beambots.errors import SpecError
 from beambots.spec import STATE_KINDS, Spec, StateDef
 
+from ._closed_world import LIVE_KINDS, is_added_event
+
 NO_OUTCOME = "(no outcome)"
 """Trace token for a (state, event) pair the spec gives no outcome."""
 
 RUN_CALLBACKS = "run_callbacks"
+CANCEL_COMMANDS = "cancel_commands"
+ACKNOWLEDGE = "acknowledge"
 
 Key = TypeVar("Key", bound=Hashable)
 
@@ -152,6 +156,11 @@ class Encoding:
         self._cache: dict[tuple[object, ...], z3.ExprRef] = {}
         self._eq_cache: dict[int, list[z3.BoolRef]] = {}
         self._edge_cache: dict[tuple[object, ...], list[tuple[str, str, bool]]] = {}
+        # False: obligations only say whether they hold (mutation scoring), and a failure
+        # skips the search for its shortest trace from the initial state.
+        self.traces = True
+        # Non-vacuity witnesses already found, by antecedent (shared by obligations).
+        self.witnesses: dict[str, Any] = {}
 
     # -- construction checks -------------------------------------------------------
 
@@ -308,6 +317,18 @@ class Encoding:
         if known is not None:
             return z3.BoolVal(pred(known), self.ctx)
         return self._or([eq for k, eq in zip(self.claims, self._claim_eqs(c)) if pred(k)])
+
+    def rejects_with(self, c: z3.ExprRef, code: str) -> z3.BoolRef:
+        """Claim ``c`` is a rejection with code ``code``."""
+        return self._claim_pred(c, lambda k: k.target is None and k.reject == code)
+
+    def is_live(self, s: z3.ExprRef) -> z3.BoolRef:
+        """``s`` is a state in which hardware may be live (any kind but ``safe``)."""
+        return self._state_pred(s, lambda d: d.kind in LIVE_KINDS)
+
+    def is_added_event(self, e: z3.ExprRef) -> z3.BoolRef:
+        """``e`` is an event the closed vocabulary does not have (held to what it does)."""
+        return self._or([self._eq(e, v) for n, v in self.events.items() if is_added_event(n)])
 
     def is_safe(self, s: z3.ExprRef) -> z3.BoolRef:
         return self.is_kind(s, "safe")

@@ -1,7 +1,9 @@
-"""Mutation score: how many catalogued mistakes the obligations catch.
+"""The named catalogue's score: which obligation refuses each catalogued mistake.
 
 A mutant is *killed* by an obligation that fails on the mutant but holds on the
 unmutated spec, so a spec that already fails an obligation cannot inflate the score.
+The catalogue tells stories (one plausible mistake each, with the obligation that
+catches it); the gate is the systematic mutation of ``_systematic``.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass, field
 from beambots.spec import Spec
 
 from ._obligations import DEFAULT_DEPTH, ObligationResult, check_all
+from ._systematic import first_kill, kill_order
 from .mutants import MUTANTS, Mutant, MutantNotApplicable
 
 
@@ -63,8 +66,12 @@ class MutationReport:
 
 
 def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS,
-                   depth: int = DEFAULT_DEPTH) -> MutationReport:
+                   depth: int = DEFAULT_DEPTH, first_only: bool = False) -> MutationReport:
     """Apply every mutant to ``spec`` and check which obligations catch it.
+
+    With ``first_only`` each mutant is tried until one obligation refuses it (no trace
+    searched): ``killed_by`` names that one and ``failures`` is empty. That is what
+    ``verify`` prints; the full form (every killer, with traces) is for the tests.
 
     Raises:
         SpecError: the unmutated spec names an unknown invariant.
@@ -72,6 +79,7 @@ def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS,
     baseline = check_all(spec, depth=depth)
     held = {r.name for r in baseline if r.holds}
     failures = [r.name for r in baseline if not r.holds]
+    order = [r.name for r in baseline]
     rows: list[MutantRow] = []
     skipped: list[tuple[str, str]] = []
     for mutant in mutants:
@@ -79,6 +87,10 @@ def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS,
             mutated = mutant(spec)
         except MutantNotApplicable as exc:
             skipped.append((mutant.name, str(exc)))
+            continue
+        if first_only:
+            killer, _why = first_kill(mutated, kill_order(sorted(held, key=order.index)), depth)
+            rows.append(MutantRow(mutant.name, [killer] if killer else []))
             continue
         caught = [r for r in check_all(mutated, depth=depth) if not r.holds and r.name in held]
         rows.append(MutantRow(mutant.name, [r.name for r in caught], caught))

@@ -49,34 +49,60 @@ def cmd_verify(args: argparse.Namespace) -> int:
     from .specdiff import looks_like_robot
 
     if args.target and not Path(args.target).exists() and looks_like_robot(args.target):
-        robot_proofs = _need("beambots_proofs.robot")
+        robot_proofs = _need("beambots_proofs.robot", "proofs")
         return robot_proofs.main([args.target, *(["--spec", args.spec] if args.spec else [])])
     from .spec import load_spec
 
-    proofs = _need("beambots_proofs")
-    generator = _need("beambots_generator")
+    proofs = _need("beambots_proofs", "proofs")
     spec_path = _spec_path(args.target)
     t0 = time.perf_counter()
     spec = load_spec(spec_path)
+    listed_path = Path(args.equivalents) if args.equivalents else proofs.equivalents_path(spec_path)
+    listed = proofs.load_equivalents(listed_path)  # a malformed list is bad input (exit 2), found first
+    if args.list_survivors:
+        return _list_survivors(proofs, spec, listed, listed_path, args)
     print(f"spec {spec_path}: {len(spec.states)} states, {len(spec.events)} events, "
           f"{len(spec.outcomes)} pairs, {len(spec.invariants)} invariants (sha256:{spec.sha256[:12]})")
     results = proofs.check_all(spec, depth=args.depth)
-    mutation = proofs.mutation_score(spec)
-    print(proofs.format_report(results, mutation))
-    ok = all(r.holds for r in results) and mutation.killed == mutation.total
+    proved = all(r.holds for r in results)
+    catalogue = proofs.mutation_score(spec, depth=args.depth, first_only=True) if proved else None
+    print(proofs.format_report(results, catalogue))
+    gate = proofs.judge(proofs.systematic_score(spec, depth=args.depth, workers=args.jobs,
+                                                use_cache=not args.no_cache), listed)
+    print(proofs.format_systematic(gate, str(listed_path)))
+    ok = proved and gate.ok
     if args.no_drift:
         print("drift check skipped (--no-drift)")
     else:
+        generator = _need("beambots_generator")
         drift = generator.check_drift(spec, _generated_dir(spec_path))
         if drift:
             ok = False
             print(f"generated code drifted ({len(drift)} file(s)):")
             for d in drift:
-                print(f"  {d}")
+                # Regenerating is the fix only for a proved spec: `generate` refuses the others.
+                print(f"  {d}" if proved else f"  {d.path or d.file}: {d.reason} (do not regenerate: the spec "
+                      "fails its proofs; fix the spec first, `make generate` refuses it until then)")
         else:
             print("generated code matches the spec (no drift)")
     print(f"verify: {'ok' if ok else 'FAILED'} in {time.perf_counter() - t0:.2f} s")
     return 0 if ok else 1
+
+
+def _list_survivors(proofs, spec, listed, listed_path: Path, args: argparse.Namespace) -> int:
+    """``verify --list-survivors``: candidate entries for every unlisted survivor (TOML on
+    stdout, reasons left as a placeholder ``verify`` refuses), stale entries as comments."""
+    gate = proofs.judge(proofs.systematic_score(spec, depth=args.depth, workers=args.jobs,
+                                                use_cache=not args.no_cache), listed)
+    if gate.score.baseline_failures:
+        print(proofs.format_systematic(gate, str(listed_path)), file=sys.stderr)
+        return 1
+    print(f"# {len(gate.unlisted)} survivor(s) {listed_path} does not list; review each, write its reason,")
+    print("# then merge the entries into the file (or add an obligation that kills the edit).")
+    for m, why in gate.stale:
+        print(f"# stale: {m}: {why}")
+    print(proofs.candidates(gate.unlisted))
+    return 1 if gate.unlisted else 0
 
 
 def cmd_generate(args: argparse.Namespace) -> int:
@@ -86,6 +112,19 @@ def cmd_generate(args: argparse.Namespace) -> int:
     spec_path = _spec_path(args.spec)
     spec = load_spec(spec_path)
     out = Path(args.out) if args.out else _generated_dir(spec_path)
+    proofs = _need("beambots_proofs", "proofs")
+    failed = [r for r in proofs.check_all(spec) if not r.holds]
+    if failed:
+        print(f"{spec_path} fails {len(failed)} proof obligation(s):", file=sys.stderr)
+        for r in failed:
+            print(f"  FAILS  {r.name}: {r.message}" + (f"\n         trace: {r.trace_text}" if r.trace else ""),
+                  file=sys.stderr)
+        if not args.force:
+            print(f"generate: refused: nothing written to {out} (code generated from an unproven spec would "
+                  "run robots; fix the spec, or pass --force for an experiment)", file=sys.stderr)
+            return 1
+        print("WARNING: --force: writing code generated from a spec that FAILS its proofs; do not commit it, "
+              "do not run a robot with it", file=sys.stderr)
     written = generator.write_all(spec, out)
     for f in written:
         print(f"wrote {f}")
@@ -115,18 +154,31 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     v = sub.add_parser("verify", help="prove the spec (or a robot definition), score mutants, check drift",
-                       description="Load and validate the spec, run every z3 proof obligation and the "
-                       "mutation catalogue, and fail if src/beambots/_generated/ drifted from the spec. "
+                       description="Load and validate the spec, run every z3 proof obligation, generate every "
+                       "single edit of the spec and fail on one no obligation refuses unless the reviewed "
+                       "equivalent-mutants.toml explains it, and fail if src/beambots/_generated/ drifted. "
                        "With module:RobotClass, prove that robot's definition together with the spec.")
     v.add_argument("target", nargs="?", help="spec file (default: spec/safety.toml) or module:RobotClass")
     v.add_argument("--spec", help="with module:RobotClass, the safety spec to check it against")
     v.add_argument("--depth", type=int, default=12, help="bounded model-checking depth (default 12)")
     v.add_argument("--no-drift", action="store_true", help="skip the generated-code drift check")
+    v.add_argument("--equivalents", metavar="PATH",
+                   help="the reviewed list of harmless mutants (default: equivalent-mutants.toml beside the spec)")
+    v.add_argument("--list-survivors", action="store_true",
+                   help="print candidate [[equivalent]] entries for every survivor the list does not explain "
+                   "(reasons left for a reviewer to write) and exit")
+    v.add_argument("--no-cache", action="store_true", help="recompute the systematic mutation score")
+    v.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="processes for the systematic mutation (default: the CPU count, at most 4)")
     v.set_defaults(func=cmd_verify)
 
-    g = sub.add_parser("generate", help="rewrite src/beambots/_generated/ from the spec")
+    g = sub.add_parser("generate", help="rewrite src/beambots/_generated/ from a proved spec",
+                       description="Prove the spec's obligations, then rewrite src/beambots/_generated/. "
+                       "A spec that fails a proof is refused and nothing is written (exit 1).")
     g.add_argument("spec", nargs="?", help="spec file (default: spec/safety.toml)")
     g.add_argument("--out", help="output folder (default: src/beambots/_generated beside the spec)")
+    g.add_argument("--force", action="store_true",
+                   help="write even when the spec fails its proofs (experiments only; says so loudly)")
     g.set_defaults(func=cmd_generate)
 
     d = sub.add_parser("diagram", help="print the Mermaid state diagram of the spec")
