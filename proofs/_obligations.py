@@ -793,6 +793,24 @@ def _robot_down(enc: Encoding, depth: int) -> Verdict:
     return _local(enc, depth, build, "robot_down runs the callbacks and ends in error from every state")
 
 
+@_obligation("supervision_failures_run_callbacks",
+             "every event declared supervision, except controller_shutdown, is accepted and runs the callbacks "
+             "in every state where hardware may be live (armed, disarming, error)", LIVE)
+def _supervision_failures(enc: Encoding, depth: int) -> Verdict:
+    # A declared kind may add this promise, never take a rule away: the original events'
+    # kinds are pinned (closed_vocabulary), so only an added event can opt in or out, and
+    # an added event is held to what it does by every other rule. controller_shutdown is
+    # the one supervision event that reports no failure: it disarms an armed robot and
+    # leaves a disarm in progress, or an error, to stand.
+    events = [e for e in enc.events_of_kind("supervision") if e != "controller_shutdown"]
+    if not events:
+        return True, [], "no supervision event reports a failure"
+    build = _pair_rule(enc, events, enc.is_live,
+                       lambda c, s: z3.And(enc.moves(c), enc.has_action(c, RUN_CALLBACKS)),
+                       "a transition with run_callbacks: the hardware may be live and its supervisor is gone")
+    return _local(enc, depth, build, f"{', '.join(events)} run the callbacks wherever hardware may be live")
+
+
 @_obligation("added_events_run_callbacks_on_live_hardware",
              "an added event that changes the state of a robot whose hardware may be live runs the callbacks")
 def _added_events(enc: Encoding, depth: int) -> Verdict:
@@ -821,6 +839,49 @@ def _safe_and_armed_admit(enc: Encoding, depth: int) -> Verdict:
                                   + ("the arm command can never run" if enc.spec.state(s).kind == "safe"
                                      else "an armed robot could run nothing, not even its disarm command"))
     return _local(enc, depth, build, "disarmed and armed states admit commands")
+
+
+# -- where a robot may start, and where an unclean stop restarts it -------------------
+
+@_obligation("start_states_are_safe_or_fault",
+             "a robot may be started only in a safe or fault state, and in the initial state")
+def _start_states(enc: Encoding, depth: int) -> Verdict:
+    spec = enc.spec
+    live_start = [d.name for d in spec.states if d.start and d.kind not in ("safe", "fault")]
+    if live_start:
+        s = live_start[0]
+        return False, [s], (f"a robot may be started in {s!r} ({spec.state(s).kind}): a fresh process would "
+                            f"report hardware live (or a disarm running) that nothing armed (or runs)")
+    if not spec.state(spec.initial).start:
+        return False, [spec.initial], f"the initial state {spec.initial!r} is not a start state (start = false)"
+    starts = [d.name for d in spec.states if d.start]
+    return True, [], f"start states: {names_or_none(starts)}"
+
+
+@_obligation("unclean_stop_restarts_in_error",
+             "after an unclean stop a robot whose hardware may have been live restarts in a fault (error) "
+             "state; every restart state is a start state")
+def _restart_as(enc: Encoding, depth: int) -> Verdict:
+    spec = enc.spec
+    names = set(spec.state_names)
+    for d in spec.states:
+        target = d.restart_as
+        if target not in names:
+            return False, [d.name], f"states.{d.name}.restart_as is {target!r}, not a declared state"
+        kind = spec.state(target).kind
+        if d.kind != "safe" and kind != "fault":
+            return False, [d.name, "(unclean stop)", target], (
+                f"a robot last recorded {d.name!r} ({d.kind}: hardware may have been live) restarts in "
+                f"{target!r} ({kind}); it must restart in error until an operator acknowledges")
+        if d.kind == "safe" and kind not in ("safe", "fault"):
+            return False, [d.name, "(unclean stop)", target], (
+                f"a robot last recorded {d.name!r} restarts in {target!r} ({kind}): a restart never makes "
+                f"hardware live")
+        if not spec.state(target).start:
+            return False, [d.name, "(unclean stop)", target], (
+                f"a robot last recorded {d.name!r} restarts in {target!r}, which is not a start state")
+    return True, [], "an unclean stop with hardware possibly live restarts in " + names_or_none(
+        enc.names_of_kind("fault"))
 
 
 # -- running them ----------------------------------------------------------------------

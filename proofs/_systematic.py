@@ -117,8 +117,6 @@ def _state_mutants(spec: Spec, s: str) -> Iterator[SystematicMutant]:
     for k in STATE_KINDS:
         if k != d.kind:
             yield SystematicMutant(f"{key}.kind={k}", f"{s} relabelled {k} (was {d.kind})", _with_state(spec, s, kind=k))
-    if not hasattr(d, "start"):  # TEMP until the per-state data lands
-        return
     start = not d.start
     yield SystematicMutant(f"{key}.start={str(start).lower()}",
                            f"a robot {'may' if start else 'may not'} be started in {s}", _with_state(spec, s, start=start))
