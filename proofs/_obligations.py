@@ -698,7 +698,11 @@ def _every_disarm_concludes(enc: Encoding, depth: int) -> Verdict:
                       z3.Or(stuck_outcome, parked))
 
         def decode(m: z3.ModelRef) -> tuple[list[str], str]:
-            tail = path.decode(m)[1:]
+            toks = path.decode(m)
+            tail: list[str] = []
+            for i in range(1, len(toks), 2):  # a self-edge is a stutter here: leave it out
+                if toks[i + 1] != (tail[-1] if tail else toks[0]):
+                    tail += toks[i:i + 2]
             last = enc.state_name(m, end)
             if enc.holds_in(m, parked):
                 return tail + ["(forever)", last], (

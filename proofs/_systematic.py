@@ -245,22 +245,32 @@ def _score_in_processes(spec: Spec, ids: Sequence[str], held: Sequence[str], dep
     (one cell's edits) cost alike, so each worker gets a fair share.
     """
     chunks = [list(ids[i::n]) for i in range(n)]
-    procs = []
-    for chunk in chunks:
-        p = subprocess.Popen([sys.executable, "-m", "beambots_proofs._worker"], stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE)
-        assert p.stdin is not None
-        p.stdin.write(pickle.dumps((spec, chunk, list(held), depth)))
-        p.stdin.close()
-        procs.append(p)
+    procs: list[subprocess.Popen[bytes]] = []
     found: dict[str, tuple[str | None, str]] = {}
-    for p in procs:
-        assert p.stdout is not None
-        out = p.stdout.read()
-        if p.wait() != 0:
-            raise RuntimeError(f"a systematic mutation worker failed (exit status {p.returncode})")
-        for i, k, w in json.loads(out):
-            found[i] = (k, w)
+    try:
+        for chunk in chunks:
+            p = subprocess.Popen([sys.executable, "-m", "beambots_proofs._worker"], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE)
+            procs.append(p)
+            assert p.stdin is not None
+            with p.stdin:
+                p.stdin.write(pickle.dumps((spec, chunk, list(held), depth)))
+        for p in procs:
+            assert p.stdout is not None
+            with p.stdout:
+                out = p.stdout.read()
+            if p.wait() != 0:
+                raise RuntimeError(f"a systematic mutation worker failed (exit status {p.returncode})")
+            for i, k, w in json.loads(out):
+                found[i] = (k, w)
+    finally:
+        for p in procs:  # only on a failure is one still running: never leave it behind
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+            for f in (p.stdin, p.stdout):
+                if f is not None and not f.closed:
+                    f.close()
     return [(i, *found[i]) for i in ids]
 
 
@@ -274,8 +284,9 @@ def _fingerprint(spec: Spec, depth: int) -> str:
     """Cache key: the spec's semantics (not its bytes: comments do not matter), the depth,
     and the source of the proofs and of the spec model (a change there re-scores)."""
     h = hashlib.sha256()
-    h.update(repr((spec.name, spec.initial, spec.states, spec.events, sorted(spec.outcomes.items()), depth))
-             .encode())
+    # Order-free: reordering tables or rows changes nothing a mutant sees.
+    h.update(repr((spec.name, spec.initial, sorted(spec.states, key=lambda d: d.name),
+                   sorted(spec.events, key=lambda d: d.name), sorted(spec.outcomes.items()), depth)).encode())
     here = Path(__file__).resolve().parent
     import beambots.spec as spec_pkg
 
@@ -318,9 +329,9 @@ def systematic_score(spec: Spec, *, depth: int = DEFAULT_DEPTH, workers: int | N
     path = cache_dir() / f"systematic-{key}.json"
     if use_cache and path.is_file():
         try:
-            data = json.loads(path.read_text())
-            kills = tuple(Kill(i, descriptions[i], k, w) for i, k, w in data["kills"])
-            if [k.id for k in kills] == [m.id for m in mutants]:
+            data = {i: (k, w) for i, k, w in json.loads(path.read_text())["kills"]}
+            if set(data) == set(descriptions):
+                kills = tuple(Kill(m.id, m.description, *data[m.id]) for m in mutants)
                 return SystematicScore(kills, time.perf_counter() - t0, True)
         except (OSError, ValueError, KeyError, TypeError):
             pass  # a damaged cache entry is recomputed

@@ -6,6 +6,8 @@ every mutant) is a few seconds, and most tests only read it.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,20 @@ from beambots_proofs import MutationReport, ObligationResult, check_all, mutatio
 
 REPO = Path(__file__).resolve().parents[2]
 SPEC_PATH = REPO / "spec" / "safety.toml"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _systematic_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """One systematic-mutation cache for the session, never the user's: the first run on
+    the real spec's semantics pays, every other (harmless edits included) reads it."""
+    folder = tmp_path_factory.mktemp("systematic-cache")
+    old = os.environ.get("BEAMBOTS_CACHE_DIR")
+    os.environ["BEAMBOTS_CACHE_DIR"] = str(folder)
+    yield folder
+    if old is None:
+        os.environ.pop("BEAMBOTS_CACHE_DIR", None)
+    else:
+        os.environ["BEAMBOTS_CACHE_DIR"] = old
 
 
 @pytest.fixture(scope="session")

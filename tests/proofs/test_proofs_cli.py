@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -28,9 +29,11 @@ def test_good_spec_exits_0_with_full_score() -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
     for name in OBLIGATIONS:
-        assert any(line.startswith(f"  holds  {name}  (") and line.endswith(" ms)") for line in lines), name
-    assert f"mutation score: {len(MUTANTS)}/{len(MUTANTS)}" in lines
-    assert "FAILS" not in proc.stdout
+        assert any(re.match(rf"  holds  {name}  \(\d+\.\d ms\)(  witness: disarmed.*)?$", line)
+                   for line in lines), name
+    assert f"catalogue: {len(MUTANTS)}/{len(MUTANTS)} named mistakes refused" in lines
+    assert any(re.match(r"systematic mutation: (\d+)/(\d+) killed, (\d+) equivalent", line) for line in lines)
+    assert "FAILS" not in proc.stdout and "UNLISTED" not in proc.stdout
 
 
 def test_loadable_but_unsafe_spec_exits_1_with_a_trace(tmp_path: Path) -> None:
@@ -72,7 +75,7 @@ def test_missing_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 def test_no_mutants_flag_and_depth(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([str(SPEC_PATH), "--no-mutants", "--depth", "14"]) == 0
     out = capsys.readouterr().out
-    assert "BMC depth 14" in out and "mutation score" not in out
+    assert "BMC depth 14" in out and "catalogue" not in out and "systematic" not in out
 
 
 def test_bad_depth_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
@@ -86,7 +89,9 @@ def test_format_report_lines(results: dict[str, ObligationResult], mutation: Mut
     text = format_report(list(results.values()), mutation)
     lines = text.splitlines()
     assert lines[0].startswith("  holds  totality  (") and lines[0].endswith(" ms)")
-    assert lines[-1] == f"mutation score: {mutation.total}/{mutation.total}"
+    assert lines[2].startswith("  holds  no_arm_from_error  (")
+    assert lines[2].endswith("  witness: disarmed -topology_down-> error")
+    assert lines[-1] == f"catalogue: {mutation.total}/{mutation.total} named mistakes refused"
     assert f"obligations: {len(OBLIGATIONS)}/{len(OBLIGATIONS)} hold" in lines
 
 
@@ -98,7 +103,7 @@ def test_format_report_shows_failures_and_survivors(spec: Spec) -> None:
     assert "  FAILS  no_arm_from_error  (" in text
     assert "         trace: disarmed -topology_down-> error -arm-> armed" in text
     assert "         why:   (error, arm) is a transition to 'armed'" in text
-    assert "mutation score: 1/2 (survivors: callbacks_ok_noop)" in text
+    assert "catalogue: 1/2 named mistakes refused (survivors: callbacks_ok_noop)" in text
 
 
 def test_public_names_exported_once() -> None:

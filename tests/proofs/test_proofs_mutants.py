@@ -53,6 +53,8 @@ EXPECTED: dict[str, set[str]] = {
 
 # Obligations whose failure has no trace: nothing reaches the missing state.
 NO_TRACE = {"all_states_reachable"}
+# Obligations about declarations, not runs: their failure names the declaration.
+DECLARATIONS = {"closed_vocabulary", "start_states_are_safe_or_fault", "unclean_stop_restarts_in_error"}
 
 
 def _failures(mutation: MutationReport, name: str) -> dict[str, ObligationResult]:
@@ -89,8 +91,10 @@ def test_counterexample_starts_at_initial_and_explains(spec: Spec, mutation: Mut
     initial = mutant(spec).initial
     for r in _failures(mutation, name).values():
         assert r.message, r.name
-        if r.name in NO_TRACE:
+        if r.name in NO_TRACE or r.vacuous:
             assert r.trace == []
+            continue
+        if r.name in DECLARATIONS:
             continue
         assert r.trace[0] == initial, (r.name, r.trace)
         assert len(r.trace) % 2 == 1, (r.name, r.trace)
@@ -180,7 +184,8 @@ def test_a_failing_baseline_is_reported_first_and_does_not_count(spec: Spec) -> 
     broken = next(m for m in MUTANTS if m.name == "arm_from_error")(spec)
     report = mutation_score(broken, mutants=[m for m in MUTANTS if m.name in {"arm_in_error_is_noop",
                                                                             "missing_pair"}])
-    assert set(report.baseline_failures) == {"no_arm_from_error", "armed_after_error_needs_force_disarm"}
+    assert set(report.baseline_failures) == {"no_arm_from_error", "armed_after_error_needs_force_disarm",
+                                             "public_rejection_codes"}
     assert not report.perfect
     rows = {r.mutant: r.killed_by for r in report.rows}
     # no_arm_from_error already fails on the baseline, so it kills nothing here.
