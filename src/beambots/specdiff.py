@@ -5,7 +5,7 @@ states, events, every (state, event) outcome, admission, invariants, and each pr
 obligation's status on both sides (an obligation that held and now fails is the
 headline, with the counterexample trace of the new side). See ``docs/spec-diff.md``.
 
-Pipeline (STYLE.md "parse → model → validate → render"): :func:`load_side` turns an
+Pipeline (parse → model → validate → render): :func:`load_side` turns an
 argument into a :class:`Side` (a :class:`~beambots.spec.Spec` or a robot
 definition); :func:`diff_specs` / :func:`diff_robots` compare the models into
 :class:`Change` rows; :func:`compare_obligations` pairs the proofs' results;
@@ -22,8 +22,9 @@ How a side argument is read (first rule that applies wins):
    means the index, as in git);
 4. anything else is an error naming the argument (exit status 2).
 
-Exit status of :func:`main`: 0 when nothing that held now fails, 1 when an obligation
-regressed, 2 on bad input (malformed TOML, unknown revision or path, unimportable module).
+Exit status of :func:`main`: 0 when nothing changed semantically, 1 when a change needs
+review (weakening edits are named in the headline) or an obligation regressed, 2 on bad
+input (malformed TOML, unknown revision or path, unimportable module).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ __all__ = [
 JSON_FORMAT = "beambots-spec-diff/1"
 """Value of the ``format`` key of :func:`render_json`; bumped on any incompatible change."""
 
-DEFAULT_DEPTH = 12  # DESIGN.md "Proof obligations": the temporal bound is at least 12.
+DEFAULT_DEPTH = 12  # the temporal obligations' bound is at least 12 (docs/proofs.md)
 
 _DOTTED = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*\Z")
 
@@ -231,6 +232,13 @@ class Change:
         state: the state concerned, when there is one.
         event: the event concerned, when there is one.
         semantic: False for documentation-only edits (doc strings, rationales).
+        weakens: the edit is one a systematic mutant makes (a retarget, a transition
+            turned into a rejection or back, a dropped or reordered action, a changed code,
+            admission, kind, start state, restart rule or initial state, or a removal): it
+            can make a robot less safe even while every obligation holds, so it is flagged
+            for review in the headline.
+        mutant: the id of the systematic mutant this edit is (``on.armed.disarm:-cancel_commands``),
+            when it is exactly one.
     """
 
     kind: str
@@ -240,15 +248,24 @@ class Change:
     state: str | None = None
     event: str | None = None
     semantic: bool = True
+    weakens: bool = False
+    mutant: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {"kind": self.kind, "key": self.key, "old": self.old, "new": self.new,
-                "state": self.state, "event": self.event, "semantic": self.semantic}
+                "state": self.state, "event": self.event, "semantic": self.semantic,
+                "weakens": self.weakens, "mutant": self.mutant}
+
+    def phrase(self) -> str:
+        """The edit in a few words for the headline: ``on.error.arm: reject in_error became → armed``."""
+        return f"{self.key}: {self.old or '(absent)'} became {self.new or '(absent)'}"
 
 
 _KIND_TITLES = {
     "machine_name_changed": "machine renamed",
     "initial_changed": "initial state changed",
+    "start_changed": "start state changed",
+    "restart_changed": "restart rule changed",
     "state_added": "state added",
     "state_removed": "state removed",
     "state_kind_changed": "state kind changed",
@@ -303,7 +320,8 @@ def diff_specs(old: Spec, new: Spec) -> list[Change]:
     if old.name != new.name:
         out.append(Change("machine_name_changed", "machine.name", old.name, new.name))
     if old.initial != new.initial:
-        out.append(Change("initial_changed", "machine.initial", old.initial, new.initial))
+        out.append(Change("initial_changed", "machine.initial", old.initial, new.initial, weakens=True,
+                          mutant=f"machine.initial={new.initial}"))
     if old.doc != new.doc:
         out.append(Change("doc_changed", "machine.doc", old.doc, new.doc, semantic=False))
 
@@ -315,13 +333,21 @@ def diff_specs(old: Spec, new: Spec) -> list[Change]:
         if a is None:
             out.append(Change("state_added", key, None, _state_text(b), state=name))
         elif b is None:
-            out.append(Change("state_removed", key, _state_text(a), None, state=name))
+            out.append(Change("state_removed", key, _state_text(a), None, state=name, weakens=True))
         else:
             if a.kind != b.kind:
-                out.append(Change("state_kind_changed", f"{key}.kind", a.kind, b.kind, state=name))
+                out.append(Change("state_kind_changed", f"{key}.kind", a.kind, b.kind, state=name, weakens=True,
+                                  mutant=f"{key}.kind={b.kind}"))
             if a.admits_commands != b.admits_commands:
                 out.append(Change("admission_changed", f"{key}.admits_commands", _admits(a.admits_commands),
-                                  _admits(b.admits_commands), state=name))
+                                  _admits(b.admits_commands), state=name, weakens=True,
+                                  mutant=f"{key}.admits_commands={str(b.admits_commands).lower()}"))
+            if a.start != b.start:
+                out.append(Change("start_changed", f"{key}.start", str(a.start).lower(), str(b.start).lower(),
+                                  state=name, weakens=True, mutant=f"{key}.start={str(b.start).lower()}"))
+            if a.restart_as != b.restart_as:
+                out.append(Change("restart_changed", f"{key}.restart_as", a.restart_as, b.restart_as,
+                                  state=name, weakens=True, mutant=f"{key}.restart_as={b.restart_as}"))
             if a.doc != b.doc:
                 out.append(Change("doc_changed", f"{key}.doc", a.doc, b.doc, state=name, semantic=False))
 
@@ -333,10 +359,11 @@ def diff_specs(old: Spec, new: Spec) -> list[Change]:
         if a is None:
             out.append(Change("event_added", key, None, b.kind, event=name))
         elif b is None:
-            out.append(Change("event_removed", key, a.kind, None, event=name))
+            out.append(Change("event_removed", key, a.kind, None, event=name, weakens=True))
         else:
             if a.kind != b.kind:
-                out.append(Change("event_kind_changed", f"{key}.kind", a.kind, b.kind, event=name))
+                out.append(Change("event_kind_changed", f"{key}.kind", a.kind, b.kind, event=name, weakens=True,
+                                  mutant=f"{key}.kind={b.kind}"))
             if a.doc != b.doc:
                 out.append(Change("doc_changed", f"{key}.doc", a.doc, b.doc, event=name, semantic=False))
 
@@ -362,29 +389,47 @@ def diff_specs(old: Spec, new: Spec) -> list[Change]:
 def _diff_pair(s: str, e: str, a: Outcome | None, b: Outcome | None) -> list[Change]:
     key = f"on.{s}.{e}"
 
-    def change(kind: str) -> Change:
+    def change(kind: str, weakens: bool = True, mutant: str | None = None) -> Change:
         return Change(kind, key, describe_outcome(a) if a else None, describe_outcome(b) if b else None,
-                      state=s, event=e)
+                      state=s, event=e, weakens=weakens, mutant=mutant)
 
     if a is None and b is None:
         return []
     if a is None:
-        return [change("transition_added" if b.is_transition else "rejection_added")]
+        return [change("transition_added" if b.is_transition else "rejection_added", weakens=False)]
     if b is None:
         return [change("transition_removed" if a.is_transition else "rejection_removed")]
     if a.is_transition and b.is_transition:
         found = []
-        if a.target != b.target:
-            found.append(change("transition_retargeted"))
+        retarget = a.target != b.target
+        if retarget:
+            found.append(change("transition_retargeted",
+                                mutant=f"{key}:to={b.target}" if a.actions == b.actions else None))
         if a.actions != b.actions:
-            found.append(Change("actions_changed", f"{key}.actions", _actions(a.actions), _actions(b.actions),
-                                state=s, event=e))
+            found.append(_actions_change(key, s, e, a.actions, b.actions, alone=not retarget))
         return found
     if a.is_transition:
-        return [change("transition_to_rejection")]
+        return [change("transition_to_rejection", mutant=f"{key}:reject")]
     if b.is_transition:
-        return [change("rejection_to_transition")]
-    return [change("rejection_code_changed")] if a.reject != b.reject else []
+        return [change("rejection_to_transition", mutant=f"{key}:to={b.target}" if not b.actions else None)]
+    return [change("rejection_code_changed", mutant=f"{key}:code")] if a.reject != b.reject else []
+
+
+def _actions_change(key: str, s: str, e: str, old: tuple[str, ...], new: tuple[str, ...], *,
+                    alone: bool) -> Change:
+    """An actions edit: weakening when it drops or reorders one (actions run in the order
+    listed); adding one is a change to review but takes nothing away."""
+    dropped = [x for x in old if x not in new]
+    added = [x for x in new if x not in old]
+    reordered = not dropped and not added
+    mutant = None
+    if alone and len(dropped) + len(added) == 1 and [x for x in old if x in new] == [x for x in new if x in old]:
+        mutant = f"{key}:-{dropped[0]}" if dropped else f"{key}:+{added[0]}"
+    elif alone and reordered:
+        mutant = f"{key}:order={','.join(new)}"
+    return Change("actions_changed", f"{key}.actions", _actions(old), _actions(new), state=s, event=e,
+                  weakens=bool(dropped) or reordered or [x for x in old if x in new] != [x for x in new if x in old],
+                  mutant=mutant)
 
 
 def _state_text(s: Any) -> str:
@@ -623,21 +668,44 @@ class SpecDiff:
         return [o for o in self.obligations if o.new is not None and not o.new.holds and o.status != "regressed"]
 
     @property
+    def weakening(self) -> list[Change]:
+        """Semantic edits a systematic mutant would make (see :attr:`Change.weakens`)."""
+        return [c for c in self.changes if c.semantic and c.weakens]
+
+    @property
+    def verdict(self) -> str:
+        """``"regressed"`` (an obligation that held fails now), ``"needs_review"`` (behaviour
+        changed, every obligation that held still holds: a person must read the changes,
+        weakening ones first) or ``"no_change"``."""
+        if self.regressed:
+            return "regressed"
+        if self.semantic_changes:
+            return "needs_review"
+        return "no_change"
+
+    @property
     def exit_status(self) -> int:
-        """1 when an obligation that held on the old side fails on the new one, else 0."""
-        return 1 if self.regressed else 0
+        """0 no semantic change; 1 a change that needs review, or a regression."""
+        return 0 if self.verdict == "no_change" else 1
 
     @property
     def headline(self) -> str:
         regressed = self.regressed
+        weak = self.weakening
+        flagged = (f"{_n(len(weak), 'weakening edit')}: " + "; ".join(c.phrase() for c in weak[:3])
+                   + ("; …" if len(weak) > 3 else "")) if weak else ""
         if regressed:
             names = ", ".join(o.name for o in regressed)
-            return f"⚠ {_n(len(regressed), 'obligation')} regressed: {names}"
+            return f"⚠ {_n(len(regressed), 'obligation')} regressed: {names}" + (f"; {flagged}" if flagged else "")
         semantic = self.semantic_changes
         docs = len(self.changes) - len(semantic)
         if not semantic and not any(o.status in ("improved", "added", "removed") for o in self.obligations):
             return "no semantic change" + (f" ({_n(docs, 'documentation edit')})" if docs else "")
-        head = _n(len(semantic), "change")
+        if weak:
+            return f"⚠ needs review: {flagged}; " + self._proof_summary(_n(len(semantic), "change"))
+        return "needs review: " + self._proof_summary(_n(len(semantic), "change"))
+
+    def _proof_summary(self, head: str) -> str:
         if self.proofs_note:
             return f"{head}; obligations not checked ({self.proofs_note})"
         parts = []
@@ -722,7 +790,7 @@ def _robot_obligations(old: Side, new: Side, depth: int,
                        cwd: str | Path | None) -> tuple[tuple[list[Any], list[Any]] | None, str]:
     """Robot-level obligation results of both sides, or why there are none.
 
-    ``beambots_proofs.robot`` (DESIGN.md: robot definitions checked against the spec) is
+    ``beambots_proofs.robot`` (robot definitions checked against the spec) is
     used when it offers ``check_robot(robot_class_or_definition, spec, depth=...)``; the
     spec is the working tree's ``spec/safety.toml`` found from ``cwd`` upwards.
     """
@@ -851,6 +919,13 @@ def render_markdown(diff: SpecDiff) -> str:
             out.append("```")
             out.append("")
 
+    if diff.weakening:
+        out += [f"### ⚠ Needs review: {_n(len(diff.weakening), 'weakening edit')}", "",
+                "Each is an edit a systematic mutant makes: it can make a robot less safe even where every "
+                "obligation still holds. A reviewer must agree with each one.", ""]
+        out += [f"- `{c.key}`: {_code(c.old)} became {_code(c.new)}" + (f" (mutant `{c.mutant}`)" if c.mutant else "")
+                for c in diff.weakening]
+        out.append("")
     semantic = diff.semantic_changes
     docs = [c for c in diff.changes if not c.semantic]
     if semantic:
@@ -903,6 +978,8 @@ def render_json(diff: SpecDiff) -> str:
         "changes": [c.to_json() for c in diff.changes],
         "obligations": [o.to_json() for o in diff.obligations],
         "regressed": [o.name for o in diff.regressed],
+        "verdict": diff.verdict,
+        "needs_review": [c.key for c in diff.weakening],
         "mutation": None if diff.mutation is None else {"old": diff.mutation[0].to_json(),
                                                          "new": diff.mutation[1].to_json()},
         "summary": {
@@ -916,6 +993,8 @@ def render_json(diff: SpecDiff) -> str:
             "proofs_note": diff.proofs_note,
             "depth": diff.depth,
             "exit_status": diff.exit_status,
+            "verdict": diff.verdict,
+            "weakening": len(diff.weakening),
         },
     }
     return json.dumps(data, indent=2, ensure_ascii=False) + "\n"

@@ -69,7 +69,7 @@ def test_git_revision_against_the_working_file(run, repo):
     work.write_text(edit(work.read_text(), 'disarm = { reject = "already_in_error" }',
                          'disarm = { reject = "in_error" }'), encoding="utf-8")
     r = run("HEAD:spec/safety.toml", "spec/safety.toml", "--format", "json")
-    assert r.status == 0, r.err
+    assert r.status == 1, r.err  # a public code changed: public_rejection_codes regressed
     data = r.json()
     assert data["old"] == {"arg": "HEAD:spec/safety.toml", "kind": "spec", "origin": "git",
                            "sha256": data["old"]["sha256"], "name": "safety"}

@@ -59,8 +59,9 @@ def robots(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
 
 def test_robot_definitions_are_diffed(run, robots):
     r = run(f"{MODULE}:OldBot", f"{MODULE}:NewBot", "--format", "json")
-    assert r.status == 0, r.err
+    assert r.status == 1, r.err  # behaviour changed: a reviewer must read it
     data = r.json()
+    assert data["verdict"] == "needs_review" and data["regressed"] == []
     assert data["old"]["kind"] == data["new"]["kind"] == "robot"
     found = {c["key"]: (c["kind"], c["old"], c["new"]) for c in data["changes"]}
     assert found["commands.rest"][0] == "command_added"
@@ -74,7 +75,7 @@ def test_robot_definitions_are_diffed(run, robots):
 
 def test_robot_markdown_says_plainly_when_robot_proofs_are_missing(run, robots):
     r = run(f"{MODULE}:OldBot", f"{MODULE}:NewBot")
-    assert r.status == 0, r.err
+    assert r.status == 1, r.err
     assert "| command added | `commands.rest` |" in r.out
     try:
         import beambots_proofs.robot  # noqa: F401

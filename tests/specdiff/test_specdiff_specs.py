@@ -81,9 +81,14 @@ def test_doc_only_edit_is_listed_but_not_semantic(run, spec_text, write):
 
 def test_added_state_lists_the_state_and_its_row(run, spec_text, write):
     r = run(SPEC, write("parked.toml", with_parked(spec_text)))
-    assert r.status == 0, r.out
-    # 1 state + its 13 pairs + the disarmed pair that now reaches it
-    assert "**15 changes, all obligations still hold**" in r.out
+    assert r.status == 1, r.out
+    # 1 state + its 13 pairs + the disarmed pair that now reaches it: a rejection that became
+    # a transition (a weakening edit, named in the headline) and a public code gone; and a
+    # safe state must admit commands (the arm command runs there).
+    assert ("**⚠ 2 obligations regressed: public_rejection_codes, safe_and_armed_admit_commands; 1 weakening "
+            "edit: on.disarmed.controller_shutdown: reject already_disarmed became → parked**") in r.out
+    assert "### Changes (15)" in r.out
+    assert "### ⚠ Needs review: 1 weakening edit" in r.out
     assert "| state added | `states.parked` | — | `safe, admits no command` |" in r.out
     assert "| rejection added | `on.parked.arm` | — | `reject parked` |" in r.out
     assert "| transition added | `on.parked.controller_shutdown` | — | `→ disarmed` |" in r.out
@@ -100,8 +105,11 @@ def test_retargeted_transition(run, spec_text, write):
                 'controller_shutdown = { to = "disarming", actions = ["cancel_commands", "run_callbacks"] }',
                 'controller_shutdown = { to = "error", actions = ["cancel_commands", "run_callbacks"] }')
     r = run(SPEC, write("retarget.toml", text))
-    assert r.status == 0
-    assert "**1 change, all obligations still hold**" in r.out
+    assert r.status == 1
+    # A shutdown disarms: it must go through disarming, so the retarget regresses.
+    assert ("**⚠ 1 obligation regressed: disarm_enters_disarming; 1 weakening edit: on.armed.controller_shutdown: "
+            "→ disarming [cancel_commands, run_callbacks] became → error [cancel_commands, run_callbacks]**") in r.out
+    assert "(mutant `on.armed.controller_shutdown:to=error`)" in r.out
     assert ("| transition retargeted | `on.armed.controller_shutdown` | "
             "`→ disarming [cancel_commands, run_callbacks]` | `→ error [cancel_commands, run_callbacks]` |") in r.out
     assert "    armed --> error : ~ controller_shutdown / cancel_commands, run_callbacks" in r.out
@@ -109,16 +117,55 @@ def test_retargeted_transition(run, spec_text, write):
     assert "    class armed changed" in r.out
 
 
-def test_rejection_code_change(run, spec_text, write):
+def test_rejection_code_change_is_a_regression(run, spec_text, write):
     text = edit(spec_text, 'disarm = { reject = "already_in_error" }', 'disarm = { reject = "in_error" }')
     r = run(SPEC, write("code.toml", text), "--format", "json")
-    assert r.status == 0
+    assert r.status == 1
     data = r.json()
     assert data["changes"] == [{"kind": "rejection_code_changed", "key": "on.error.disarm",
                                 "old": "reject already_in_error", "new": "reject in_error",
-                                "state": "error", "event": "disarm", "semantic": True}]
-    assert data["summary"]["headline"] == "1 change, all obligations still hold"
-    assert data["regressed"] == []
+                                "state": "error", "event": "disarm", "semantic": True,
+                                "weakens": True, "mutant": "on.error.disarm:code"}]
+    assert data["regressed"] == ["public_rejection_codes"]
+    assert data["verdict"] == "regressed"
+    assert data["needs_review"] == ["on.error.disarm"]
+
+
+def test_dropped_action_is_flagged_even_when_every_obligation_holds(run, spec_text, write):
+    # A listed equivalent (the original semantics escalate without callbacks), so nothing
+    # regresses: the headline must still not be green.
+    text = edit(spec_text, 'disarm_command_failed = { to = "error", actions = ["cancel_commands", "run_callbacks"] }',
+                'disarm_command_failed = { to = "error", actions = ["cancel_commands"] }')
+    r = run(SPEC, write("weaker.toml", text), "--format", "json")
+    assert r.status == 1
+    data = r.json()
+    assert data["regressed"] == [] and data["verdict"] == "needs_review"
+    assert data["needs_review"] == ["on.armed.disarm_command_failed.actions"]
+    assert data["summary"]["headline"].startswith("⚠ needs review: 1 weakening edit: "
+                                                  "on.armed.disarm_command_failed.actions: ")
+    assert data["summary"]["headline"].endswith("1 change, all obligations still hold")
+    assert data["changes"][0]["mutant"] == "on.armed.disarm_command_failed:-run_callbacks"
+
+
+def test_dropping_cancel_commands_regresses_and_is_flagged(run, spec_text, write):
+    text = edit(spec_text, 'disarm = { to = "disarming", actions = ["cancel_commands", "run_callbacks"] }',
+                'disarm = { to = "disarming", actions = ["run_callbacks"] }')
+    r = run(SPEC, write("nocancel.toml", text), "--format", "json")
+    data = r.json()
+    assert r.status == 1 and data["verdict"] == "regressed"
+    assert "leaving_armed_cancels_commands" in data["regressed"]
+    assert "weakening edit: on.armed.disarm.actions" in data["summary"]["headline"]
+
+
+def test_an_added_action_needs_review_but_does_not_weaken(run, spec_text, write):
+    error_row = spec_text[spec_text.index("[on.error]"):]
+    new_row = edit(error_row, 'escalate = { to = "error" }', 'escalate = { to = "error", actions = ["cancel_commands"] }')
+    text = spec_text.replace(error_row, new_row)
+    r = run(SPEC, write("added.toml", text), "--format", "json")
+    data = r.json()
+    assert r.status == 1 and data["verdict"] == "needs_review" and data["needs_review"] == []
+    assert data["summary"]["headline"] == "needs review: 1 change, all obligations still hold"
+    assert data["changes"][0]["weakens"] is False
 
 
 def test_arm_from_error_regresses_and_names_the_obligation_with_a_trace(run, spec_text, write):
@@ -126,8 +173,10 @@ def test_arm_from_error_regresses_and_names_the_obligation_with_a_trace(run, spe
     r = run(SPEC, write("arm_from_error.toml", text))
     assert r.status == 1
     headline = re.search(r"^\*\*(.*)\*\*$", r.out, re.M).group(1)
-    assert headline.startswith("⚠ 2 obligations regressed: ")
+    assert headline.startswith("⚠ 3 obligations regressed: ")
     assert "no_arm_from_error" in headline and "armed_after_error_needs_force_disarm" in headline
+    assert "public_rejection_codes" in headline  # in_error is a public code
+    assert headline.endswith("; 1 weakening edit: on.error.arm: reject in_error became → armed")
     assert "### ⚠ `no_arm_from_error` regressed" in r.out
     # the counterexample: reach error, then arm succeeds
     assert re.search(r"^disarmed -\w+-> error -arm-> armed$", r.out, re.M), r.out
@@ -138,23 +187,26 @@ def test_arm_from_error_regresses_and_names_the_obligation_with_a_trace(run, spe
 def test_fixing_the_regression_is_an_improvement_not_a_failure(run, spec_text, write):
     bad = write("bad.toml", edit(spec_text, 'arm = { reject = "in_error" }', 'arm = { to = "armed" }'))
     r = run(bad, SPEC, "--format", "json")
-    assert r.status == 0
+    assert r.status == 1  # a change, even a fix, needs review
     data = r.json()
-    assert data["regressed"] == []
+    assert data["regressed"] == [] and data["verdict"] == "needs_review"
     statuses = {o["name"]: o["status"] for o in data["obligations"]}
     assert statuses["no_arm_from_error"] == "improved"
-    assert data["summary"]["headline"] == "1 change; 2 obligations now hold"
+    assert data["summary"]["headline"] == ("⚠ needs review: 1 weakening edit: on.error.arm: → armed became "
+                                           "reject in_error; 1 change; 3 obligations now hold")
 
 
 def test_json_output_has_the_documented_keys(run, spec_text, write):
     text = edit(spec_text, 'arm = { reject = "in_error" }', 'arm = { to = "armed" }')
     data = run(SPEC, write("j.toml", text), "--format", "json").json()
-    assert set(data) == {"format", "old", "new", "changes", "obligations", "regressed", "mutation", "summary"}
+    assert set(data) == {"format", "old", "new", "changes", "obligations", "regressed", "verdict", "needs_review",
+                         "mutation", "summary"}
     assert data["format"] == "beambots-spec-diff/1"
     assert data["old"]["kind"] == "spec" and data["old"]["origin"] == "file"
     assert len(data["old"]["sha256"]) == 64
     assert data["changes"][0]["kind"] == "rejection_to_transition"
-    assert set(data["summary"]) >= {"headline", "semantic_changes", "regressed", "exit_status", "proofs_checked"}
+    assert set(data["summary"]) >= {"headline", "semantic_changes", "regressed", "exit_status", "proofs_checked",
+                                    "verdict", "weakening"}
     assert data["summary"]["exit_status"] == 1
     assert "no_arm_from_error" in data["regressed"]
     ob = next(o for o in data["obligations"] if o["name"] == "no_arm_from_error")
