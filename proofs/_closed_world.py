@@ -75,6 +75,12 @@ CODES = MappingProxyType({
 })
 """(state, event) → the code its rejection must carry."""
 
+COMMAND_CODES = MappingProxyType({
+    "disarming": "disarming",
+    "error": "safety_error",
+})
+"""State → the code ``robot.execute`` refuses every command with there."""
+
 # The kinds of state in which hardware may be live: armed (actuators enabled), disarming
 # (the callbacks are still making it safe) and error (a disarm failed: "hardware may not
 # be safe"). Only a safe state is known to be safe.

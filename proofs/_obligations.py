@@ -616,7 +616,7 @@ def _closed_vocabulary(enc: Encoding, depth: int) -> Verdict:
 
 
 @_obligation("public_rejection_codes",
-             "every refusal of the original table keeps its public rejection code")
+             "every refusal of the original table, and every state's refusal of commands, keeps its public code")
 def _public_codes(enc: Encoding, depth: int) -> Verdict:
     # Ground cells, so a lookup is exact; z3 only searches the trace of a violation.
     pinned = [(s, e, code) for (s, e), code in world.CODES.items() if s in enc.states and e in enc.events]
@@ -629,7 +629,13 @@ def _public_codes(enc: Encoding, depth: int) -> Verdict:
         why = (f"({s}, {e}) {bad.describe()}; callers expect rejection code {code!r} (a code is public API)"
                if bad is not None else f"({s}, {e}) has no outcome; callers expect rejection {code!r}")
         return (False, *_trace_to(enc, s, [e, token], why))
-    return True, [], f"{len(pinned)} pinned refusals keep their codes"
+    states = {d.name: d for d in enc.spec.states}
+    for s, code in world.COMMAND_CODES.items():
+        if s in states and states[s].command_reject != code:
+            why = (f"robot.execute in {s!r} refuses commands with {states[s].command_reject!r}; callers expect "
+                   f"{code!r} (a code is public API)")
+            return (False, *_trace_to(enc, s, ["command", f"rejected:{states[s].command_reject}"], why))
+    return True, [], f"{len(pinned)} pinned refusals and {len(world.COMMAND_CODES)} command refusals keep their codes"
 
 
 def _trace_to(enc: Encoding, state: str, tail: list[str], why: str) -> tuple[list[str], str]:

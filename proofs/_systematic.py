@@ -10,8 +10,9 @@ obligation refuses each one (docs/proofs.md "Systematic mutation"):
   order listed);
 - each rejection: turned into a transition to every state (self-loop included), its
   code changed;
-- each state: ``admits_commands`` flipped, its kind changed to every other kind,
-  ``start`` flipped, ``restart_as`` retargeted to every other state;
+- each state: ``admits_commands`` flipped, its kind changed to every other kind, its
+  ``command_reject`` code changed, ``start`` flipped, ``restart_as`` retargeted to
+  every other state;
 - each event: its kind changed to every other kind;
 - the initial state moved to every other state.
 
@@ -117,6 +118,9 @@ def _state_mutants(spec: Spec, s: str) -> Iterator[SystematicMutant]:
     for k in STATE_KINDS:
         if k != d.kind:
             yield SystematicMutant(f"{key}.kind={k}", f"{s} relabelled {k} (was {d.kind})", _with_state(spec, s, kind=k))
+    if d.command_reject is not None:
+        yield SystematicMutant(f"{key}.command_reject:code", f"commands in {s} refused with another code than "
+                               f"{d.command_reject}", _with_state(spec, s, command_reject=MUTANT_CODE))
     start = not d.start
     yield SystematicMutant(f"{key}.start={str(start).lower()}",
                            f"a robot {'may' if start else 'may not'} be started in {s}", _with_state(spec, s, start=start))

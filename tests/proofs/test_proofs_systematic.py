@@ -37,6 +37,7 @@ def test_every_single_edit_is_generated_once(spec: Spec) -> None:
     expected = (len(transitions) * ((n_states - 1) + 1 + len(ACTIONS)) + orders
                 + len(rejections) * (n_states + 1)
                 + n_states * (1 + (len(STATE_KINDS) - 1) + 1 + (n_states - 1))
+                + sum(d.command_reject is not None for d in spec.states)
                 + n_events * 3 + (n_states - 1))
     assert len(ids) == expected
     kinds = Counter(i.split(":", 1)[1].split("=", 1)[0] if ":" in i else i.rsplit(".", 1)[1].split("=")[0]
@@ -57,7 +58,7 @@ def test_the_reviewed_list_explains_exactly_the_survivors(spec: Spec, score: Sys
 
 
 @pytest.mark.parametrize("mutant", ["on.armed.disarm:-cancel_commands", "on.disarming.callbacks_ok:to=error",
-                                    "on.error.arm:code", "states.armed.start=true",
+                                    "on.error.arm:code", "states.armed.start=true", "states.error.command_reject:code",
                                     "events.escalate.kind=supervision", "machine.initial=error"])
 def test_a_dangerous_edit_is_killed(score: SystematicScore, mutant: str) -> None:
     kill = next(k for k in score.kills if k.id == mutant)
