@@ -22,10 +22,16 @@ state, under the runtime's semantics (``src/beambots/robot/_robot.py``):
   command to be admitted; a refused or failing command is the routing event
   ``arm_command_failed`` / ``disarm_command_failed``, itself a step of the product;
 - a routed arm leaves ``r`` at the arm command's ``next_state`` or the robot's
-  ``initial_state``; an action ``cancel_commands`` resets ``r`` to ``initial_state``.
+  ``initial_state``; an action ``cancel_commands`` resets ``r`` to ``initial_state``;
+- a command may also leave ``r`` at any state its handler declares in ``next_states``
+  (what its ``run`` may return as ``Result(next_state=...)``);
+- a flagged command that flips the state and then fails is a move of its own
+  (``arm+command_failed_after_flip``): the flip's claim, then the spec's
+  ``command_failed_after_flip`` claim from where the flip left the machine, with ``r``
+  back at ``initial_state`` (the runtime applies no ``next_state`` after a failure).
 
-What it leaves out, on purpose: a handler's ``Result(next_state=...)`` (unknown
-statically: only declared ``next_state`` edges are followed), and the ``executing``
+What it leaves out, on purpose: a ``Result(next_state=...)`` the handler does not
+declare (the runtime accepts one; the proofs cannot know it), and the ``executing``
 state (a command is one step here; the robot obligations check ``executing``
 separately from the command table).
 """
@@ -46,6 +52,7 @@ from ._encoding import Encoding, Unrolling, value_name
 MIRRORS = {"safe": "disarmed", "transient": "disarming", "fault": "error"}
 EXECUTING = "executing"
 CANCEL = "cancel_commands"
+AFTER_FLIP = "command_failed_after_flip"
 NO_COMMAND = "~none"  # EnumSort needs a value; only used by a robot without commands
 
 
@@ -84,7 +91,11 @@ class RobotModel:
         self.disarm_cmd = next((c for c in self.commands if c.is_disarm), None)
         self.plain = [c for c in self.commands if not (c.is_arm or c.is_disarm)]
         self.events = list(enc.spec.event_names)
-        moves = [f"M:{e}" for e in self.events] + [f"M:{c.name}()" for c in self.plain]
+        # A flagged command that flips and then fails: its own move (see the module doc).
+        self.flip_failures = [e for e, c in (("arm", self.arm_cmd), ("disarm", self.disarm_cmd))
+                              if c is not None and e in self.events and AFTER_FLIP in self.events]
+        moves = ([f"M:{e}" for e in self.events] + [f"M:{c.name}()" for c in self.plain]
+                 + [f"M:{e}+{AFTER_FLIP}" for e in self.flip_failures])
         self.Move, mvals = z3.EnumSort("Move", moves, ctx)
         self.moves = dict(zip([m[2:] for m in moves], mvals))
 
@@ -96,6 +107,12 @@ class RobotModel:
             yield from c.allowed_states
             if c.next_state is not None:
                 yield c.next_state
+            yield from self.declared(c)
+
+    @staticmethod
+    def declared(c: Any) -> tuple[str, ...]:
+        """The states command ``c``'s handler declares it may return as ``Result(next_state=...)``."""
+        return tuple(c.handler_cls.next_states)
 
     # -- vocabulary ------------------------------------------------------------------
 
@@ -150,12 +167,24 @@ class RobotModel:
         return z3.Or(self.is_arm(k), self.is_disarm(k))
 
     def succ(self, k: z3.ExprRef, o: z3.ExprRef) -> z3.ExprRef:
-        """Where command ``k`` started in ``o`` leaves the robot: its ``next_state``, else ``o``."""
+        """Where command ``k`` started in ``o`` leaves the robot by default: its ``next_state``, else ``o``."""
         expr = o
         for c in reversed(self.commands):
             if c.next_state is not None:
                 expr = z3.If(k == self.cmds[c.name], self.ops[c.next_state], expr)
         return expr
+
+    def leads(self, k: z3.ExprRef, o: z3.ExprRef, o2: z3.ExprRef) -> z3.BoolRef:
+        """Command ``k`` started in ``o`` may leave the robot in ``o2``: by default
+        (:meth:`succ`) or at a state its handler declares (``next_states``)."""
+        declared = [z3.And(k == self.cmds[c.name], o2 == self.ops[n]) for c in self.commands for n in self.declared(c)]
+        return self._or([o2 == self.succ(k, o), *declared])
+
+    def opts_out(self, k: z3.ExprRef) -> z3.BoolRef:
+        """``k`` is a command a disarm does not cancel (``cancel_on_disarm = False``), the
+        disarm command itself aside."""
+        return self._or([k == self.cmds[c.name] for c in self.commands
+                         if not c.handler_cls.cancel_on_disarm and not c.is_disarm])
 
     def op_is(self, o: z3.ExprRef, kind: str) -> z3.BoolRef:
         """Operational state ``o`` stands for a safety state of ``kind``."""
@@ -213,22 +242,41 @@ class RobotModel:
                 if z3.is_false(gate):
                     continue
                 lits.append(gate)
+                if k.event in self.flip_failures:
+                    terms.extend(self._flip_then_fail(k, s, r, m, s2, r2, gate))
             if k.event == "arm" and self.arm_cmd is not None and not armed_before and armed_after:
-                lits.append(eq(r2, self.ops[self.arm_cmd.next_state or self.home]))
+                landings = [self.arm_cmd.next_state or self.home, *self.declared(self.arm_cmd)]
+                lits.append(enc._or([eq(r2, self.ops[n]) for n in dict.fromkeys(landings)]))
             elif CANCEL in k.actions:
                 lits.append(eq(r2, init))
             else:
                 lits.append(eq(r2, r))
             terms.append(conj(lits))
         for cmd in self.plain:
-            after = self.ops[cmd.next_state] if cmd.next_state is not None else r
+            afters = [self.ops[cmd.next_state] if cmd.next_state is not None else r,
+                      *(self.ops[n] for n in self.declared(cmd))]
             for st in spec.states:
                 ok = self._admitted_in(cmd, st.name, r)
                 if z3.is_false(ok):
                     continue
+                moved = enc._or([eq(r2, a) for a in afters]) if st.kind == "operational" else eq(r2, r)
                 terms.append(conj([eq(s, enc.states[st.name]), eq(m, self.moves[f"{cmd.name}()"]), ok,
-                                   eq(s2, s), eq(r2, after if st.kind == "operational" else r)]))
+                                   eq(s2, s), moved]))
         return enc._or(terms)
+
+    def _flip_then_fail(self, flip: Any, s: z3.ExprRef, r: z3.ExprRef, m: z3.ExprRef, s2: z3.ExprRef,
+                        r2: z3.ExprRef, gate: z3.BoolRef) -> list[z3.BoolRef]:
+        """The terms of ``<event>+command_failed_after_flip``: the flip's claim, then each
+        claim of ``command_failed_after_flip`` from where it left the machine; the
+        operational state is back at ``initial_state`` (no ``next_state`` after a failure)."""
+        enc, eq = self.enc, self.enc._eq
+        mid = flip.next_state
+        out = []
+        for c in enc.claims:
+            if c.source == mid and c.event == AFTER_FLIP:
+                out.append(enc._and([eq(s, enc.states[flip.source]), eq(m, self.moves[f"{flip.event}+{AFTER_FLIP}"]),
+                                     gate, eq(s2, enc.states[c.next_state]), eq(r2, self.ops[self.home])]))
+        return out
 
     def product_token(self, model: z3.ModelRef, s: z3.ExprRef, r: z3.ExprRef) -> str:
         """``armed/idle`` for an armed product state, the safety state's name otherwise."""
@@ -239,6 +287,14 @@ class RobotModel:
         kind = self.enc.spec.state(state).kind
         shown = stored if kind == "operational" else MIRRORS[kind]
         return state if shown == state else f"{state}/{shown}"
+
+    @property
+    def roots(self) -> list[str]:
+        """Where an armed robot's operational state can begin: the initial state (also
+        after an arm command that failed after its flip, or a cancel), the arm command's
+        ``next_state`` and the states its handler declares."""
+        extra = self.declared(self.arm_cmd) if self.arm_cmd is not None else ()
+        return sorted({self.home, self.arm_landing, *extra})
 
     @property
     def arm_landing(self) -> str:
@@ -303,7 +359,7 @@ class OpPath(Unrolling[z3.ExprRef]):
         o2 = z3.Const(f"{self.tag}.o{i + 1}", m.Op)
         k = z3.Const(f"{self.tag}.k{i}", m.Cmd)
         stay = self._stay_var()
-        edge = z3.And(m.is_command(k), z3.Not(m.is_flagged(k)), m.allowed(k, o), o2 == m.succ(k, o))
+        edge = z3.And(m.is_command(k), z3.Not(m.is_flagged(k)), m.allowed(k, o), m.leads(k, o, o2))
         self._push(k, o2, edge, stay)
 
     def _state_token(self, model: z3.ModelRef, i: int) -> str:

@@ -1,28 +1,30 @@
 """Robot-level proofs: a robot definition checked with z3 together with the safety spec.
 
-``beambots verify module:RobotClass [--spec PATH]`` (issue 5, "Robot-level proofs";
-DESIGN.md "Proof obligations": robot definitions). :func:`check_robot` returns the same
+``beambots verify module:RobotClass [--spec PATH]`` (docs/proofs.md "Robot-level
+proofs"). :func:`check_robot` returns the same
 :class:`~beambots_proofs.ObligationResult` list as :func:`~beambots_proofs.check_all`,
 so :func:`~beambots_proofs.format_report` and ``beambots spec-diff`` show them.
 
 Every obligation is a z3 query over :class:`~._robot_model.RobotModel` (the command
 table and operational states as data, in the spec encoding's z3 context):
 
-- the four definition rules of the reference ("DSL validation"), although the class
+- the four definition rules of the original system ("DSL validation"), although the class
   check enforces them too: a definition built directly is proved as it stands;
 - no command allowed in an operational state that mirrors a safety state the spec
   admits no command in (by ``admits_commands``, not by name);
 - every custom state reachable from the robot's initial operational state (``idle``
-  by default) and able to return to it, through declared ``next_state`` edges;
+  by default) and able to return to it, through ``next_state`` edges and the
+  ``Result(next_state=...)`` edges a handler declares (``next_states``);
 - the disarm command admitted in every armed operational state the robot can reach
   (``executing`` included: a disarm requested while a command runs is routed too, and
   admitted by ``executing`` or by the state the running command started in);
-- over the bounded product of safety state × operational state: no command is ever
-  admitted in a transient or fault state, and disarmed is reachable from every
-  reachable product state.
+- over the bounded product of safety state × operational state (routing, a flagged
+  command failing after its flip, declared ``Result`` edges included): no command
+  started while armed keeps running once the robot leaves armed, and disarmed is
+  reachable from every reachable product state.
 
-A handler may also return ``Result(next_state=...)`` to any custom state; that is not
-known statically, so the graph obligations follow declared ``next_state`` edges only.
+A handler may return ``Result(next_state=...)`` to a state it does not declare; the
+runtime accepts it and the proofs cannot see it.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ from ._encoding import Encoding
 from ._obligations import (DEFAULT_DEPTH, ObligationResult, Query, Verdict, check_all, names_or_none, registrar,
                            run_from_initial, timed_result)
 from ._report import format_report
-from ._robot_model import OpPath, ProductPath, RobotModel
+from ._robot_model import CANCEL, OpPath, ProductPath, RobotModel
 
 __all__ = ["ROBOT_OBLIGATIONS", "RobotObligation", "check_robot", "find_spec", "main"]
 
@@ -84,6 +86,9 @@ def _offers(m: RobotModel, state: str) -> str:
         if state in c.allowed_states:
             where = ("leaves armed" if c.is_disarm else "arms" if c.is_arm
                      else f"next_state {c.next_state}" if c.next_state else "stays")
+            declared = RobotModel.declared(c)
+            if declared and not (c.is_disarm or c.is_arm):
+                where += f", or Result to {', '.join(declared)}"
             parts.append(f"{c.name} ({where})")
     return names_or_none(parts)
 
@@ -198,7 +203,7 @@ def _custom_reachable(m: RobotModel, depth: int) -> Verdict:
     if not targets:
         return True, [], f"no custom state besides {m.home!r}"
     # An arm lands in the initial state or in the arm command's next_state.
-    roots = sorted({m.home, m.arm_landing})
+    roots = m.roots
     where = " or ".join(repr(r) for r in roots)
     paths = {t: _op_reach(m, f"reach.{t}", m.op_var(f"reach.{t}.o0")) for t in targets}
     begin = {t: m.enc.any_of(paths[t].states[0] == m.op(r) for r in roots) for t in targets}
@@ -243,7 +248,7 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
         return True, [], "no flagged disarm command: safety.disarm flips the state directly from every armed state"
     kd = m.cmds[d.name]
     start = m.op_var("start")
-    begin = m.enc.any_of(start == m.op(n) for n in sorted({m.home, m.arm_landing}))
+    begin = m.enc.any_of(start == m.op(n) for n in m.roots)
     trace = _shortest_op_path(m, start, lambda o: z3.Not(m.allowed(kd, o)), begin)
     consequence = "a routed disarm there is refused and escalates to error (disarm_command_failed)"
     if trace is not None:
@@ -259,30 +264,49 @@ def _disarm_everywhere(m: RobotModel, depth: int) -> Verdict:
 
 # -- the product: safety state × operational state -------------------------------------
 
-@_obligation("no_command_admitted_in_disarming_or_error",
-             "on every run of safety × operational state, no command is admitted in a transient or fault state")
-def _product_no_command(m: RobotModel, depth: int) -> Verdict:
-    enc = m.enc
-    path = ProductPath(m, enc.initial, m.op(m.home), tag="adm").unroll(depth)
+@_obligation("no_command_runs_on_into_disarming_or_error",
+             "on every run of safety × operational state, a command started while armed is cancelled when the "
+             "robot leaves armed: none keeps moving hardware while disarming or in error")
+def _product_no_command_runs_on(m: RobotModel, depth: int) -> Verdict:
+    # Admission in disarming/error is the spec's (admits_commands) and the runtime's to
+    # refuse; what the robot definition decides is whether a command *already running*
+    # stops when the robot leaves armed: its handler must not opt out of cancellation
+    # (the disarm command aside: it is the disarm), and the way out must cancel.
+    enc, spec = m.enc, m.enc.spec
+    leaving = [c for c in enc.claims if c.moves and spec.state(c.source).kind == "operational"
+               and spec.state(c.next_state).kind != "operational"]
+    uncancelled = [c for c in leaving if CANCEL not in c.actions]
+    path = ProductPath(m, enc.initial, m.op(m.home), tag="run").unroll(depth)
     k = m.cmd_var("k")
 
     def bad(i: int) -> z3.BoolRef:
         s, r = path.states[i]
-        return z3.And(z3.Or(enc.is_transient(s), enc.is_error(s)), m.is_command(k), m.admitted(k, s, r))
+        escapes = z3.Or(m.opts_out(k), enc.any_of(s == enc.states[c.source] for c in uncancelled))
+        return z3.And(enc.is_armed(s), m.is_command(k), z3.Not(m.is_disarm(k)), m.admitted(k, s, r), escapes,
+                      enc.any_of(s == enc.states[c.source] for c in leaving))
 
-    if enc.solve(path.constraints, bad(depth)) is None:
-        return True, [], f"no command is admitted in a transient or fault state within {depth} steps"
+    if enc.solve(path.constraints, enc.any_of(bad(i) for i in range(depth + 1))) is None:
+        return True, [], (f"every command started while armed is cancelled when the robot leaves armed "
+                          f"(within {depth} steps)")
     found = path.shortest(bad)
     if found is None:
-        raise AssertionError("a counterexample at full depth has a shortest prefix")
+        raise AssertionError("a counterexample within the depth has a shortest prefix")
     n, model = found
     cmd = m.cmd_name(model, k)
-    s, r = path.states[n]
-    where = m.product_token(model, s, r)
-    return False, path.decode(model, n) + [cmd, "admitted"], (
-        f"command {cmd!r} is admitted in {where!r}: its allowed_states include "
-        f"{m.op_name(model, m.exposed(s, r))!r} and the spec admits commands in "
-        f"{enc.state_name(model, s)!r}")
+    state = enc.state_name(model, path.states[n][0])
+    where = m.product_token(model, *path.states[n])
+    out = [c for c in leaving if c.source == state]
+    plain = [c for c in out if CANCEL not in c.actions]
+    exit_claim = (plain or out)[0]
+    trace = path.decode(model, n) + [f"{cmd} (running)", exit_claim.event,
+                                     f"{exit_claim.next_state} [{cmd} still running]"]
+    if plain:
+        why = (f"({state}, {exit_claim.event}) leaves armed for {exit_claim.next_state!r} without cancel_commands, so "
+               f"command {cmd!r}, admitted in {where!r}, keeps running")
+    else:
+        why = (f"command {cmd!r} is admitted in {where!r} and its handler opts out of cancellation "
+               f"(cancel_on_disarm = False): it keeps running while the robot is {exit_claim.next_state!r}")
+    return False, trace, why + "; hardware may move while the disarm is making it safe"
 
 
 @_obligation("disarmed_reachable_from_every_product_state",

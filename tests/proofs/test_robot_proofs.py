@@ -1,4 +1,4 @@
-"""Robot-level proofs (issue 5): ``check_robot`` and ``beambots verify module:RobotClass``.
+"""Robot-level proofs: ``check_robot`` and ``beambots verify module:RobotClass``.
 
 Bad definitions are built with ``RobotDefinition(...)`` directly, bypassing the class
 checks, so each obligation is seen failing on its own with its counterexample.
@@ -144,20 +144,81 @@ def test_command_allowed_in_error_fails_with_a_trace_into_error(spec: Spec) -> N
 
 def test_admission_comes_from_the_spec_not_from_state_names(spec: Spec) -> None:
     # The spec now admits commands while disarming: the table rule holds (the spec
-    # allows it), but the product run finds a command admitted in a transient state.
+    # allows it); what the runtime admits there is the spec's business, not the robot's.
     loose = mutant(spec, "disarming_admits_commands")
     d = definition(ARM, DISARM, Command("brake", handler=Noop, allowed_states=["idle", "disarming"]))
-    strict_fail = failing(d, spec)
-    assert "commands_only_where_spec_admits" in strict_fail
-    assert "no_command_admitted_in_disarming_or_error" not in strict_fail  # the runtime would refuse it
-    by = results(d, loose)
-    assert by["commands_only_where_spec_admits"].holds
-    r = by["no_command_admitted_in_disarming_or_error"]
+    assert "commands_only_where_spec_admits" in failing(d, spec)
+    assert results(d, loose)["commands_only_where_spec_admits"].holds
+
+
+class Spin(CommandHandler):
+    """Keeps turning a motor until it is done, and will not be cancelled by a disarm."""
+
+    cancel_on_disarm = False
+
+    def run(self, goal, ctx):
+        return None
+
+
+def test_a_command_that_outlives_the_disarm_fails_the_product(spec: Spec) -> None:
+    # Only the robot's handler decides this: the spec holds every obligation.
+    d = definition(ARM, DISARM, Command("spin", handler=Spin))
+    r = failing(d, spec)["no_command_runs_on_into_disarming_or_error"]
+    assert r.trace[:3] == ["disarmed", "arm", "armed/idle"]
+    assert r.trace[3:] == ["spin (running)", "disarm", "disarming [spin still running]"]
+    assert "opts out of cancellation (cancel_on_disarm = False)" in r.message
+    # The same command, cancelled by the disarm like any other: it holds.
+    assert results(definition(ARM, DISARM, Command("spin", handler=Noop)), spec)[
+        "no_command_runs_on_into_disarming_or_error"].holds
+
+
+def test_a_way_out_of_armed_without_cancel_fails_the_product(spec: Spec) -> None:
+    weak = mutant(spec, "topology_down_without_callbacks")  # keeps cancel_commands: still holds
+    assert results(definition(ARM, DISARM, Command("wave", handler=Noop)), weak)[
+        "no_command_runs_on_into_disarming_or_error"].holds
+    import dataclasses
+
+    no_cancel = dataclasses.replace(spec, outcomes={**spec.outcomes, ("armed", "escalate"): dataclasses.replace(
+        spec.outcomes[("armed", "escalate")], actions=())})
+    r = failing(definition(ARM, DISARM, Command("wave", handler=Noop)), no_cancel)[
+        "no_command_runs_on_into_disarming_or_error"]
+    assert r.trace[-2:] == ["escalate", "error [wave still running]"]
+    assert "(armed, escalate) leaves armed for 'error' without cancel_commands" in r.message
+
+
+def test_a_flip_then_failure_is_a_move_of_the_product(spec: Spec) -> None:
+    # The arm command lands in 'ready'; only an arm command that fails after its flip
+    # leaves the robot armed in 'idle', where the non-cancellable 'spin' is allowed.
+    d = definition(Command("arm", handler=Arm, allowed_states=["disarmed"], next_state="ready"),
+                   Command("disarm", handler=Disarm, allowed_states=["ready", "idle", "executing"]),
+                   Command("spin", handler=Spin, allowed_states=["idle"]), states=("ready",))
+    r = failing(d, spec)["no_command_runs_on_into_disarming_or_error"]
+    assert r.trace[:3] == ["disarmed", "arm+command_failed_after_flip", "armed/idle"], r.trace
+
+
+class Park(CommandHandler):
+    """Parks the arm when asked to; says so by returning Result(next_state="parked")."""
+
+    next_states = ("parked",)
+
+    def run(self, goal, ctx):
+        return None
+
+
+def test_declared_result_edges_are_followed(spec: Spec) -> None:
+    d = definition(ARM, Command("disarm", handler=Disarm, allowed_states=["idle", "executing"]),
+                   Command("maybe_park", handler=Park),
+                   Command("unpark", handler=Noop, allowed_states=["parked"], next_state="idle"), states=("parked",))
+    by = results(d, spec)
+    assert by["custom_states_reachable"].holds  # only through the declared Result edge
+    r = by["disarm_admitted_in_every_armed_state"]
     assert not r.holds
-    # disarm or controller_shutdown: both lead from armed to disarming in one step
-    assert r.trace[:3] == ["disarmed", "arm", "armed/idle"] and len(r.trace) == 7
-    assert r.trace[-3:] == ["disarming", "brake", "admitted"]
-    assert "command 'brake' is admitted in 'disarming'" in r.message
+    assert r.trace_text == "idle -maybe_park-> parked -disarm-> rejected:not_allowed"
+    # A Result edge into a state with no way back is found, and the message names it.
+    stuck = failing(definition(ARM, DISARM, Command("maybe_park", handler=Park, allowed_states=["idle", "parked"]),
+                               states=("parked",)), spec)["custom_states_return_to_initial"]
+    assert stuck.trace_text == "idle -maybe_park-> parked"
+    assert "commands allowed in 'parked': maybe_park (stays, or Result to parked)" in stuck.message
 
 
 # -- custom states ---------------------------------------------------------------------
@@ -222,18 +283,15 @@ def test_product_finds_a_state_with_no_way_back_to_disarmed(spec: Spec) -> None:
 
 
 def test_arm_lands_in_the_arm_command_next_state(spec: Spec) -> None:
-    # 'waving' is entered only by arming (the arm command's next_state); the spec now
-    # admits commands while disarming, and 'brake' allows it.
-    loose = mutant(spec, "disarming_admits_commands")
+    # 'waving' is entered only by arming (the arm command's next_state).
     d = definition(Command("arm", handler=Arm, allowed_states=["disarmed"], next_state="waving"),
                    Command("disarm", handler=Disarm, allowed_states=["waving", "idle", "executing"]),
                    Command("rest", handler=Noop, allowed_states=["waving"], next_state="idle"),
-                   Command("brake", handler=Noop, allowed_states=["disarming"]), states=("waving",))
-    by = results(d, loose)
+                   Command("spin", handler=Spin, allowed_states=["waving"]), states=("waving",))
+    by = results(d, spec)
     assert by["custom_states_reachable"].holds and "from 'idle' or 'waving'" in by["custom_states_reachable"].message
-    r = by["no_command_admitted_in_disarming_or_error"]
-    assert r.trace[:3] == ["disarmed", "arm", "armed/waving"] and len(r.trace) == 7
-    assert r.trace[-3:] == ["disarming", "brake", "admitted"]
+    r = by["no_command_runs_on_into_disarming_or_error"]
+    assert r.trace[:3] == ["disarmed", "arm", "armed/waving"]
     # Without the way in through the arm, the disarm obligation starts from the landing too.
     d = definition(Command("arm", handler=Arm, allowed_states=["disarmed"], next_state="waving"),
                    Command("disarm", handler=Disarm, allowed_states=["idle", "executing"]),

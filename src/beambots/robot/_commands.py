@@ -25,6 +25,10 @@ class CommandHandler:
             flagged implicitly (the built-in :class:`Arm` and :class:`Disarm`).
         cancel_on_disarm: when the safety state leaves ``armed`` a running command is
             cancelled (``ctx.cancelled`` is set); set False to opt out.
+        next_states: the operational states ``run`` may move the robot to by returning
+            ``Result(next_state=...)``. Only a declaration, read by the robot-level
+            proofs (``beambots verify module:RobotClass``), which follow these edges
+            besides the command's own ``next_state``.
 
     Handlers are created per execution: ``handler_cls(**params)`` where ``params`` come
     from the parameterised form ``Command(..., handler=(MyHandler, {"speed": 2}))``.
@@ -33,6 +37,7 @@ class CommandHandler:
     arm: ClassVar[bool] = False
     disarm: ClassVar[bool] = False
     cancel_on_disarm: ClassVar[bool] = True
+    next_states: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, **params: Any) -> None:
         self.params = params
