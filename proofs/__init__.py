@@ -5,12 +5,16 @@ Layout: ``_closed_world`` (the vocabulary and codes the obligations pin),
 decoding; reused by robot-level checkers), ``_temporal`` (the bounded and inductive
 proof of "armed after error needs force_disarm"), ``_obligations`` (every obligation
 and :func:`check_all`), ``_systematic`` (every single edit of the spec, scored),
-``_equivalents`` (the reviewed list of harmless edits and the gate), ``mutants`` and
+``_equivalents`` (the reviewed list of harmless edits and the gate), ``_crosshair``
+(running the code-level contracts with a time bound), ``mutants`` and
 ``_mutation`` (the named catalogue and its score), ``_report`` (what ``make verify``
 prints), ``robot`` (robot definitions against the spec), ``contracts`` (CrossHair
 contracts of the runtime's pure functions), ``__main__``.
 """
 
+from ._crosshair import ContractReport as ContractReport
+from ._crosshair import ContractRun as ContractRun
+from ._crosshair import format_contracts as format_contracts
 from ._encoding import NO_OUTCOME as NO_OUTCOME
 from ._equivalents import Equivalents as Equivalents
 from ._equivalents import Gate as Gate
@@ -47,6 +51,7 @@ from .mutants import Mutant as Mutant
 from .mutants import MutantNotApplicable as MutantNotApplicable
 
 __all__ = [
+    "ContractReport", "ContractRun", "format_contracts",
     "Equivalents", "Gate", "candidates", "equivalents_path", "judge", "load_equivalents",
     "format_systematic", "Kill", "SystematicMutant", "SystematicScore", "generate_mutants", "systematic_score",
     "NO_OUTCOME", "Claim", "EdgePath", "Encoding", "Path", "format_trace",

@@ -76,10 +76,20 @@ def cmd_verify(args: argparse.Namespace) -> int:
     proved = all(r.holds for r in results)
     catalogue = proofs.mutation_score(spec, depth=args.depth, first_only=True) if proved else None
     print(proofs.format_report(results, catalogue))
+    # The contracts check the generated code the runtime executes, so they run (beside the
+    # systematic mutation) only when that code was generated from the spec under review.
+    contracts = proofs.ContractRun().start() if spec.sha256 == _installed_sha256() else None
     gate = proofs.judge(proofs.systematic_score(spec, depth=args.depth, workers=args.jobs,
                                                 use_cache=not args.no_cache), listed)
     print(proofs.format_systematic(gate, str(listed_path)))
     ok = proved and gate.ok
+    if contracts is None:
+        print("code contracts (CrossHair): not run: they check the generated code, which was not generated "
+              "from this spec")
+    else:
+        report = contracts.result()
+        print(proofs.format_contracts(report))
+        ok = ok and report.ok
     if args.no_drift:
         print("drift check skipped (--no-drift)")
     else:
