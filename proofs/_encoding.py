@@ -161,6 +161,11 @@ class Encoding:
         self.traces = True
         # Non-vacuity witnesses already found, by antecedent (shared by obligations).
         self.witnesses: dict[str, Any] = {}
+        # A list: cell rules (``_local``) do not solve, they append ``(obligation,
+        # violation)`` here and hold provisionally; the caller then asks one query for
+        # the disjunction (satisfiable iff some rule is violated). Mutation scoring only.
+        self.collect: list[tuple[str, z3.BoolRef]] | None = None
+        self.collecting_for = ""
 
     # -- construction checks -------------------------------------------------------
 

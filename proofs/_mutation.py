@@ -65,18 +65,21 @@ class MutationReport:
         return not self.baseline_failures and self.killed == self.total
 
 
-def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS,
-                   depth: int = DEFAULT_DEPTH, first_only: bool = False) -> MutationReport:
+def mutation_score(spec: Spec, *, mutants: Sequence[Mutant] = MUTANTS, depth: int = DEFAULT_DEPTH,
+                   first_only: bool = False, baseline: Sequence[ObligationResult] | None = None) -> MutationReport:
     """Apply every mutant to ``spec`` and check which obligations catch it.
 
     With ``first_only`` each mutant is tried until one obligation refuses it (no trace
     searched): ``killed_by`` names that one and ``failures`` is empty. That is what
     ``verify`` prints; the full form (every killer, with traces) is for the tests.
 
+    ``baseline`` is ``check_all(spec, depth=depth)`` when the caller already has it.
+
     Raises:
         SpecError: the unmutated spec names an unknown invariant.
     """
-    baseline = check_all(spec, depth=depth)
+    if baseline is None:
+        baseline = check_all(spec, depth=depth)
     held = {r.name for r in baseline if r.holds}
     failures = [r.name for r in baseline if not r.holds]
     order = [r.name for r in baseline]

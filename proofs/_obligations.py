@@ -139,6 +139,7 @@ class Obligation:
     def run(self, enc: Encoding, *, depth: int = DEFAULT_DEPTH, named: bool = False) -> ObligationResult:
         """Check this obligation on an existing encoding (with its non-vacuity witness)."""
         t0 = time.perf_counter()
+        enc.collecting_for = self.name
         result = timed_result(self.name, self.query, enc, depth, named)
         if not result.holds or self.antecedent is None:
             return result
@@ -202,6 +203,10 @@ def _local(enc: Encoding, depth: int, build: Build, proved: str) -> Verdict:
     """A cell property: violated iff ``build(start)`` is satisfiable for some start state."""
     start = enc.state_var("start")
     cons, decode = build(start)
+    if enc.collect is not None:
+        # Scoring a mutant: every cell rule goes into one query (see Encoding.collect).
+        enc.collect.append((enc.collecting_for, cons))
+        return True, [], proved
     model = enc.solve(cons)
     if model is None:
         return True, [], proved

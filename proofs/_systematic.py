@@ -41,7 +41,7 @@ from pathlib import Path
 from beambots.spec import ACTIONS, EVENT_KINDS, STATE_KINDS, Outcome, Spec
 
 from ._encoding import Encoding
-from ._obligations import DEFAULT_DEPTH, OBLIGATIONS, check_all
+from ._obligations import DEFAULT_DEPTH, OBLIGATIONS, ObligationResult, check_all
 
 MUTANT_CODE = "mutant_code"
 """The rejection code a mutant gives a cell it turns into a rejection or recodes."""
@@ -213,18 +213,31 @@ def kill_order(held: Sequence[str]) -> list[str]:
 
 
 def first_kill(mutated: Spec, held: Sequence[str], depth: int) -> tuple[str | None, str]:
-    """The first obligation of ``held`` that fails on ``mutated`` (and its message), or
-    ``(None, "")``: the obligations run in :data:`OBLIGATIONS` order and stop at the
-    first failure (one refusal is a kill)."""
+    """An obligation of ``held`` that fails on ``mutated`` (and its message), or
+    ``(None, "")``. ``held`` is in :func:`kill_order`: the usual killers run one by one
+    and the run stops at the first failure (one refusal is a kill); the cell rules after
+    them are decided by one query."""
     try:
         enc = Encoding(mutated)
         enc.traces = False  # a kill needs no trace: only whether an obligation fails
     except Exception as exc:  # the encoding refuses the mutant outright: killed by construction
         return "encoding", f"{type(exc).__name__}: {exc}"
-    for name in held:
+    for i, name in enumerate(held):
+        if i == len(_KILL_ORDER):
+            # Past the usual killers, a mutant mostly survives: the remaining cell rules
+            # are asked as one query (below) instead of one query each.
+            enc.collect = []
         r = OBLIGATIONS[name].run(enc, depth=depth)
         if not r.holds:
             return name, r.message
+    # Some cell rule is violated iff the disjunction of their violations is satisfiable
+    # (each rule's variables are existential); the model says which one.
+    model = enc.solve(enc.any_of([cons for _, cons in enc.collect])) if enc.collect else None
+    if model is not None:
+        for name, cons in enc.collect:
+            if enc.holds_in(model, cons):
+                return name, "a cell rule is violated (re-run the obligation alone for its trace)"
+        raise AssertionError("a model of the disjunction satisfies none of its members")
     return None, ""
 
 
@@ -312,7 +325,7 @@ def cache_dir() -> Path:
 
 
 def systematic_score(spec: Spec, *, depth: int = DEFAULT_DEPTH, workers: int | None = None,
-                     use_cache: bool = True) -> SystematicScore:
+                     use_cache: bool = True, baseline: Sequence[ObligationResult] | None = None) -> SystematicScore:
     """Generate every single edit of ``spec`` and find the obligation that kills each.
 
     Args:
@@ -321,9 +334,11 @@ def systematic_score(spec: Spec, *, depth: int = DEFAULT_DEPTH, workers: int | N
         workers: processes to score in (default: the CPU count, at most 4; 1 scores here).
         use_cache: read and write the score cache (keyed by the spec's semantics and the
             proofs' source; see :func:`cache_dir`).
+        baseline: ``check_all(spec, depth=depth)`` when the caller already has it.
     """
     t0 = time.perf_counter()
-    baseline = check_all(spec, depth=depth)
+    if baseline is None:
+        baseline = check_all(spec, depth=depth)
     failures = tuple(r.name for r in baseline if not r.holds)
     if failures:
         return SystematicScore((), time.perf_counter() - t0, False, failures)

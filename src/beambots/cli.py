@@ -74,13 +74,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
           f"{len(spec.outcomes)} pairs, {len(spec.invariants)} invariants (sha256:{spec.sha256[:12]})")
     results = proofs.check_all(spec, depth=args.depth)
     proved = all(r.holds for r in results)
-    catalogue = proofs.mutation_score(spec, depth=args.depth, first_only=True) if proved else None
+    catalogue = proofs.mutation_score(spec, depth=args.depth, first_only=True, baseline=results) if proved else None
     print(proofs.format_report(results, catalogue))
     # The contracts check the generated code the runtime executes, so they run (beside the
     # systematic mutation) only when that code was generated from the spec under review.
     contracts = proofs.ContractRun().start() if spec.sha256 == _installed_sha256() else None
     gate = proofs.judge(proofs.systematic_score(spec, depth=args.depth, workers=args.jobs,
-                                                use_cache=not args.no_cache), listed)
+                                                use_cache=not args.no_cache, baseline=results), listed)
     print(proofs.format_systematic(gate, str(listed_path)))
     ok = proved and gate.ok
     if contracts is None:

@@ -101,9 +101,10 @@ REFUSED: dict[str, tuple[Edit, str]] = {
                                                 "robot_down_ends_in_error"),
     "arm_while_disarming_code_changed": (cell("disarming", "arm", '{ reject = "busy" }'), "public_rejection_codes"),
     "arm_in_error_code_changed": (cell("error", "arm", '{ reject = "not_allowed" }'), "public_rejection_codes"),
-    "disarmed_admits_no_command": (key("states.disarmed", "admits_commands", "false"),
+    "disarmed_admits_no_command": (key("states.disarmed", "admits_commands", 'false\ncommand_reject = "not_allowed"'),
                                    "safe_and_armed_admit_commands"),
-    "armed_admits_no_command": (key("states.armed", "admits_commands", "false"), "safe_and_armed_admit_commands"),
+    "armed_admits_no_command": (key("states.armed", "admits_commands", 'false\ncommand_reject = "not_allowed"'),
+                                "safe_and_armed_admit_commands"),
     "hardware_error_report_moves_armed_to_error": (
         add_event("hardware_error", "supervision", {"disarmed": '{ to = "disarmed" }', "armed": '{ to = "error" }',
                                                     "disarming": '{ to = "disarming" }', "error": '{ to = "error" }'}),
