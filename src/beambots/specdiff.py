@@ -265,6 +265,7 @@ _KIND_TITLES = {
     "machine_name_changed": "machine renamed",
     "initial_changed": "initial state changed",
     "start_changed": "start state changed",
+    "command_reject_changed": "command refusal code changed",
     "restart_changed": "restart rule changed",
     "state_added": "state added",
     "state_removed": "state removed",
@@ -342,6 +343,9 @@ def diff_specs(old: Spec, new: Spec) -> list[Change]:
                 out.append(Change("admission_changed", f"{key}.admits_commands", _admits(a.admits_commands),
                                   _admits(b.admits_commands), state=name, weakens=True,
                                   mutant=f"{key}.admits_commands={str(b.admits_commands).lower()}"))
+            if a.command_reject != b.command_reject:
+                out.append(Change("command_reject_changed", f"{key}.command_reject", a.command_reject,
+                                  b.command_reject, state=name, weakens=True, mutant=f"{key}.command_reject:code"))
             if a.start != b.start:
                 out.append(Change("start_changed", f"{key}.start", str(a.start).lower(), str(b.start).lower(),
                                   state=name, weakens=True, mutant=f"{key}.start={str(b.start).lower()}"))
