@@ -34,7 +34,7 @@ from beambots.errors import SpecError
 from beambots.spec import Spec
 
 from . import _closed_world as world
-from ._encoding import (ACKNOWLEDGE, CANCEL_COMMANDS, NO_OUTCOME, RUN_CALLBACKS, EdgePath, Encoding,
+from ._encoding import (ACKNOWLEDGE, CANCEL_COMMANDS, NO_OUTCOME, RUN_CALLBACKS, Claim, EdgePath, Encoding,
                         MissingVocabulary, format_trace)
 from ._temporal import bmc_armed_after_error, check_induction
 
@@ -264,7 +264,7 @@ def _pair_rule(enc: Encoding, events: Sequence[str], where: Callable[[z3.ExprRef
 
 
 def _step_rule(enc: Encoding, bad: Callable[[z3.ExprRef, z3.ExprRef], z3.BoolRef],
-               explain: Callable[[str, Encoding, object], str]) -> Build:
+               explain: Callable[[str, Encoding, Claim], str]) -> Build:
     """Build for: no claim ``c`` from ``start`` satisfies ``bad(c, start)``."""
     def build(start: z3.ExprRef) -> tuple[z3.BoolRef, Decode]:
         c = enc.claim_var("c")
@@ -305,6 +305,26 @@ def _admits_no_command(enc: Encoding, depth: int, role: Callable[[z3.ExprRef], z
     build = _state_rule(enc, lambda s: z3.And(role(s), enc.admits(s)), ["command", "admitted"],
                         lambda s: f"{label} state {s!r} admits commands (admits_commands = true)")
     return _local(enc, depth, build, f"no {label} state admits commands")
+
+
+def _lands_safe(enc: Encoding, depth: int, event: str, where: Callable[[z3.ExprRef], z3.BoolRef],
+                proved: str) -> Verdict:
+    """``event``, in every state satisfying ``where``, is a transition to a safe state."""
+    enc.require_kind("safe")
+    safe = names_or_none(enc.names_of_kind("safe"))
+    build = _pair_rule(enc, [event], where, lambda c, s: z3.And(enc.moves(c), enc.is_safe(enc.nxt(c))),
+                       "a transition to " + safe)
+    return _local(enc, depth, build, f"{proved} {safe}")
+
+
+def _callbacks_then_error(enc: Encoding, depth: int, event: str) -> Verdict:
+    """``event``, in every state, runs the callbacks and ends in error."""
+    enc.require_kind("fault")
+    build = _pair_rule(enc, [event], lambda s: enc.true(),
+                       lambda c, s: z3.And(enc.moves(c), enc.is_error(enc.nxt(c)),
+                                           enc.has_action(c, RUN_CALLBACKS)),
+                       "a transition to error with run_callbacks")
+    return _local(enc, depth, build, f"{event} runs the callbacks and ends in error from every state")
 
 
 def names_or_none(names: Sequence[str]) -> str:
@@ -422,23 +442,13 @@ def _force_disarm_only_from_error(enc: Encoding, depth: int) -> Verdict:
 @_obligation("force_disarm_lands_disarmed", "force_disarm in error is accepted and lands in disarmed", FAULT)
 def _force_disarm_lands_disarmed(enc: Encoding, depth: int) -> Verdict:
     enc.require_kind("fault")
-    enc.require_kind("safe")
-    build = _pair_rule(enc, ["force_disarm"], enc.is_error,
-                       lambda c, s: z3.And(enc.moves(c), enc.is_safe(enc.nxt(c))),
-                       "a transition to " + names_or_none(enc.names_of_kind("safe")))
-    return _local(enc, depth, build, "force_disarm takes every error state to "
-                  + names_or_none(enc.names_of_kind("safe")))
+    return _lands_safe(enc, depth, "force_disarm", enc.is_error, "force_disarm takes every error state to")
 
 
 @_obligation("topology_down_ends_in_error",
              "topology_down from any state runs the callbacks and ends in error")
 def _topology_down(enc: Encoding, depth: int) -> Verdict:
-    enc.require_kind("fault")
-    build = _pair_rule(enc, ["topology_down"], lambda s: enc.true(),
-                       lambda c, s: z3.And(enc.moves(c), enc.is_error(enc.nxt(c)),
-                                           enc.has_action(c, RUN_CALLBACKS)),
-                       "a transition to error with run_callbacks")
-    return _local(enc, depth, build, "topology_down runs the callbacks and ends in error from every state")
+    return _callbacks_then_error(enc, depth, "topology_down")
 
 
 @_obligation("only_arm_enters_armed", "only the arm event moves a non-armed state into armed", ARMED)
@@ -661,12 +671,7 @@ def _trace_to(enc: Encoding, state: str, tail: list[str], why: str) -> tuple[lis
 @_obligation("disarm_success_lands_disarmed",
              "callbacks_ok in a transient (disarming) state is a transition to a safe (disarmed) state", TRANSIENT)
 def _success_lands_disarmed(enc: Encoding, depth: int) -> Verdict:
-    enc.require_kind("safe")
-    build = _pair_rule(enc, ["callbacks_ok"], enc.is_transient,
-                       lambda c, s: z3.And(enc.moves(c), enc.is_safe(enc.nxt(c))),
-                       "a transition to " + names_or_none(enc.names_of_kind("safe")))
-    return _local(enc, depth, build, "a disarm whose callbacks all succeeded ends in "
-                  + names_or_none(enc.names_of_kind("safe")))
+    return _lands_safe(enc, depth, "callbacks_ok", enc.is_transient, "a disarm whose callbacks all succeeded ends in")
 
 
 @_obligation("disarm_enters_disarming",
@@ -762,8 +767,8 @@ def _leaving_armed_cancels(enc: Encoding, depth: int) -> Verdict:
              "a transition with cancel_commands and run_callbacks lists cancel_commands first (actions run in "
              "the order listed)")
 def _cancel_first(enc: Encoding, depth: int) -> Verdict:
-    def late(k: object) -> bool:
-        acts = k.actions  # type: ignore[attr-defined]
+    def late(k: Claim) -> bool:
+        acts = k.actions
         return CANCEL_COMMANDS in acts and RUN_CALLBACKS in acts and acts.index(CANCEL_COMMANDS) > acts.index(
             RUN_CALLBACKS)
 
@@ -786,12 +791,11 @@ def _acknowledge_exactly(enc: Encoding, depth: int) -> Verdict:
         expected = z3.And(enc.is_error(s), enc.evt(c) == fd)
         return z3.And(enc.moves(c), enc.has_action(c, ACKNOWLEDGE) != expected)
 
-    def explain(s: str, _enc: Encoding, cl: object) -> str:
-        claim = cl  # a Claim
-        if ACKNOWLEDGE in claim.actions:  # type: ignore[attr-defined]
-            return (f"({s}, {claim.event}) records an operator's acknowledgement, but only force_disarm "  # type: ignore[attr-defined]
+    def explain(s: str, _enc: Encoding, claim: Claim) -> str:
+        if ACKNOWLEDGE in claim.actions:
+            return (f"({s}, {claim.event}) records an operator's acknowledgement, but only force_disarm "
                     f"from error is one")
-        return f"({s}, {claim.event}) is the operator's force_disarm but does not record it (acknowledge)"  # type: ignore[attr-defined]
+        return f"({s}, {claim.event}) is the operator's force_disarm but does not record it (acknowledge)"
 
     return _local(enc, depth, _step_rule(enc, bad, explain),
                   "only force_disarm from error records an acknowledgement, and it always does")
@@ -800,12 +804,7 @@ def _acknowledge_exactly(enc: Encoding, depth: int) -> Verdict:
 @_obligation("robot_down_ends_in_error",
              "robot_down from any state runs the callbacks and ends in error")
 def _robot_down(enc: Encoding, depth: int) -> Verdict:
-    enc.require_kind("fault")
-    build = _pair_rule(enc, ["robot_down"], lambda s: enc.true(),
-                       lambda c, s: z3.And(enc.moves(c), enc.is_error(enc.nxt(c)),
-                                           enc.has_action(c, RUN_CALLBACKS)),
-                       "a transition to error with run_callbacks")
-    return _local(enc, depth, build, "robot_down runs the callbacks and ends in error from every state")
+    return _callbacks_then_error(enc, depth, "robot_down")
 
 
 @_obligation("supervision_failures_run_callbacks",

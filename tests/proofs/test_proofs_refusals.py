@@ -23,29 +23,21 @@ SPEC_PATH = REPO / "spec" / "safety.toml"
 Edit = Callable[[str], str]
 
 
-def cell(state: str, event: str, value: str) -> Edit:
-    """Replace the ``event = {...}`` line of ``[on.<state>]`` with ``event = <value>``."""
-    def edit(text: str) -> str:
-        head = text.index(f"[on.{state}]\n")
-        end = text.find("\n[", head + 1)
-        end = len(text) if end < 0 else end
-        section = text[head:end]
-        new, n = re.subn(rf"(?m)^{event} = .*$", f"{event} = {value}", section)
-        assert n == 1, (state, event)
-        return text[:head] + new + text[end:]
-    return edit
-
-
 def key(table: str, name: str, value: str) -> Edit:
-    """Set ``name = value`` inside ``[table]``."""
+    """Set the line ``name = ...`` inside ``[table]`` to ``name = value``."""
     def edit(text: str) -> str:
         head = text.index(f"[{table}]\n")
         end = text.find("\n[", head + 1)
-        section = text[head:end]
-        new, n = re.subn(rf"(?m)^{name} = .*$", f"{name} = {value}", section)
+        end = len(text) if end < 0 else end
+        new, n = re.subn(rf"(?m)^{name} = .*$", f"{name} = {value}", text[head:end])
         assert n == 1, (table, name)
         return text[:head] + new + text[end:]
     return edit
+
+
+def cell(state: str, event: str, value: str) -> Edit:
+    """Replace the ``event = {...}`` cell of ``[on.<state>]`` with ``event = <value>``."""
+    return key(f"on.{state}", event, value)
 
 
 def then(*edits: Edit) -> Edit:
