@@ -8,12 +8,17 @@ finish in time, or that CrossHair cannot complete, fails: it never counts as a p
 
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
 import importlib.util
+import json
+import os
 import re
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 TARGET = "beambots_proofs.contracts"
 # CrossHair stops a function after this many iterations in a row that cover nothing
@@ -36,6 +41,7 @@ class ContractReport:
         counterexamples: one line per broken condition (``file:line: error: ...``).
         seconds: wall time.
         problem: why the run itself failed (not installed, timed out, crashed), or "".
+        cached: a clean pass of the same code read from the cache (no run).
     """
 
     confirmed: int = 0
@@ -43,6 +49,7 @@ class ContractReport:
     counterexamples: tuple[str, ...] = ()
     seconds: float = 0.0
     problem: str = ""
+    cached: bool = False
 
     @property
     def ok(self) -> bool:
@@ -55,15 +62,23 @@ class ContractRun:
 
     target: str = TARGET
     time_bound: float = TIME_BOUND
+    use_cache: bool = False
     _proc: subprocess.Popen[str] | None = field(default=None, repr=False)
     _started: float = 0.0
     _problem: str = ""
+    _cached: ContractReport | None = None
+    _key: str = ""
 
     def start(self) -> ContractRun:
         self._started = time.perf_counter()
         if importlib.util.find_spec("crosshair") is None:
             self._problem = "crosshair-tool is not installed (pip install 'beambots[proofs]')"
             return self
+        if self.use_cache and self.target == TARGET:
+            self._key = _fingerprint()
+            self._cached = _read_cache(self._key)
+            if self._cached is not None:
+                return self
         self._proc = subprocess.Popen(
             [sys.executable, "-m", "crosshair", "check", "--analysis_kind=PEP316", "--report_all",
              f"--max_uninteresting_iterations={ITERATIONS}", self.target],
@@ -71,6 +86,8 @@ class ContractRun:
         return self
 
     def result(self) -> ContractReport:
+        if self._cached is not None:
+            return self._cached
         if self._proc is None:
             return ContractReport(problem=self._problem or "not started")
         left = max(self.time_bound - (time.perf_counter() - self._started), 0.1)
@@ -100,7 +117,49 @@ class ContractRun:
             problem = f"CrossHair exited with status {self._proc.returncode}: {tail}"
         elif confirmed + searched == 0 and not errors:
             problem = f"CrossHair checked no condition in {self.target}"
-        return ContractReport(confirmed, searched, tuple(errors), seconds, problem)
+        report = ContractReport(confirmed, searched, tuple(errors), seconds, problem)
+        if self._key and report.ok:
+            _write_cache(self._key, report)  # only a clean pass is remembered
+        return report
+
+
+def _fingerprint() -> str:
+    """Cache key of a pass: the source of the contracts and of the functions they check
+    (the generated machine, the executor, the errors), and CrossHair's version."""
+    from beambots import errors
+    from beambots._generated import safety_machine
+    from beambots.safety import _executor
+
+    h = hashlib.sha256(importlib.metadata.version("crosshair-tool").encode())
+    for mod in (safety_machine, _executor, errors):
+        h.update(Path(mod.__file__).read_bytes())
+    h.update((Path(__file__).parent / "contracts.py").read_bytes())
+    return h.hexdigest()
+
+
+def _cache_file(key: str) -> Path:
+    from ._systematic import cache_dir
+
+    return cache_dir() / f"contracts-{key}.json"
+
+
+def _read_cache(key: str) -> ContractReport | None:
+    try:
+        data = json.loads(_cache_file(key).read_text())
+        return ContractReport(data["confirmed"], data["searched"], (), 0.0, "", cached=True)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write_cache(key: str, report: ContractReport) -> None:
+    path = _cache_file(key)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({k: v for k, v in asdict(report).items() if k in ("confirmed", "searched")}))
+        tmp.replace(path)
+    except OSError:
+        pass  # an unwritable cache only costs time
 
 
 def format_contracts(report: ContractReport) -> str:
@@ -108,7 +167,8 @@ def format_contracts(report: ContractReport) -> str:
     if report.problem:
         return f"code contracts (CrossHair): FAILED: {report.problem}"
     total = report.confirmed + report.searched + len(report.counterexamples)
+    when = "cached" if report.cached else f"{report.seconds:.1f} s"
     head = (f"code contracts (CrossHair): {total} conditions: {report.confirmed} confirmed over all paths, "
             f"{report.searched} searched without a counterexample, {len(report.counterexamples)} "
-            f"counterexample(s) ({report.seconds:.1f} s)")
+            f"counterexample(s) ({when})")
     return "\n".join([head, *(f"  {line}" for line in report.counterexamples)])

@@ -12,6 +12,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .errors import BeambotsError, SpecError
@@ -74,13 +75,19 @@ def cmd_verify(args: argparse.Namespace) -> int:
           f"{len(spec.outcomes)} pairs, {len(spec.invariants)} invariants (sha256:{spec.sha256[:12]})")
     results = proofs.check_all(spec, depth=args.depth)
     proved = all(r.holds for r in results)
-    catalogue = proofs.mutation_score(spec, depth=args.depth, first_only=True, baseline=results) if proved else None
-    print(proofs.format_report(results, catalogue))
-    # The contracts check the generated code the runtime executes, so they run (beside the
-    # systematic mutation) only when that code was generated from the spec under review.
-    contracts = proofs.ContractRun().start() if spec.sha256 == _installed_sha256() else None
-    gate = proofs.judge(proofs.systematic_score(spec, depth=args.depth, workers=args.jobs,
-                                                use_cache=not args.no_cache, baseline=results), listed)
+    # The contracts check the generated code the runtime executes, so they run only when
+    # that code was generated from the spec under review. They, the systematic mutation
+    # (its workers) and the catalogue (here) run at once; the thread only waits on the
+    # workers, and the pool joins it before anything is printed from it.
+    contracts = (proofs.ContractRun(use_cache=not args.no_cache).start()
+                 if spec.sha256 == _installed_sha256() else None)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="beambots-verify") as pool:
+        scoring = pool.submit(proofs.systematic_score, spec, depth=args.depth, workers=args.jobs,
+                              use_cache=not args.no_cache, baseline=results)
+        catalogue = (proofs.mutation_score(spec, depth=args.depth, first_only=True, baseline=results)
+                     if proved else None)
+        print(proofs.format_report(results, catalogue), flush=True)
+        gate = proofs.judge(scoring.result(), listed)
     print(proofs.format_systematic(gate, str(listed_path)))
     ok = proved and gate.ok
     if contracts is None:
@@ -204,7 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--list-survivors", action="store_true",
                    help="print candidate [[equivalent]] entries for every survivor the list does not explain "
                    "(reasons left for a reviewer to write) and exit")
-    v.add_argument("--no-cache", action="store_true", help="recompute the systematic mutation score")
+    v.add_argument("--no-cache", action="store_true",
+                   help="recompute the systematic mutation score and re-run the code contracts")
     v.add_argument("--jobs", type=int, default=None, metavar="N",
                    help="processes for the systematic mutation (default: the CPU count, at most 4)")
     v.set_defaults(func=cmd_verify)

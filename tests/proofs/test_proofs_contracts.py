@@ -81,3 +81,13 @@ def test_a_target_with_no_contract_fails(tmp_path: Path) -> None:
     path.write_text("def f(x: int) -> int:\n    return x\n", encoding="utf-8")
     report = ContractRun(target=str(path)).start().result()
     assert not report.ok and "checked no condition" in report.problem
+
+
+def test_a_clean_pass_is_cached_by_the_code_it_checked(real: ContractReport) -> None:
+    first = ContractRun(use_cache=True).start().result()
+    assert first.ok
+    again = ContractRun(use_cache=True).start().result()
+    assert again.cached and again.ok and (again.confirmed, again.searched) == (first.confirmed, first.searched)
+    assert "(cached)" in format_contracts(again)
+    # Without the cache (verify --no-cache) CrossHair runs.
+    assert not ContractRun().start().result().cached
