@@ -1,6 +1,6 @@
 """The temporal obligation: on any trace, ``armed`` after ``error`` needs a ``force_disarm``.
 
-Proved two ways (DESIGN.md "Proof obligations"):
+Proved two ways (docs/proofs.md "The temporal obligation, twice"):
 
 * bounded model checking from the initial state to a configurable depth, with a
   one-bit monitor ``tainted`` ("has been in an error state since the last

@@ -91,7 +91,7 @@ def test_stay_steps_are_left_out_of_the_decoded_trace(spec: Spec) -> None:
 
 
 def test_robot_level_checker_can_add_its_own_sorts(spec: Spec) -> None:
-    # Issue 5 will add a robot's commands in the same context; a minimal example:
+    # The robot proofs add a robot's commands in the same context; a minimal example:
     # "no command is admitted in a state that does not admit commands".
     enc = Encoding(spec)
     cmd_sort, (home,) = z3.EnumSort("Command", ["home"], enc.ctx)

@@ -10,7 +10,7 @@ from beambots.errors import SpecError
 from beambots.spec import Invariant, Spec
 from beambots_proofs import OBLIGATIONS, ObligationResult, check_all, named_obligations
 
-# DESIGN.md "Proof obligations", as named in spec/safety.toml's [invariants].
+# The design's obligations, as named in spec/safety.toml's [invariants].
 DESIGN_OBLIGATIONS = {
     "totality", "determinism", "no_arm_from_error", "armed_after_error_needs_force_disarm",
     "failed_callbacks_end_in_error", "no_command_while_disarming", "no_arm_while_disarming",
