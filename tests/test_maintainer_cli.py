@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -16,9 +17,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture
 def checkout(tmp_path):
-    """A copy of the spec and the generated folder laid out as in the repo."""
+    """A copy of the spec (with the reviewed list beside it) and the generated folder,
+    laid out as in the repo."""
     (tmp_path / "spec").mkdir()
-    shutil.copy(ROOT / "spec/safety.toml", tmp_path / "spec/safety.toml")
+    for f in (ROOT / "spec").glob("*.toml"):
+        shutil.copy(f, tmp_path / "spec" / f.name)
     shutil.copytree(ROOT / "src/beambots/_generated", tmp_path / "src/beambots/_generated",
                     ignore=shutil.ignore_patterns("__pycache__"))
     return tmp_path
@@ -27,10 +30,11 @@ def checkout(tmp_path):
 def test_verify_passes_on_the_real_spec(capsys):
     assert main(["verify"]) == 0
     out = capsys.readouterr().out
-    assert "mutation score: " in out
-    score = out.split("mutation score: ")[1].split()[0]
-    killed, total = map(int, score.split("/"))
-    assert killed == total >= 20
+    m = re.search(r"systematic mutation: (\d+)/(\d+) killed, (\d+) equivalent", out)
+    assert m, out
+    killed, total, equivalent = map(int, m.groups())
+    assert killed + equivalent == total and killed > 300
+    assert "UNLISTED" not in out
     assert "holds  no_arm_from_error" in out and "no drift" in out
 
 
