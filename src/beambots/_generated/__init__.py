@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
+# Generated from spec/safety.toml sha256:6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9 — do not edit
 """Code and documents generated from the safety spec by ``generator/``.
 
 Every file in this folder is generator output (``make generate``); ``make verify``

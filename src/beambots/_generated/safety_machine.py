@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa — do not edit
+# Generated from spec/safety.toml sha256:6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9 — do not edit
 """The `safety` state machine as plain tables (generated; stdlib only).
 
 Per-robot safety state: whether hardware may move.
@@ -49,7 +49,7 @@ __all__ = [
     "step",
 ]
 
-SPEC_SHA256 = "3f6fed876f89b200fa07e4e7fe26f2804c8585cbe15191669a3867cf268b29fa"
+SPEC_SHA256 = "6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9"
 
 
 class SafetyState(str, enum.Enum):
@@ -147,6 +147,9 @@ class RejectCode(str, enum.Enum):
     DISARM_FAILED = "disarm_failed"
     # A disarm is under way: no arm and no command until it ends.
     DISARMING = "disarming"
+    # The robot's e-stop input is open (pressed, cable cut, or unreadable): arm is
+    # refused until it closes.
+    ESTOP_OPEN = "estop_open"
     # A fleet emergency stop holds the robot: arm is refused until it is released.
     FLEET_ESTOP = "fleet_estop"
     # The guardian process could not be started.
@@ -155,6 +158,9 @@ class RejectCode(str, enum.Enum):
     GUARDIAN_UNAVAILABLE = "guardian_unavailable"
     # The robot is in error: an operator must force_disarm first.
     IN_ERROR = "in_error"
+    # A disarm callback registration was refused (bad path, callback or opts, or the
+    # guardian could not run it).
+    INVALID_REGISTRATION = "invalid_registration"
     # A motion target is not a finite number; the actuator does not move.
     INVALID_TARGET = "invalid_target"
     # The journal could not record the arm durably, so the arm is refused.
@@ -173,6 +179,8 @@ class RejectCode(str, enum.Enum):
     OUT_OF_LIMITS = "out_of_limits"
     # A pre-arm check refused the arm.
     PREARM_FAILED = "prearm_failed"
+    # The robot is armed or disarming: it cannot be forgotten until it is safe.
+    ROBOT_LIVE = "robot_live"
     # The robot is in error: no command is admitted.
     SAFETY_ERROR = "safety_error"
     # The robot is stopping: arm is refused and the stop's own disarm is under way.
