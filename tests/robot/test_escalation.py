@@ -129,10 +129,12 @@ class Steady(Actuator):
 def test_exhausting_a_subtree_leaves_siblings_running(start):
     # The elbow's joint supervisor tolerates 1 restart; its second crash takes the
     # elbow subtree down, and the upper link restarts it: the shoulder is untouched.
+    # Two restarts below the topology stay within its shared budget of 3.
     Elbow = _crashing("elbow", crash_runs=2)
 
     class R(Robot):
-        settings = Settings(topology_max_restarts=1, topology_max_seconds=60.0)
+        settings = Settings(supervisor_max_restarts=1, supervisor_max_seconds=60.0,
+                            topology_max_restarts=3, topology_max_seconds=60.0)
         topology = Link("base",
                         Joint("shoulder", Actuator("servo", Steady, name="shoulder"),
                               Link("upper", Joint("elbow", Actuator("servo", Elbow)))))
@@ -191,10 +193,10 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
     with pytest.raises(Exception):
         # A component that can never start exhausts the tree while the robot starts.
         start(R)
-    # the joint, link and topology supervisors each allow `budget` restarts of their
-    # child and the root restarts the topology root_max_restarts (3) times, so the
-    # crashes multiply level by level (OTP semantics):
-    assert SW.starts["c"] == (budget + 1) ** 3 * (3 + 1)
+    # every restart below the topology is charged to its budget, so each topology
+    # incarnation ends after `budget + 1` crashes whatever the depth, and the root
+    # restarts the topology root_max_restarts (3) times:
+    assert SW.starts["c"] == (budget + 1) * (3 + 1)
 
 
 def test_callbacks_of_dead_components_still_run(start, controller):

@@ -3,11 +3,13 @@
 A running robot is a supervision tree that mirrors its definition::
 
     robot:<name>                    root (restarts the topology within its budget)
-    └── topology                    Settings.topology_max_restarts / _seconds, rest_for_one
+    └── topology                    Settings.topology_max_restarts / _seconds, rest_for_one,
+        │                           also charged for every restart below it
         ├── controllers             robot-level bus owners (start first: actuators use them)
         ├── sensors                 robot-level sensors
         └── link:<root>             one supervisor per link and joint, one_for_one,
             └── joint:<j1> ...      so an elbow fault never restarts the shoulder
+                                    (Settings.supervisor_max_restarts / _seconds)
 
 The safety controller is told when the topology supervisor stops for any reason but
 the robot stopping (``topology_down``: every callback runs, the robot goes to
@@ -29,7 +31,7 @@ from .. import safety as _safety
 from .._generated.safety_machine import step as _machine_step
 from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
 from ..pubsub import PubSub
-from ..supervision import ChildSpec, Supervisor
+from ..supervision import ChildSpec, RestartBudget, Supervisor
 from ._commands import Command, CommandContext, Result
 from ._components import ComponentContext
 from ._definition import ComponentEntry, RobotDefinition
@@ -323,36 +325,44 @@ class Robot:
             log.critical("robot %s: topology_down handling still running after %.1f s; restarting the "
                          "topology anyway", self.name, self.settings.disarm_timeout * 2 + 5.0)
         d = type(self).definition
+        s = self.settings
+        # One budget for the whole topology incarnation: every restart below it counts,
+        # so escalation needs a bounded number of crashes at any depth.
+        budget = RestartBudget("topology", s.topology_max_restarts, s.topology_max_seconds)
         children: list[ChildSpec] = []
         ctrls = [e for e in d.components if e.path[0] == "controller"]
         sens = [e for e in d.components if e.path[0] == "sensor"]
         # Bus owners first: rest_for_one restarts the actuators that use a restarted bus.
         if ctrls:
-            children.append(_subtree("controllers", lambda: self._group("controllers", ctrls)))
+            children.append(_subtree("controllers", lambda: self._group("controllers", ctrls, budget)))
         if sens:
-            children.append(_subtree("sensors", lambda: self._group("sensors", sens)))
+            children.append(_subtree("sensors", lambda: self._group("sensors", sens, budget)))
         if d.topology is not None:
-            children.append(_subtree(f"link:{d.topology.name}", lambda: self._node_supervisor(d.topology, ())))
-        sup = self._supervisor("topology", children, strategy="rest_for_one")
+            children.append(_subtree(f"link:{d.topology.name}",
+                                     lambda: self._node_supervisor(d.topology, (), budget)))
+        sup = Supervisor("topology", children, strategy="rest_for_one", max_restarts=s.topology_max_restarts,
+                         max_seconds=s.topology_max_seconds, shared_budget=budget,
+                         on_event=self._on_supervisor_event)
         handled = threading.Event()
         self._topology = (sup, handled)
         sup.monitor(lambda info: self._on_topology_stopped(info, handled))
         return sup
 
-    def _supervisor(self, name: str, children: list[ChildSpec], strategy: str = "one_for_one") -> Supervisor:
-        """Every supervisor below the root spends the topology budget from Settings."""
+    def _supervisor(self, name: str, children: list[ChildSpec], budget: RestartBudget) -> Supervisor:
+        """A supervisor below the topology: its own budget, and the topology's shared one."""
         s = self.settings
-        return Supervisor(name, children, strategy=strategy, max_restarts=s.topology_max_restarts,
-                          max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
+        return Supervisor(name, children, max_restarts=s.supervisor_max_restarts,
+                          max_seconds=s.supervisor_max_seconds, shared_budget=budget,
+                          on_event=self._on_supervisor_event)
 
     def _worker_spec(self, entry: ComponentEntry) -> ChildSpec:
         return ChildSpec(entry.path[-1], lambda: _ComponentWorker(self, entry), restart="permanent",
                          shutdown_timeout=self.settings.component_shutdown_timeout)
 
-    def _group(self, name: str, entries: list[ComponentEntry]) -> Supervisor:
-        return self._supervisor(name, [self._worker_spec(e) for e in entries])
+    def _group(self, name: str, entries: list[ComponentEntry], budget: RestartBudget) -> Supervisor:
+        return self._supervisor(name, [self._worker_spec(e) for e in entries], budget)
 
-    def _node_supervisor(self, node: Link | JointDef, prefix: tuple[str, ...]) -> Supervisor:
+    def _node_supervisor(self, node: Link | JointDef, prefix: tuple[str, ...], budget: RestartBudget) -> Supervisor:
         """One supervisor per link and joint, mirroring the topology."""
         path = prefix + (node.name,)
         by_path = {e.path: e for e in type(self).definition.components}
@@ -360,10 +370,10 @@ class Robot:
         for child in node.children:
             if isinstance(child, (Link, JointDef)):
                 children.append(_subtree(f"{_node_kind(child)}:{child.name}",
-                                         lambda c=child: self._node_supervisor(c, path)))
+                                         lambda c=child: self._node_supervisor(c, path, budget)))
             else:
                 children.append(self._worker_spec(by_path[path + (child.name,)]))
-        return self._supervisor(f"{_node_kind(node)}:{'/'.join(path)}", children)
+        return self._supervisor(f"{_node_kind(node)}:{'/'.join(path)}", children, budget)
 
     # ------------------------------------------------------------ supervision hooks
     def _on_topology_stopped(self, info: Any, handled: threading.Event) -> None:

@@ -16,7 +16,16 @@ class Settings:
         topology_max_restarts: restarts the topology supervisor tolerates within
             ``topology_max_seconds`` before it stops and the robot is force-disarmed
             into ``error`` (reference: "Hardware Error Reporting and Escalation").
-        topology_max_seconds: the sliding window for that budget.
+        topology_max_seconds: the sliding window for that budget. Every restart
+            anywhere below the topology is counted against it too, so a component that
+            keeps crashing reaches ``error`` after at most ``topology_max_restarts + 1``
+            crashes within the window, however deep it sits (docs/supervision.md
+            "Bounded escalation").
+        supervisor_max_restarts: the own budget of each supervisor between the
+            topology and the components (links, joints, the controller and sensor
+            groups): restarts within ``supervisor_max_seconds`` before that subtree
+            fails to its parent (OTP's default, 3 in 5 s).
+        supervisor_max_seconds: the sliding window for that budget.
         disarm_timeout: per-callback disarm timeout in seconds.
         guardian: run disarm callbacks in the guardian process, which also disarms
             when this interpreter crashes, hangs or is starved.
@@ -31,6 +40,8 @@ class Settings:
 
     topology_max_restarts: int = 3
     topology_max_seconds: float = 5.0
+    supervisor_max_restarts: int = 3
+    supervisor_max_seconds: float = 5.0
     disarm_timeout: float = 5.0
     guardian: bool = False
     guardian_window: float = 0.5
@@ -40,11 +51,11 @@ class Settings:
     root_max_seconds: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("topology_max_restarts", "root_max_restarts"):
+        for name in ("topology_max_restarts", "supervisor_max_restarts", "root_max_restarts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DefinitionError(f"Settings: {name} must be a whole number >= 0, got {v!r}")
-        for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
+        for name in ("topology_max_seconds", "supervisor_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
                      "root_max_seconds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:

@@ -3,6 +3,8 @@
 Layout:
 - ``_child``: :class:`ChildSpec` (how to start/restart/stop a child), the :class:`Worker`
   protocol and the per-start :class:`WorkerContext`.
+- ``_budget``: :class:`RestartBudget`, a sliding window shared by a whole subtree so
+  that escalation needs a bounded number of crashes at any depth.
 - ``_supervisor``: :class:`Supervisor` (strategies, sliding-window restart budget,
   ordered start/stop, monitors) and its one event-loop thread per supervisor.
 - ``_events``: :class:`StopInfo` for monitors and the restart events given to
@@ -14,6 +16,7 @@ from its definition with it, and the safety controller watches the topology supe
 through :meth:`Supervisor.monitor`. See ``docs/supervision.md``.
 """
 
+from ._budget import RestartBudget as RestartBudget
 from ._census import THREAD_PREFIX as THREAD_PREFIX
 from ._census import abandoned_threads as abandoned_threads
 from ._census import supervision_threads as supervision_threads
@@ -43,7 +46,7 @@ from ._supervisor import Supervisor as Supervisor
 from ._supervisor import SupervisorStartError as SupervisorStartError
 
 __all__ = [
-    "THREAD_PREFIX", "abandoned_threads", "supervision_threads",
+    "RestartBudget", "THREAD_PREFIX", "abandoned_threads", "supervision_threads",
     "RESTART_TYPES", "ChildSpec", "Restart", "Worker", "WorkerContext",
     "CRASHED", "EXCEPTION", "MAX_RESTART_INTENSITY", "NORMAL", "SHUTDOWN", "START_FAILED",
     "ChildExited", "ChildRestarted", "ChildStarted", "ChildTerminated", "StopInfo",

@@ -37,6 +37,7 @@ from typing import Any, Literal
 from beambots.errors import BeambotsError
 
 from . import _census
+from ._budget import RestartBudget
 from ._child import ChildSpec, WorkerContext
 from ._events import (
     CRASHED,
@@ -197,6 +198,12 @@ class Supervisor:
             One more and the supervisor stops all its children in reverse order and
             fails (reason ``"reached_max_restart_intensity"``) to its parent and monitors.
         max_seconds: the sliding window, in seconds of ``clock``.
+        shared_budget: a :class:`RestartBudget` this supervisor charges too, on top of
+            its own, for every restart it grants; give the same one to every supervisor
+            of a subtree so that a crash loop at any depth exhausts it within
+            ``shared_budget.max_restarts + 1`` crashes (docs/supervision.md "Bounded
+            escalation"). A restart it refuses makes this supervisor fail, as its own
+            budget would.
         clock: monotonic clock for the window only (tests pass a manual clock); real
             waits (shutdown timeouts) always use ``time.monotonic``.
         on_event: optional hook given every event of this supervisor
@@ -212,7 +219,8 @@ class Supervisor:
 
     def __init__(self, name: str, children: Sequence[ChildSpec] = (), *,
                  strategy: Strategy = "one_for_one", max_restarts: int = 3,
-                 max_seconds: float = 5.0, clock: Callable[[], float] = time.monotonic,
+                 max_seconds: float = 5.0, shared_budget: RestartBudget | None = None,
+                 clock: Callable[[], float] = time.monotonic,
                  on_event: Callable[[SupervisionEvent], None] | None = None) -> None:
         if not isinstance(name, str) or not name:
             raise ValueError(f"Supervisor name must be a non-empty str, got {name!r}")
@@ -227,6 +235,9 @@ class Supervisor:
                 or math.isnan(max_seconds) or max_seconds <= 0:
             raise ValueError(f"supervisor {name!r}: max_seconds must be a number > 0, "
                              f"got {max_seconds!r}")
+        if shared_budget is not None and not isinstance(shared_budget, RestartBudget):
+            raise TypeError(f"supervisor {name!r}: shared_budget must be a RestartBudget or None, "
+                            f"got {shared_budget!r}")
         if not callable(clock):
             raise TypeError(f"supervisor {name!r}: clock must be callable, got {clock!r}")
         if on_event is not None and not callable(on_event):
@@ -247,6 +258,7 @@ class Supervisor:
         self.max_seconds = float(max_seconds)
         self._clock = clock
         self._on_event = on_event
+        self.shared_budget = shared_budget
 
         self._slots = [_Slot(s) for s in specs]
         self._restarts: collections.deque[float] = collections.deque()
@@ -590,6 +602,14 @@ class Supervisor:
         """Count a restart against the budget or escalate (raises :class:`_Escalate`)."""
         count = self._add_restart()
         if count > self.max_restarts:
+            raise _Escalate(StopInfo(self.name, MAX_RESTART_INTENSITY, False, exc,
+                                     child=slot.spec.id))
+        shared = self.shared_budget
+        if shared is not None and shared.charge() > shared.max_restarts:
+            # The subtree as a whole has crashed too often: fail now, and let each
+            # ancestor's refused restart carry the failure to the budget's owner.
+            log.warning("supervisor %r: restart of %r refused: the shared budget %r is spent",
+                        self.name, slot.spec.id, shared.name)
             raise _Escalate(StopInfo(self.name, MAX_RESTART_INTENSITY, False, exc,
                                      child=slot.spec.id))
         self._restart_count += 1
