@@ -38,11 +38,11 @@ class RestartBudget:
     def __init__(self, name: str, max_restarts: int, max_seconds: float, *,
                  clock: Callable[[], float] = time.monotonic) -> None:
         if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) or max_restarts < 0:
-            raise ValueError(f"restart budget {name!r}: max_restarts must be an int >= 0, "
+            raise ValueError(f"{name}: max_restarts must be an int >= 0, "
                              f"got {max_restarts!r}")
         if isinstance(max_seconds, bool) or not isinstance(max_seconds, (int, float)) \
                 or math.isnan(max_seconds) or max_seconds <= 0:
-            raise ValueError(f"restart budget {name!r}: max_seconds must be a number > 0, "
+            raise ValueError(f"{name}: max_seconds must be a number > 0, "
                              f"got {max_seconds!r}")
         self.name = name
         self.max_restarts = max_restarts

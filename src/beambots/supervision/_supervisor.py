@@ -227,19 +227,9 @@ class Supervisor:
         if strategy not in STRATEGIES:
             raise ValueError(f"supervisor {name!r}: strategy must be one of "
                              f"{', '.join(STRATEGIES)}; got {strategy!r}")
-        if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) \
-                or max_restarts < 0:
-            raise ValueError(f"supervisor {name!r}: max_restarts must be an int >= 0, "
-                             f"got {max_restarts!r}")
-        if isinstance(max_seconds, bool) or not isinstance(max_seconds, (int, float)) \
-                or math.isnan(max_seconds) or max_seconds <= 0:
-            raise ValueError(f"supervisor {name!r}: max_seconds must be a number > 0, "
-                             f"got {max_seconds!r}")
         if shared_budget is not None and not isinstance(shared_budget, RestartBudget):
             raise TypeError(f"supervisor {name!r}: shared_budget must be a RestartBudget or None, "
                             f"got {shared_budget!r}")
-        if not callable(clock):
-            raise TypeError(f"supervisor {name!r}: clock must be callable, got {clock!r}")
         if on_event is not None and not callable(on_event):
             raise TypeError(f"supervisor {name!r}: on_event must be callable or None")
         specs = list(children)
@@ -254,6 +244,10 @@ class Supervisor:
 
         self.name = name
         self.strategy: str = strategy
+        if not callable(clock):
+            raise TypeError(f"supervisor {name!r}: clock must be callable, got {clock!r}")
+        # Its own budget is the same sliding window as a shared one, charged only here.
+        self._budget = RestartBudget(f"supervisor {name!r}", max_restarts, max_seconds, clock=clock)
         self.max_restarts = max_restarts
         self.max_seconds = float(max_seconds)
         self._clock = clock
@@ -261,7 +255,6 @@ class Supervisor:
         self.shared_budget = shared_budget
 
         self._slots = [_Slot(s) for s in specs]
-        self._restarts: collections.deque[float] = collections.deque()
         self._restart_count = 0
         self._abandoned_count = 0
 
@@ -589,18 +582,9 @@ class Supervisor:
             return  # restarted meanwhile by another restart (one_for_all/rest_for_one)
         self._restart(slot, notice.reason, notice.exc)
 
-    def _add_restart(self) -> int:
-        # OTP add_restart/3: keep restarts no older than the window, add this one.
-        now = self._clock()
-        threshold = now - self.max_seconds
-        while self._restarts and self._restarts[0] < threshold:
-            self._restarts.popleft()
-        self._restarts.append(now)
-        return len(self._restarts)
-
     def _grant_restart(self, slot: _Slot, reason: str, exc: BaseException | None) -> None:
         """Count a restart against the budget or escalate (raises :class:`_Escalate`)."""
-        count = self._add_restart()
+        count = self._budget.charge()  # OTP add_restart/3
         if count > self.max_restarts:
             raise _Escalate(StopInfo(self.name, MAX_RESTART_INTENSITY, False, exc,
                                      child=slot.spec.id))
