@@ -28,12 +28,13 @@ import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["ProtocolError", "MAX_LINE", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode", "decode",
+__all__ = ["ProtocolError", "MAX_LINE", "MAX_SECONDS", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode", "decode",
            "LineReader", "peer_credentials", "CALLBACK_REF"]
 
 VERSION = 1
 MAX_LINE = 256 * 1024  # bytes, newline excluded: generous for opts, bounded for a forger
 MAX_ENTRIES = 4096
+MAX_SECONDS = 3600.0  # the longest timeout or window the wire carries (checked before sending)
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")
 CALLBACK_REF = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*"
                           r"(\.[A-Za-z_][A-Za-z0-9_]*)*")
@@ -54,8 +55,8 @@ def _int(v: Any) -> str | None:
 
 
 def _pos(v: Any) -> str | None:
-    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0 < v <= 3600
-    return None if ok else "a number of seconds in (0, 3600]"
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0 < v <= MAX_SECONDS
+    return None if ok else f"a number of seconds in (0, {MAX_SECONDS:g}]"
 
 
 def _secs(v: Any) -> str | None:

@@ -134,7 +134,8 @@ class Command:
             raise DefinitionError(f"{where}: allowed_states must be a list of state names, got {self.allowed_states!r}")
         if not self.allowed_states:
             raise DefinitionError(f"{where}: allowed_states is empty, so the command could never run")
-        if self.timeout is not None and not (isinstance(self.timeout, (int, float)) and self.timeout > 0):
+        if self.timeout is not None and (isinstance(self.timeout, bool) or not isinstance(self.timeout, (int, float))
+                                         or not self.timeout > 0):
             raise DefinitionError(f"{where}: timeout must be a positive number of seconds, got {self.timeout!r}")
         check_name(self.category, "category")
         object.__setattr__(self, "allowed_states", tuple(self.allowed_states))

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import inspect
 import logging
+import math
 import threading
 import time
 from collections.abc import Mapping
@@ -680,6 +681,8 @@ class Robot:
         wait = cmd.timeout if cmd.timeout is not None else None
         if wait is None and timeout is not None:
             wait = timeout + 1.0
+        if wait is not None and not math.isfinite(wait):
+            wait = None  # timeout=inf: wait for as long as it takes (a finite wait is what threading accepts)
         try:
             handle.result(wait)
         except BaseException as exc:

@@ -62,5 +62,14 @@ class Settings:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
         if not isinstance(self.guardian, bool):
             raise DefinitionError(f"Settings: guardian must be True or False, got {self.guardian!r}")
+        if self.guardian:
+            # The guardian's wire carries at most MAX_SECONDS: refuse here, at class
+            # creation, what would otherwise fail only when the robot starts or disarms.
+            from ..guardian._protocol import MAX_SECONDS
+
+            for name in ("disarm_timeout", "guardian_window"):
+                if getattr(self, name) > MAX_SECONDS:
+                    raise DefinitionError(f"Settings: {name}={getattr(self, name)!r} exceeds the {MAX_SECONDS:g} s "
+                                          "the guardian accepts; with guardian=True use at most that")
         if self.journal is not None and not isinstance(self.journal, str):
             raise DefinitionError(f"Settings: journal must be a path string or None, got {self.journal!r}")

@@ -33,7 +33,7 @@ from beambots.errors import DisarmFailed, SafetyError
 from beambots.pubsub import DisarmCompleted, HardwareError, PubSub, Transition
 
 from . import _shutdown
-from ._executor import DisarmReport, Entry, Runner, ThreadExecutor
+from ._executor import DisarmReport, Entry, Runner, ThreadExecutor, describe
 from ._registry import Registry, Validator
 
 __all__ = ["SafetyController", "CAUSES", "ROUTING_EVENTS"]
@@ -335,8 +335,9 @@ class SafetyController:
         if not isinstance(path, tuple) or not all(isinstance(p, str) for p in path):
             raise TypeError(f"robot {rec.name!r}: report_error path must be a tuple of str, "
                             f"got {path!r}")
-        _log.warning("robot %r: hardware error at %s: %s", rec.name, "/".join(path), error)
-        self._journal(rec, "hardware_error", path=path, error=repr(error))
+        text = describe(error, repr)  # the caller's object: its __repr__ may raise
+        _log.warning("robot %r: hardware error at %s: %s", rec.name, "/".join(path), text)
+        self._journal(rec, "hardware_error", path=path, error=text)
         rec.pubsub.publish(("safety", "error"), HardwareError(path, error))
 
     # -- requests -----------------------------------------------------------

@@ -34,7 +34,7 @@ from typing import Any, Protocol
 from beambots.errors import Failed
 
 __all__ = ["CallbackResult", "DisarmReport", "Entry", "ThreadExecutor", "Runner",
-           "RETURNED_ERROR", "EXCEPTION", "TIMEOUT"]
+           "RETURNED_ERROR", "EXCEPTION", "TIMEOUT", "describe"]
 
 _log = logging.getLogger("beambots.safety.executor")
 
@@ -119,8 +119,26 @@ def classify(value: object) -> tuple[str | None, str]:
     if value is None:
         return None, ""
     if isinstance(value, Failed):
-        return RETURNED_ERROR, str(value.reason)
-    return RETURNED_ERROR, f"returned {value!r}; a disarm callback must return None or Failed(reason)"
+        return RETURNED_ERROR, describe(value.reason, str)
+    return RETURNED_ERROR, f"returned {describe(value, repr)}; a disarm callback must return None or Failed(reason)"
+
+
+def describe(value: object, how: Callable[[object], str] = str) -> str:
+    """``how(value)`` (``str`` or ``repr``), never raising.
+
+    A callback's exception or return value is the user's object: its ``__str__`` or
+    ``__repr__`` may itself raise, and a report that cannot be written must still be
+    written (as the type's name and what went wrong) rather than take down the worker
+    or the caller that was describing it.
+    """
+    try:
+        text = how(value)
+        if isinstance(text, str):
+            return text
+        problem = f"returned {type(text).__name__}"
+    except BaseException as exc:  # noqa: BLE001 - any failure to describe is reported, not raised
+        problem = f"raised {type(exc).__name__}"
+    return f"<{type(value).__name__} object; its {how.__name__}() {problem}>"
 
 
 class _Run:
@@ -160,7 +178,7 @@ class _Call:
         try:
             kind, detail = classify(entry.disarm(entry.opts))
         except BaseException as exc:  # noqa: BLE001 - even SystemExit in a callback is a failure
-            kind, detail = EXCEPTION, f"{type(exc).__name__}: {exc}"
+            kind, detail = EXCEPTION, f"{type(exc).__name__}: {describe(exc)}"
             _log.error("disarm callback %s of robot %r raised", "/".join(entry.path), run.robot,
                        exc_info=True)
         t1 = clock()

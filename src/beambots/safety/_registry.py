@@ -9,13 +9,14 @@ when the hardware needs it.
 
 from __future__ import annotations
 
+import copy
 import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from beambots.errors import RegistrationError
 
-from ._executor import Entry
+from ._executor import Entry, describe
 
 __all__ = ["Registry", "validate_registration"]
 
@@ -43,10 +44,17 @@ def validate_registration(robot: str, path: object, disarm: object, opts: object
         raise RegistrationError(
             f"robot {robot!r}: opts for {'/'.join(path)} must be a mapping or None, "
             f"got {type(opts).__name__} {opts!r}", robot=robot)
-    # A shallow copy: the callback must see the opts given at registration, not a
-    # dict the component kept mutating afterwards (stateless disarm, reference §"Why
-    # Stateless Disarm Callbacks?").
-    return Entry(path, disarm, dict(opts))  # type: ignore[arg-type]
+    # A deep copy: the callback must see the opts given at registration, not a dict
+    # (or a nested list of ids) the component kept mutating afterwards (stateless
+    # disarm, docs/concepts.md).
+    try:
+        snapshot = copy.deepcopy(dict(opts))
+    except Exception as exc:
+        raise RegistrationError(
+            f"robot {robot!r}: opts for {'/'.join(path)} cannot be snapshotted at registration "
+            f"({type(exc).__name__}: {describe(exc)}); pass plain data (numbers, strings, lists, "
+            "dicts) that the disarm callback needs", robot=robot) from exc
+    return Entry(path, disarm, snapshot)
 
 
 class Registry:
