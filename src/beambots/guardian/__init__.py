@@ -10,7 +10,9 @@ and ``beambots guardian`` run :func:`main`. See docs/guardian.md.
 from ._callbacks import callback_ref as callback_ref
 from ._callbacks import check_opts as check_opts
 from ._callbacks import resolve as resolve
+from ._client import HEALTH_TOPIC as HEALTH_TOPIC
 from ._client import GuardianClient as GuardianClient
+from ._client import GuardianHealth as GuardianHealth
 from ._client import GuardianRunner as GuardianRunner
 from ._client import JournalProxy as JournalProxy
 from ._protocol import MAX_LINE as MAX_LINE
@@ -19,5 +21,5 @@ from ._server import Guardian as Guardian
 from ._server import default_socket_path as default_socket_path
 from ._server import main as main
 
-__all__ = ["GuardianClient", "GuardianRunner", "JournalProxy", "Guardian", "main", "default_socket_path",
+__all__ = ["GuardianClient", "GuardianHealth", "HEALTH_TOPIC", "GuardianRunner", "JournalProxy", "Guardian", "main", "default_socket_path",
            "callback_ref", "check_opts", "resolve", "ProtocolError", "MAX_LINE"]

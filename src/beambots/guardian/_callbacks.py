@@ -17,7 +17,9 @@ from typing import Any
 
 from beambots.errors import RegistrationError
 
-from ._protocol import CALLBACK_REF
+from ._protocol import CALLBACK_REF, MAX_DEPTH, json_depth
+
+OPTS_DEPTH = MAX_DEPTH - 4  # a disarm request wraps opts in 4 levels (message, entries, entry, opts)
 
 __all__ = ["callback_ref", "resolve", "check_opts"]
 
@@ -126,6 +128,9 @@ def check_opts(opts: Mapping[str, Any], *, path: tuple[str, ...] = (), robot: st
         except (TypeError, ValueError) as exc:
             raise RegistrationError(f"{what}: {key!r} = {value!r} is not JSON ({exc}); the guardian receives opts "
                                     "as JSON", robot=robot) from None
+        if json_depth(text) > OPTS_DEPTH - 1:
+            raise RegistrationError(f"{what}: {key!r} is nested more than {OPTS_DEPTH} levels deep; the guardian's "
+                                    f"wire refuses JSON nested deeper than {MAX_DEPTH}", robot=robot)
         if json.loads(text) != value or _has_tuple(value):
             raise RegistrationError(f"{what}: {key!r} = {value!r} does not survive JSON unchanged (tuples become "
                                     "lists, non-str keys become str): use lists and str keys", robot=robot)

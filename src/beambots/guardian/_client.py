@@ -8,10 +8,18 @@ the robot exact and current:
 * transitions go synchronously too, through :attr:`GuardianClient.journal_proxy`,
   which the controller calls under the robot's write lock before it publishes: when
   ``arm()`` returns, the guardian already knows the robot is armed;
-* heartbeats go from a dedicated thread every ``window / 10`` seconds.
+* heartbeats go from a dedicated thread every ``window / 10`` seconds; the guardian
+  answers each with ``alive``, so a guardian that is killed, hung or stopped is
+  noticed within :attr:`GuardianClient.lost_after` seconds.
 
 Disarm runs (:attr:`GuardianClient.runner`) are request/response on their own
 connections, so a run never waits behind heartbeats or records.
+
+A lost guardian is never silent (docs/guardian.md "When the guardian is lost"): it is
+logged, published on ``("safety", "guardian")`` as a :class:`GuardianHealth`, shown
+in status, an armed robot is disarmed (cause ``guardian_lost``), arming is refused
+until a guardian is back, and a recovery thread restarts (spawned) or reconnects to
+(connected) the guardian and registers every callback again.
 """
 
 from __future__ import annotations
@@ -29,22 +37,48 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from beambots.errors import RegistrationError, SafetyError
+from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.journal import jsonable
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
 
-__all__ = ["GuardianClient", "GuardianRunner", "JournalProxy"]
+__all__ = ["GuardianClient", "GuardianRunner", "JournalProxy", "GuardianHealth", "HEALTH_TOPIC"]
+
+HEALTH_TOPIC = ("safety", "guardian")
+
+
+@dataclass(frozen=True)
+class GuardianHealth:
+    """Published on ``("safety", "guardian")`` whenever the guardian is lost or back.
+
+    Attributes:
+        robot: the robot's name.
+        healthy: True when a live guardian serves the robot.
+        reason: why it was lost (or ``"restarted"`` / ``"reconnected"``).
+        pid: the guardian's pid (the new one after a restart).
+        restarts: how many times the guardian was restarted or reconnected.
+    """
+
+    robot: str
+    healthy: bool
+    reason: str
+    pid: int | None
+    restarts: int
 
 log = logging.getLogger("beambots.guardian.client")
 
 GRACE = 1.0  # seconds past a run's timeout before the guardian counts as unresponsive
 SEND_TIMEOUT = 2.0  # a control send blocked this long means the guardian is not reading
-REQUEST_TIMEOUT = 10.0  # registration round trip
+REQUEST_TIMEOUT = 10.0  # registration round trip (the guardian bounds an import at 5 s)
+LOST_FLOOR = 1.0  # never declare the guardian hung on less silence than this (a loaded machine)
+RETRY_SECONDS = (0.05, 0.2, 0.5, 1.0, 2.0)  # recovery back-off, then every 2 s
+# Room a disarm request needs besides its entries: type, id, timeout, brackets.
+REQUEST_OVERHEAD = 128
 
 # Sending a disarm request while HOLDING the GIL. Any Python socket call releases the
 # GIL around its syscall; with CPU-bound threads waiting, getting it back costs at
@@ -85,15 +119,27 @@ class _RunnerConn:
         self.sock = sock
         self.reader = P.LineReader(sock)
 
-    def request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float) -> dict[str, Any]:
-        deadline = time.monotonic() + timeout
+    def request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float,
+                ack_within: float | None = None) -> dict[str, Any]:
+        """Send ``msg``; return the answer of a type in ``expect`` within ``timeout``.
+
+        With ``ack_within``, an ``accepted`` must come first within that many seconds
+        (a disarm: a guardian that does not even read the request is found long
+        before the callbacks' timeout).
+        """
+        start = time.monotonic()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(timeout))
         _send_holding_gil(self.sock, P.encode(msg))
+        if ack_within is not None:
+            self._read(msg, frozenset({"accepted"}), start + ack_within, "accept")
+        return self._read(msg, expect, start + timeout, "answer")
+
+    def _read(self, msg: dict[str, Any], expect: frozenset[str], deadline: float, what: str) -> dict[str, Any]:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(deadline - time.monotonic()))
         try:
             line = self.reader.read_line()
         except BlockingIOError:  # SO_RCVTIMEO expired
-            raise TimeoutError(f"guardian did not answer {msg['type']} within {timeout:.3f} s") from None
+            raise TimeoutError(f"guardian did not {what} {msg['type']} in time") from None
         if line is None:
             raise ConnectionError("guardian closed the connection")
         reply = P.decode(line, expect)
@@ -130,25 +176,35 @@ class GuardianRunner:
         """
         entries = tuple(entries)
         c = self._client
-        if c.healthy and entries:
+        if not entries:
+            return DisarmReport(robot, timeout, (), 0.0)
+        why = c.cannot_send(timeout)
+        if why is not None:
+            # A limit of the wire, not a fault of the guardian: this run goes in-process.
+            log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, why)
+        elif c.healthy:
             try:
                 wire = [{"path": list(e.path), "callback": c._ref(e), "opts": dict(e.opts)} for e in entries]
-            except RegistrationError as exc:
+                msg: dict[str, Any] = {"type": "disarm", "timeout": timeout, "entries": wire}
+                P.encode({**msg, "id": 0})  # every limit checked before anything is sent
+            except (RegistrationError, P.ProtocolError) as exc:
                 log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
             else:
+                gen = c._gen
                 try:
-                    reply = c._request({"type": "disarm", "timeout": timeout, "entries": wire},
-                                       frozenset({"result"}), timeout + GRACE)
-                except (OSError, P.ProtocolError) as exc:
-                    c._lost(f"disarm request failed: {exc}")
+                    reply = c._request(msg, frozenset({"result"}), timeout + GRACE,
+                                       ack_within=min(timeout, c.lost_after))
+                except OSError as exc:  # no accept in time, no answer, connection gone: lost
+                    c._lost(f"disarm request failed: {exc}", gen)
+                except P.ProtocolError as exc:  # this answer was unusable: this request failed
+                    log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
                 else:
                     results = tuple(CallbackResult(tuple(r["path"]), r["ok"], r["kind"], r["detail"], r["seconds"])
                                     for r in reply["results"])
                     if len(results) == len(entries):
                         return DisarmReport(robot, timeout, results, reply["seconds"])
-                    c._lost(f"guardian answered {len(results)} results for {len(entries)} callbacks")
-        if not entries:
-            return DisarmReport(robot, timeout, (), 0.0)
+                    log.critical("guardian runner: robot %r: the guardian answered %d results for %d callbacks",
+                                 robot, len(results), len(entries))
         with self._lock:
             if self._fallback is None:
                 self._fallback = ThreadExecutor(warm=0)
@@ -211,9 +267,14 @@ class GuardianClient:
         robot: the robot's name.
         runner: a :class:`GuardianRunner` for ``SafetyController.add_robot(runner=...)``.
         journal_path: the journal the guardian writes (None for none).
-        healthy: False once the guardian was lost (callbacks then run in-process).
+        healthy: False while no live guardian serves the robot (callbacks then run
+            in-process; arming is refused; recovery is under way).
         guardian_pid: the guardian's pid (from ``SO_PEERCRED``).
         guardian_disarms: how many times the guardian told us it disarmed on its own.
+        lost_after: seconds without any word from the guardian (it answers every
+            heartbeat) before it counts as hung: ``max(3 * window, 1.0)``.
+        restarts: how many times a lost guardian was restarted or reconnected.
+        lost_reason: why the guardian was last lost (None while it never was).
     """
 
     def __init__(self, robot: str, socket_path: str, *, window: float = 0.5, disarm_timeout: float = 5.0,
@@ -221,20 +282,27 @@ class GuardianClient:
                  rundir: str | None = None) -> None:
         if not isinstance(robot, str) or not P.NAME.fullmatch(robot):
             raise ValueError(f"guardian: robot name {robot!r} must match {P.NAME.pattern}")
+        for name, value in (("window", window), ("disarm_timeout", disarm_timeout)):
+            if P._pos(value) is not None:
+                raise ValueError(f"guardian: {name} must be {P._pos(value)}, got {value!r}")
         self.robot = robot
         self.socket_path = socket_path
         self.window = float(window)
         self.disarm_timeout = float(disarm_timeout)
+        self.lost_after = max(3.0 * self.window, LOST_FLOOR)
         self.journal_path = journal_path
         self._process = process
         self._rundir = rundir
         self.healthy = True
         self.guardian_disarms = 0
+        self.restarts = 0
+        self.lost_reason: str | None = None
         self._controller: Any = None
         self._proxy = JournalProxy(self)
         self._proxy_used = False
         self.runner = GuardianRunner(self)
         self._refs: dict[Any, str] = {}
+        self._wire_sizes: dict[tuple[str, ...], int] = {}  # bytes each entry adds to a disarm request
         self._ids = 0
         self._ids_lock = threading.Lock()
         self._send_lock = threading.Lock()
@@ -242,13 +310,27 @@ class GuardianClient:
         self._pool_lock = threading.Lock()
         self._stop = threading.Event()
         self._subscription: Any = None
+        # Health: _gen numbers the connection; a thread of an older one cannot touch it.
+        self._health_lock = threading.Lock()
+        self._gen = 0
+        self._wake_recovery = threading.Event()
+        self._last_heard = time.monotonic()
+        self._connect()
+        self._recovery = threading.Thread(target=self._recovery_loop, name=f"beambots-guardian-recovery:{robot}",
+                                          daemon=True)
+        self._recovery.start()
+
+    def _connect(self) -> None:
+        """Open the control connection and start its reader and heartbeat threads."""
         self._control = self._open("control")
         self.guardian_pid = P.peer_credentials(self._control)[0]
-        self._reader = threading.Thread(target=self._read_loop, name=f"beambots-guardian-reader:{robot}",
-                                        daemon=True)
+        self._last_heard = time.monotonic()
+        gen = self._gen
+        self._reader = threading.Thread(target=self._read_loop, args=(gen,),
+                                        name=f"beambots-guardian-reader:{self.robot}", daemon=True)
         self._reader.start()
-        self._beat = threading.Thread(target=self._heartbeat_loop, name=f"beambots-guardian-heartbeat:{robot}",
-                                      daemon=True)
+        self._beat = threading.Thread(target=self._heartbeat_loop, args=(gen,),
+                                      name=f"beambots-guardian-heartbeat:{self.robot}", daemon=True)
         self._beat.start()
 
     # ---------------------------------------------------------------- building
@@ -260,42 +342,31 @@ class GuardianClient:
         The socket lives in a fresh 0700 directory (``$XDG_RUNTIME_DIR`` or the temp
         dir). The guardian runs in its own session, so a terminal's Ctrl-C or a kill
         of the robot's process group does not take it down with the robot; it gets the
-        robot's ``sys.path`` so it imports the same callback modules.
+        robot's ``sys.path`` so it imports the same callback modules. A spawned
+        guardian that is lost is killed (if still there) and spawned again.
 
         Raises:
             SafetyError: code ``guardian_failed`` if it did not start within
                 ``ready_timeout`` (its exit status is in the message).
         """
-        rundir = tempfile.mkdtemp(prefix="beambots-guardian-", dir=os.environ.get("XDG_RUNTIME_DIR") or None)
-        sock = os.path.join(rundir, "guardian.sock")
-        cmd = [sys.executable, "-m", "beambots.guardian", "--socket", sock, "--once", "--window", repr(window)]
-        if journal_path:
-            cmd += ["--journal", os.path.abspath(journal_path)]
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path)
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, env=env,
-                                start_new_session=True)
-        assert proc.stdout is not None
+        journal = os.path.abspath(journal_path) if journal_path else None
+        proc, rundir, sock = _start_guardian(robot, journal, window, ready_timeout)
         try:
-            line = _read_ready(proc, ready_timeout)
-            if not line.startswith(b"ready "):
-                raise SafetyError("guardian_failed", f"robot {robot!r}: the guardian did not start (exit status "
-                                  f"{proc.poll()}, said {line!r}); see its log on stderr", robot=robot)
-            return cls(robot, sock, window=window, disarm_timeout=disarm_timeout,
-                       journal_path=os.path.abspath(journal_path) if journal_path else None, process=proc,
-                       rundir=rundir)
+            return cls(robot, sock, window=window, disarm_timeout=disarm_timeout, journal_path=journal,
+                       process=proc, rundir=rundir)
         except BaseException:
             proc.kill()
             proc.wait()
             shutil.rmtree(rundir, ignore_errors=True)
             raise
-        finally:
-            proc.stdout.close()
 
     @classmethod
     def connect(cls, socket_path: str, *, robot: str, window: float = 0.5, disarm_timeout: float = 5.0,
                 journal_path: str | None = None) -> GuardianClient:
-        """Connect to a guardian already running (``beambots guardian`` under systemd, say)."""
+        """Connect to a guardian already running (``beambots guardian`` under systemd, say).
+
+        A lost connection is retried (with back-off) on the same socket.
+        """
         return cls(robot, socket_path, window=window, disarm_timeout=disarm_timeout, journal_path=journal_path)
 
     def _open(self, role: str) -> socket.socket:
@@ -346,36 +417,71 @@ class GuardianClient:
                               opts: Mapping[str, Any]) -> None:
         """Registration validator: refuse what the guardian cannot run; register the rest there.
 
-        Runs on the registering thread and waits for the guardian's answer.
+        Runs on the registering thread and waits for the guardian's answer. Every
+        limit of the wire is checked here, before anything is sent: this entry's
+        message, and the disarm request that would carry every entry with it.
 
         Raises:
             RegistrationError: a lambda, local function or class, bound method,
-                ``__main__`` function or partial; opts that are not JSON; or the guardian
-                could not import the callback (its reason in the message).
+                ``__main__`` function or partial; opts that are not JSON or nested too
+                deep; a registration that would make the disarm request exceed the
+                wire's limit; the guardian could not import the callback (its reason in
+                the message) or did not answer.
         """
         ref = callback_ref(disarm, path=path, robot=self.robot)
         wire_opts = check_opts(opts, path=path, robot=self.robot)
-        if not self.healthy:
-            log.critical("guardian: robot %r: guardian unavailable; %s registered in-process only", self.robot,
-                         "/".join(path))
-            return
+        where = "/".join(path)
+        size = len(P.encode_unchecked({"path": list(path), "callback": ref, "opts": wire_opts})) + 1
+        total = REQUEST_OVERHEAD + size + sum(n for p, n in self._wire_sizes.items() if p != path)
+        if total > P.MAX_LINE:
+            raise RegistrationError(f"robot {self.robot!r}: registering {where} ({size} bytes of callback and opts) "
+                                    f"would make the disarm request {total} bytes, over the guardian's "
+                                    f"{P.MAX_LINE}-byte limit; register smaller opts", robot=self.robot)
         msg = {"type": "register", "path": list(path), "callback": ref, "opts": wire_opts}
+        try:
+            P.encode({**msg, "id": 0})
+        except P.ProtocolError as exc:
+            raise RegistrationError(f"robot {self.robot!r}: registration of {where} cannot be sent to "
+                                    f"the guardian: {exc}", robot=self.robot) from exc
+        self._refs[disarm] = ref
+        self._wire_sizes[path] = size
+        if not self.healthy:
+            # Kept here: recovery registers every controller entry with the new guardian.
+            log.critical("guardian: robot %r: guardian unavailable; %s registered in-process until it is back",
+                         self.robot, where)
+            return
+        gen = self._gen
         try:
             reply = self._request(msg, frozenset({"registered", "refused"}), REQUEST_TIMEOUT)
         except P.ProtocolError as exc:
-            raise RegistrationError(f"robot {self.robot!r}: registration of {'/'.join(path)} cannot be sent to "
-                                    f"the guardian: {exc}", robot=self.robot) from exc
+            self._wire_sizes.pop(path, None)
+            raise RegistrationError(f"robot {self.robot!r}: the guardian's answer to the registration of {where} "
+                                    f"was refused: {exc}", robot=self.robot) from exc
         except OSError as exc:
-            self._lost(f"registration failed: {exc}")
+            if self.healthy and gen == self._gen and time.monotonic() - self._last_heard < self.lost_after:
+                # The guardian is alive (it answers heartbeats) but not this request:
+                # this registration failed, the guardian is not lost.
+                self._wire_sizes.pop(path, None)
+                raise RegistrationError(f"robot {self.robot!r}: the guardian did not answer the registration of "
+                                        f"{where}: {exc}", robot=self.robot) from exc
+            self._lost(f"registration failed: {exc}", gen)
             return
         if reply["type"] == "refused":
+            self._wire_sizes.pop(path, None)
             raise RegistrationError(f"robot {self.robot!r}: the guardian refused the disarm callback for "
-                                    f"{'/'.join(path)} ({ref}): {reply['reason']}", robot=self.robot)
-        self._refs[disarm] = ref
+                                    f"{where} ({ref}): {reply['reason']}", robot=self.robot)
+
+    def cannot_send(self, timeout: float) -> str | None:
+        """Why a disarm with this per-callback ``timeout`` cannot go to the guardian, or None."""
+        if P._pos(timeout) is not None:
+            return (f"timeout {timeout!r} s is beyond what the guardian accepts "
+                    f"({P._pos(timeout)})")
+        return None
 
     def unregister(self, path: tuple[str, ...]) -> None:
         """Tell the guardian a component's entry is gone (the journal proxy does this for
         ``SafetyController.unregister`` on its own)."""
+        self._wire_sizes.pop(tuple(path), None)
         self._send({"type": "unregister", "path": list(path)})
 
     def attach(self, controller: Any, robot_name: str) -> None:
@@ -388,14 +494,31 @@ class GuardianClient:
         if robot_name != self.robot:
             raise ValueError(f"guardian client for robot {self.robot!r} attached to robot {robot_name!r}")
         self._controller = controller
-        state = controller.state(robot_name)
-        self._send({"type": "state", "state": str(getattr(state, "value", state)),
-                    "cause": controller.last_causes(robot_name).get("state")})
+        self._send_state()
         if not self._proxy_used:
             log.warning("guardian: robot %r: the controller has no guardian journal proxy; forwarding transitions "
                         "asynchronously from pub/sub", self.robot)
             self._subscription = controller.pubsub(robot_name).subscribe_callback(
                 ("state_machine",), self._forward_transition)
+        if not self.healthy:
+            self._wake_recovery.set()  # lost before we could act on it
+
+    def _send_state(self) -> None:
+        controller = self._controller
+        state = controller.state(self.robot)
+        self._send({"type": "state", "state": str(getattr(state, "value", state)),
+                    "cause": controller.last_causes(self.robot).get("state")})
+
+    def arm_blockers(self) -> list[str]:
+        """Why an arm must be refused now: the guardian is on but none is live (fast, never blocks)."""
+        if self.healthy:
+            return []
+        return [f"guardian unavailable ({self.lost_reason}); arming is refused until it is back"]
+
+    def health(self) -> GuardianHealth:
+        """The guardian's health now, as published on ``("safety", "guardian")``."""
+        return GuardianHealth(self.robot, self.healthy, "ok" if self.healthy else str(self.lost_reason),
+                              self.guardian_pid, self.restarts)
 
     def _forward_transition(self, msg: Any) -> None:
         t = msg.payload
@@ -410,30 +533,43 @@ class GuardianClient:
             self._proxy._record_locally("clean_stop", robot_name, {})
 
     def close(self, timeout: float = 5.0) -> None:
-        """Stop heartbeating, close the connections; wait for a spawned guardian to exit.
+        """Stop heartbeating and recovering, close the connections; wait for a spawned guardian to exit.
 
         Closing while the robot is armed is a lost robot to the guardian: it disarms.
         """
         if self._stop.is_set():
             return
         self._stop.set()
-        self.healthy = False  # from now on a disarm runs in-process, records go to the local journal
+        self._wake_recovery.set()
+        self._recovery.join(timeout)
+        with self._health_lock:
+            self.healthy = False  # from now on a disarm runs in-process, records go to the local journal
         if self._subscription is not None:
             self._subscription.close()
-        self._beat.join(timeout)
-        for s in [self._control, *(c.sock for c in self._pool)]:
+        self._disconnect(timeout)
+        self._proxy.close()
+        self._reap(timeout)
+
+    def _disconnect(self, timeout: float) -> None:
+        """Close the control connection and the runner pool; join this connection's threads."""
+        for sock in [self._control, *(c.sock for c in self._pool)]:
             try:
-                s.shutdown(socket.SHUT_RDWR)
+                sock.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
+        self._beat.join(timeout)
         self._reader.join(timeout)
         self._control.close()
         with self._pool_lock:
             for c in self._pool:
                 c.close()
             self._pool.clear()
-        self._proxy.close()
+
+    def _reap(self, timeout: float, kill: bool = False) -> None:
+        """Wait for (or, with ``kill``, kill) a spawned guardian; remove its folder."""
         if self._process is not None:
+            if kill and self._process.poll() is None:
+                self._process.kill()  # SIGKILL also ends a stopped (SIGSTOP) process
             try:
                 self._process.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -443,6 +579,99 @@ class GuardianClient:
                 self._process.wait()
         if self._rundir is not None:
             shutil.rmtree(self._rundir, ignore_errors=True)
+            self._rundir = None
+
+    # ---------------------------------------------------------------- losing and recovering
+    def _lost(self, why: str, gen: int | None = None) -> None:
+        """The guardian of connection ``gen`` (None: the current one) is lost; say so, once."""
+        with self._health_lock:
+            if gen is not None and gen != self._gen:
+                return  # a thread of a connection already replaced
+            if not self.healthy or self._stop.is_set():
+                self.healthy = False
+                return
+            self.healthy = False
+            self.lost_reason = why
+        log.critical("guardian: robot %r lost its guardian (%s): callbacks now run in-process, arming is refused "
+                     "and the guardian is being %s", self.robot, why,
+                     "restarted" if self._process is not None else "reconnected")
+        self._wake_recovery.set()
+
+    def _publish(self) -> None:
+        ctl = self._controller
+        if ctl is None:
+            return
+        try:
+            ctl.pubsub(self.robot).publish(HEALTH_TOPIC, self.health())
+        except SafetyError:
+            pass  # the robot is gone
+
+    def _recovery_loop(self) -> None:
+        """Recovery thread: on a loss, publish, disarm an armed robot, then bring a guardian back."""
+        while True:
+            self._wake_recovery.wait()
+            if self._stop.is_set():
+                return
+            self._wake_recovery.clear()
+            if self.healthy or self._controller is None:
+                continue  # nothing lost, or not attached yet (attach() wakes us again)
+            self._publish()
+            self._disarm_for_loss()
+            attempt = 0
+            while not self._stop.is_set() and not self.healthy:
+                try:
+                    self._restore()
+                except Exception as exc:  # noqa: BLE001 - any failure is retried, and logged
+                    delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
+                    if attempt < len(RETRY_SECONDS) or attempt % 30 == 0:
+                        log.error("guardian: robot %r: bringing the guardian back failed (%s); retrying in %.2f s",
+                                  self.robot, exc, delay)
+                    attempt += 1
+                    self._stop.wait(delay)
+            if self.healthy:
+                self._publish()
+
+    def _disarm_for_loss(self) -> None:
+        ctl = self._controller
+        try:
+            if not ctl.is_armed(self.robot):
+                return
+            log.critical("guardian: robot %r: armed without a guardian: disarming (cause guardian_lost)", self.robot)
+            ctl.disarm(self.robot, cause="guardian_lost")
+        except DisarmFailed as exc:
+            log.critical("guardian: robot %r: the disarm after losing the guardian failed: %s", self.robot, exc)
+        except SafetyError as exc:
+            log.info("guardian: robot %r: no disarm after losing the guardian: %s", self.robot, exc.code)
+
+    def _restore(self) -> None:
+        """Replace the lost connection (and a spawned guardian), then re-register everything.
+
+        Runs on the recovery thread. Raises on any failure; the caller retries.
+        """
+        with self._health_lock:
+            self._gen += 1  # threads of the old connection can no longer mark anything lost
+        self._disconnect(1.0)
+        if self._process is not None:
+            self._reap(2.0, kill=True)
+            journal = self.journal_path
+            self._process, self._rundir, self.socket_path = _start_guardian(self.robot, journal, self.window,
+                                                                            30.0)
+        self._connect()
+        ctl = self._controller
+        for e in ctl.registrations(self.robot):
+            msg = {"type": "register", "path": list(e.path), "callback": self._ref(e),
+                   "opts": check_opts(e.opts, path=e.path, robot=self.robot)}
+            reply = self._request(msg, frozenset({"registered", "refused"}), REQUEST_TIMEOUT)
+            if reply["type"] == "refused":
+                log.critical("guardian: robot %r: the new guardian refused %s: %s (it runs in-process only)",
+                             self.robot, "/".join(e.path), reply["reason"])
+        with self._health_lock:
+            self.restarts += 1
+            self.healthy = True
+        self._send_state()  # after healthy: _send only sends to a healthy guardian
+        log.critical("guardian: robot %r: guardian %s (pid %d, %d callbacks registered again)", self.robot,
+                     "restarted" if self._process is not None else "reconnected", self.guardian_pid,
+                     len(ctl.registrations(self.robot)))
 
     # ---------------------------------------------------------------- internals
     def _ref(self, e: Entry) -> str:
@@ -454,6 +683,7 @@ class GuardianClient:
     def _send(self, msg: dict[str, Any]) -> bool:
         if not self.healthy:
             return False
+        gen = self._gen
         try:
             data = P.encode(msg)
             with self._send_lock:
@@ -463,10 +693,11 @@ class GuardianClient:
             log.error("guardian: robot %r: not sending %s: %s", self.robot, msg.get("type"), exc)
             return False
         except OSError as exc:
-            self._lost(f"send failed: {exc}")
+            self._lost(f"send failed: {exc}", gen)
             return False
 
-    def _request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float) -> dict[str, Any]:
+    def _request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float,
+                 ack_within: float | None = None) -> dict[str, Any]:
         with self._ids_lock:
             self._ids += 1
             msg["id"] = self._ids
@@ -475,7 +706,7 @@ class GuardianClient:
         if conn is None:
             conn = _RunnerConn(self._open("runner"))
         try:
-            reply = conn.request(msg, expect, timeout)
+            reply = conn.request(msg, expect, timeout, ack_within)
         except BaseException:
             conn.close()  # a half-read answer would confuse the next request
             raise
@@ -486,41 +717,48 @@ class GuardianClient:
                 self._pool.append(conn)
         return reply
 
-    def _lost(self, why: str) -> None:
-        if self.healthy and not self._stop.is_set():
-            log.critical("guardian: robot %r lost its guardian (%s): callbacks now run in-process and nobody "
-                         "watches this process", self.robot, why)
-        self.healthy = False
+    def _heartbeat_loop(self, gen: int) -> None:
+        """Heartbeat thread: a short period so GIL starvation, not jitter, is what trips the window.
 
-    def _heartbeat_loop(self) -> None:
-        """Heartbeat thread: a short period so GIL starvation, not jitter, is what trips the window."""
+        Also the hang detector: the guardian answers every heartbeat, so silence longer
+        than :attr:`lost_after` means it is stopped, hung or gone.
+        """
         period = min(max(self.window / 10.0, 0.001), 0.1)
         seq = 0
         while not self._stop.wait(period):
+            if gen != self._gen:
+                return
+            silent = time.monotonic() - self._last_heard
+            if silent > self.lost_after:
+                self._lost(f"no answer from guardian pid {self.guardian_pid} for {silent:.1f} s (stopped or hung)",
+                           gen)
+                return
             seq += 1
             if not self._send({"type": "heartbeat", "seq": seq}):
                 return
 
-    def _read_loop(self) -> None:
-        """Reader thread of the control connection: guardian notices."""
+    def _read_loop(self, gen: int) -> None:
+        """Reader thread of the control connection: liveness answers and guardian notices."""
         reader = self._control_reader
-        while not self._stop.is_set():
+        while not self._stop.is_set() and gen == self._gen:
             try:
                 line = reader.read_line()
             except TimeoutError:
                 continue
             except (OSError, P.ProtocolError) as exc:
-                self._lost(f"control connection: {exc}")
+                self._lost(f"control connection: {exc}", gen)
                 return
             if line is None:
-                self._lost("the guardian closed the control connection")
+                self._lost("the guardian closed the control connection", gen)
                 return
             try:
                 msg = P.decode(line, P.TO_ROBOT["control"])
             except P.ProtocolError as exc:
-                self._lost(f"guardian sent an invalid message: {exc}")
+                self._lost(f"guardian sent an invalid message: {exc}", gen)
                 return
-            self._on_guardian_disarm(msg)
+            self._last_heard = time.monotonic()
+            if msg["type"] == "guardian_disarm":
+                self._on_guardian_disarm(msg)
 
     def _on_guardian_disarm(self, msg: dict[str, Any]) -> None:
         self.guardian_disarms += 1
@@ -533,6 +771,41 @@ class GuardianClient:
             ctl.escalate(self.robot, cause="guardian", reason=f"guardian disarmed: {msg['reason']}")
         except SafetyError as exc:
             log.info("guardian: robot %r: escalation after the guardian's disarm: %s", self.robot, exc.code)
+
+
+def _start_guardian(robot: str, journal_path: str | None, window: float,
+                    ready_timeout: float) -> tuple[subprocess.Popen[bytes], str, str]:
+    """Spawn ``python -m beambots.guardian --once`` in a fresh 0700 folder; wait for ``ready``.
+
+    Returns:
+        ``(process, folder, socket path)``.
+
+    Raises:
+        SafetyError: code ``guardian_failed`` when it did not say ready in time.
+    """
+    rundir = tempfile.mkdtemp(prefix="beambots-guardian-", dir=os.environ.get("XDG_RUNTIME_DIR") or None)
+    sock = os.path.join(rundir, "guardian.sock")
+    cmd = [sys.executable, "-m", "beambots.guardian", "--socket", sock, "--once", "--window", repr(window)]
+    if journal_path:
+        cmd += ["--journal", journal_path]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(os.path.abspath(p or os.curdir) for p in sys.path)
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, env=env,
+                            start_new_session=True)
+    assert proc.stdout is not None
+    try:
+        line = _read_ready(proc, ready_timeout)
+        if not line.startswith(b"ready "):
+            raise SafetyError("guardian_failed", f"robot {robot!r}: the guardian did not start (exit status "
+                              f"{proc.poll()}, said {line!r}); see its log on stderr", robot=robot)
+        return proc, rundir, sock
+    except BaseException:
+        proc.kill()
+        proc.wait()
+        shutil.rmtree(rundir, ignore_errors=True)
+        raise
+    finally:
+        proc.stdout.close()
 
 
 def _read_ready(proc: subprocess.Popen[bytes], timeout: float) -> bytes:

@@ -12,10 +12,12 @@ Connections and roles (docs/guardian.md "Protocol"):
 
 * ``control``: one per robot session. Robot to guardian: ``hello``, ``heartbeat``,
   ``state``, ``transition``, ``record``, ``unregister``, ``clean_stop``. Guardian to
-  robot: ``welcome``, ``guardian_disarm`` (the guardian acted on its own).
+  robot: ``welcome``, ``alive`` (the answer to each heartbeat: how the robot knows
+  the guardian is not hung), ``guardian_disarm`` (the guardian acted on its own).
 * ``runner``: request/response, any number per session (one per concurrent
   request). Robot to guardian: ``hello``, ``register``, ``disarm``. Guardian to
-  robot: ``welcome``, ``registered``, ``refused``, ``result``.
+  robot: ``welcome``, ``registered``, ``refused``, ``accepted`` (a disarm request
+  was read and its callbacks are starting), ``result``.
 """
 
 from __future__ import annotations
@@ -29,11 +31,12 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 __all__ = ["ProtocolError", "MAX_LINE", "MAX_SECONDS", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode", "decode",
-           "LineReader", "peer_credentials", "CALLBACK_REF"]
+           "LineReader", "peer_credentials", "CALLBACK_REF", "MAX_DEPTH", "json_depth", "encode_unchecked"]
 
 VERSION = 1
 MAX_LINE = 256 * 1024  # bytes, newline excluded: generous for opts, bounded for a forger
 MAX_ENTRIES = 4096
+MAX_DEPTH = 32  # JSON nesting: our messages need 4; opts get the rest
 MAX_SECONDS = 3600.0  # the longest timeout or window the wire carries (checked before sending)
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")
 CALLBACK_REF = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*"
@@ -154,6 +157,8 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
     "disarm": {"id": (_int, True), "timeout": (_pos, True), "entries": (_list_of(_ENTRY, MAX_ENTRIES), True)},
     # guardian -> robot
     "welcome": {"v": (_int, True), "session": (_token, True), "pid": (_int, True)},
+    "alive": {"seq": (_int, True)},
+    "accepted": {"id": (_int, True)},
     "registered": {"id": (_int, True)},
     "refused": {"id": (_int, True), "reason": (_text, True)},
     "result": {"id": (_int, True), "seconds": (_secs, True), "results": (_list_of(_RESULT, MAX_ENTRIES), True)},
@@ -163,7 +168,8 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
 
 TO_GUARDIAN = {"control": frozenset({"heartbeat", "state", "transition", "record", "unregister", "clean_stop"}),
                "runner": frozenset({"register", "disarm"})}
-TO_ROBOT = {"control": frozenset({"guardian_disarm"}), "runner": frozenset({"registered", "refused", "result"})}
+TO_ROBOT = {"control": frozenset({"guardian_disarm", "alive"}),
+            "runner": frozenset({"accepted", "registered", "refused", "result"})}
 
 
 def _check_fields(msg: Any, schema: Mapping[str, tuple[Check, bool]]) -> str | None:
@@ -200,6 +206,12 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     """
     if len(line) > MAX_LINE:
         raise ProtocolError(f"line of {len(line)} bytes exceeds the {MAX_LINE}-byte limit")
+    # Counting brackets in C first keeps the exact scan off ordinary messages.
+    depth = json_depth(line) if line.count(b"[") + line.count(b"{") > MAX_DEPTH else 0
+    if depth > MAX_DEPTH:
+        # json.loads recurses once per level: a 2 KB line of brackets would raise
+        # RecursionError (not a ValueError) in the reader thread.
+        raise ProtocolError(f"JSON nested {depth} levels deep; the limit is {MAX_DEPTH}")
     try:
         msg = json.loads(line.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
@@ -215,6 +227,33 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     if why:
         raise ProtocolError(f"{mtype}: {why}")
     return msg
+
+
+def json_depth(data: bytes | str) -> int:
+    """The deepest bracket nesting of a JSON text, counted without parsing it.
+
+    Brackets inside strings do not count (escaped quotes are skipped). Linear time, no
+    recursion: safe on any input, so it can run before the recursive parser.
+    """
+    text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def _no_constant(name: str) -> Any:
@@ -235,10 +274,15 @@ def encode(msg: Mapping[str, Any]) -> bytes:
     why = _check_fields(dict(msg), SCHEMAS[mtype])
     if why:
         raise ProtocolError(f"{mtype}: {why}")
-    data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    data = encode_unchecked(msg)
     if len(data) > MAX_LINE:
         raise ProtocolError(f"{mtype}: message of {len(data)} bytes exceeds the {MAX_LINE}-byte limit")
     return data + b"\n"
+
+
+def encode_unchecked(msg: Mapping[str, Any]) -> bytes:
+    """The JSON bytes of ``msg`` (no newline, no schema or size check): for sizing."""
+    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
 
 
 class LineReader:

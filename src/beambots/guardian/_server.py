@@ -52,6 +52,7 @@ from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
 from ._callbacks import resolve
+from ._writer import JournalWriter
 
 __all__ = ["Guardian", "default_socket_path"]
 
@@ -61,6 +62,8 @@ LIVE = ("armed", "disarming")
 HELLO_SECONDS = 5.0  # a connection must introduce itself within this
 POLL = 1.0  # socket timeout of reader threads: how often they notice stop()
 GONE_WAIT = 0.5  # after a channel closed: how long to wait for the process to finish exiting
+IMPORT_SECONDS = 5.0  # longest a callback module may take to import here (the robot waits 10 s)
+RESULT_ROOM = P.MAX_LINE - 4096  # bytes a result may use: details are cut to fit, never dropped
 
 
 def default_socket_path() -> str:
@@ -131,6 +134,7 @@ class _Session:
         self.idle.set()
         self.closed = False
         self.runners: set[socket.socket] = set()
+        self.refs: dict[str, Any] = {}  # callback reference -> the object imported at registration
         self.ended = threading.Event()  # set by the reader when the session is over (acted, closed)
 
 
@@ -213,7 +217,8 @@ class Guardian:
         if self.journal_path:
             from beambots.journal import Journal
 
-            self.journal = Journal(self.journal_path)
+            # Readers and actions only enqueue: journal I/O never delays a heartbeat.
+            self.journal = JournalWriter(Journal(self.journal_path))
         self.executor.warm_up()
         self._spawn(self._watch, "beambots-guardian-watch")
         log.info("guardian %d listening on %s (journal %s)", os.getpid(), self.socket_path, self.journal_path)
@@ -316,7 +321,7 @@ class Guardian:
         for t in threads:
             t.join(max(0.0, deadline - time.monotonic()))
         if self.journal is not None:
-            self.journal.close()
+            self.journal.close(POLL * 3)
 
     def _spawn(self, target: Any, name: str, *args: Any) -> threading.Thread:
         def body() -> None:
@@ -389,9 +394,24 @@ class Guardian:
             with s.send_lock:
                 conn.sendall(data)
             return True
-        except OSError as exc:
+        except (OSError, P.ProtocolError) as exc:
             log.warning("guardian: robot %r: cannot send %s: %s", s.robot, msg.get("type"), exc)
             return False
+
+    def _send_nowait(self, s: _Session, msg: dict[str, Any]) -> None:
+        """Send a liveness answer only if it cannot block this reader (else skip it).
+
+        A robot that does not read (stopped, starved) must not stall the reader that
+        watches its heartbeats; a skipped ``alive`` only makes the robot doubt us sooner.
+        """
+        if not s.send_lock.acquire(blocking=False):
+            return
+        try:
+            s.control.send(P.encode(msg), socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL)
+        except OSError:
+            pass  # full buffer or closing: the robot's own reader will tell it
+        finally:
+            s.send_lock.release()
 
     # ----------------------------------------------------------------- control
     def _control(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int) -> None:
@@ -488,6 +508,7 @@ class Guardian:
         t = msg["type"]
         if t == "heartbeat":
             s.last_beat = time.monotonic()
+            self._send_nowait(s, {"type": "alive", "seq": msg["seq"]})
         elif t in ("state", "transition"):
             state = msg["state"] if t == "state" else msg["to_state"]
             with s.lock:
@@ -543,7 +564,14 @@ class Guardian:
                 if line is None:
                     break
                 msg = P.decode(line, P.TO_GUARDIAN["runner"])
-                reply = self._register(s, msg) if msg["type"] == "register" else self._disarm_request(s, msg)
+                if msg["type"] == "register":
+                    reply = self._register(s, msg)
+                else:
+                    # Said before any callback starts: the robot waits a short time for
+                    # this, not the whole timeout, so a hung guardian is found at once.
+                    if not self._send(s, conn, {"type": "accepted", "id": msg["id"]}):
+                        break
+                    reply = self._disarm_request(s, msg)
                 if not self._send(s, conn, reply):
                     break
         except P.ProtocolError as exc:
@@ -558,32 +586,67 @@ class Guardian:
         except OSError:
             pass
 
+    def _resolve(self, ref: str, limit: float) -> Any:
+        """``resolve(ref)`` on its own thread, waiting at most ``limit`` seconds.
+
+        A module that takes longer to import is refused (the robot's request would
+        time out and be taken for a lost guardian otherwise). The import thread goes
+        on (threads cannot be killed); a later import of that module waits for it.
+
+        Raises:
+            LookupError: the reference does not resolve, or not within ``limit``.
+        """
+        box: dict[str, Any] = {}
+        done = threading.Event()
+
+        def work() -> None:
+            try:
+                box["fn"] = resolve(ref)
+            except LookupError as exc:
+                box["exc"] = exc
+            finally:
+                done.set()
+
+        self._spawn(work, "beambots-guardian-import")
+        if not done.wait(limit):
+            raise LookupError(f"importing {ref} took longer than {limit:g} s in the guardian; make the module "
+                              "import quickly (move slow set-up out of import time)")
+        if "exc" in box:
+            raise box["exc"]
+        return box["fn"]
+
     def _register(self, s: _Session, msg: dict[str, Any]) -> dict[str, Any]:
         path = tuple(msg["path"])
         try:
-            fn = resolve(msg["callback"])
+            fn = self._resolve(msg["callback"], IMPORT_SECONDS)
         except LookupError as exc:
             log.error("guardian: robot %r: refused registration of %s: %s", s.robot, "/".join(path), exc)
             return {"type": "refused", "id": msg["id"], "reason": f"the guardian cannot use it: {exc}"}
         with s.lock:
             s.entries[path] = Entry(path, fn, msg["opts"])
+            s.refs[msg["callback"]] = fn
         return {"type": "registered", "id": msg["id"]}
 
     def _disarm_request(self, s: _Session, msg: dict[str, Any]) -> dict[str, Any]:
         """A disarm the robot's controller asked for: run it, answer with the report."""
         entries: list[Entry] = []
         unresolved: dict[int, CallbackResult] = {}
+        timeout = float(msg["timeout"])
+        with s.lock:
+            known = dict(s.refs)
         for i, e in enumerate(msg["entries"]):
             path = tuple(e["path"])
             try:
-                entries.append(Entry(path, resolve(e["callback"]), e["opts"]))
+                # Registered callbacks were imported then; only a new one imports now,
+                # bounded by the run's own timeout.
+                fn = known.get(e["callback"]) or self._resolve(e["callback"], min(timeout, IMPORT_SECONDS))
+                entries.append(Entry(path, fn, e["opts"]))
             except LookupError as exc:
                 unresolved[i] = CallbackResult(path, False, "exception", f"guardian: {exc}", 0.0)
-        report = self.executor.run(s.robot, entries, float(msg["timeout"]))
+        report = self.executor.run(s.robot, entries, timeout)
         ran = iter(report.results)
         results = [unresolved[i] if i in unresolved else next(ran) for i in range(len(msg["entries"]))]
-        return {"type": "result", "id": msg["id"], "seconds": report.seconds,
-                "results": [_result_json(r) for r in results]}
+        return result_message(msg["id"], report.seconds, results)
 
     # ------------------------------------------------------------------- watch
     def _watch(self) -> None:
@@ -675,8 +738,25 @@ def _ignore_signal(signum: int, frame: Any) -> None:
     """The Python-level handler of stop signals: nothing (the wake pipe carries them)."""
 
 
-def _result_json(r: CallbackResult) -> dict[str, Any]:
-    return {"path": list(r.path), "ok": r.ok, "kind": r.kind, "detail": r.detail[:60000], "seconds": r.seconds}
+def result_message(request: int, seconds: float, results: Sequence[CallbackResult]) -> dict[str, Any]:
+    """The ``result`` answer, with failure details cut so that it always fits one line.
+
+    Five callbacks failing with 100 KB reasons would otherwise make a result the wire
+    refuses: the connection would drop and the robot would run every callback again.
+    A detail is cut (and says so), never dropped.
+    """
+    limit = 60000
+    while True:
+        msg = {"type": "result", "id": request, "seconds": seconds,
+               "results": [_result_json(r, limit) for r in results]}
+        if len(P.encode_unchecked(msg)) <= RESULT_ROOM or limit <= 64:
+            return msg
+        limit = max(64, min(limit // 2, RESULT_ROOM // (6 * max(1, len(results)))))
+
+
+def _result_json(r: CallbackResult, limit: int) -> dict[str, Any]:
+    detail = r.detail if len(r.detail) <= limit else r.detail[:limit] + f"... [{len(r.detail) - limit} chars cut]"
+    return {"path": list(r.path), "ok": r.ok, "kind": r.kind, "detail": detail, "seconds": r.seconds}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
