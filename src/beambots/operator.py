@@ -53,7 +53,7 @@ from .errors import BeambotsError, DisarmFailed, SafetyError
 __all__ = [
     "OperatorError", "ProcessStatus", "MAX_REQUEST", "OPS", "runtime_dir", "check_runtime_dir",
     "socket_path", "enroll", "withdraw", "enrolled", "server_socket", "find_sockets", "request",
-    "status_all", "robot_status",
+    "status_all", "robot_status", "process_alive",
 ]
 
 log = logging.getLogger("beambots.operator")
@@ -280,16 +280,18 @@ def _guardian_health(robot: Any) -> dict[str, Any] | None:
     guardian = getattr(robot, "_guardian", None)
     if guardian is None:
         return None
-    # GuardianClient's documented attributes: ``healthy`` turns False once the guardian
-    # was lost (callbacks then run in-process); its pid comes from SO_PEERCRED.
+    # GuardianClient's documented attributes: ``healthy`` is False while no live
+    # guardian serves the robot (lost, being restarted); its pid comes from SO_PEERCRED.
     healthy = getattr(guardian, "healthy", None)
     pid = getattr(guardian, "guardian_pid", None)
     if not isinstance(healthy, bool):
         # Say plainly that we cannot tell, rather than report a health we did not read.
         return {"known": False, "detail": f"{type(guardian).__name__} has no 'healthy' flag to read"}
-    alive = _pid_alive(pid) if isinstance(pid, int) and pid > 0 else None
+    alive = process_alive(pid) if isinstance(pid, int) and pid > 0 else None
     return {"known": True, "healthy": healthy and alive is not False, "connected": healthy, "pid": pid,
             "process_alive": alive, "window": getattr(guardian, "window", None),
+            "lost_reason": getattr(guardian, "lost_reason", None),
+            "restarts": getattr(guardian, "restarts", None),
             "guardian_disarms": getattr(guardian, "guardian_disarms", None)}
 
 
@@ -639,14 +641,24 @@ def server_socket() -> Path | None:
 
 
 # ------------------------------------------------------------------------- client
-def _pid_alive(pid: int) -> bool:
+def process_alive(pid: int) -> bool:
+    """True while process ``pid`` exists and has not exited.
+
+    A zombie (exited, not yet reaped by its parent) still answers ``kill(pid, 0)`` but
+    runs nothing: it is not alive. Its state letter in ``/proc/<pid>/stat`` says so.
+    """
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True  # alive, someone else's
-    return True
+        pass  # alive or a zombie, someone else's: /proc tells which
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            state = f.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False  # gone between the two looks
+    return state not in (b"Z", b"X")
 
 
 def find_sockets(directory: Path | None = None) -> list[tuple[int, Path]]:
@@ -666,7 +678,7 @@ def find_sockets(directory: Path | None = None) -> list[tuple[int, Path]]:
             continue
         pid = int(m.group(1))
         p = Path(entry.path)
-        if _pid_alive(pid):
+        if process_alive(pid):
             out.append((pid, p))
             continue
         try:

@@ -622,6 +622,8 @@ class GuardianClient:
                 try:
                     self._restore()
                 except Exception as exc:  # noqa: BLE001 - any failure is retried, and logged
+                    if isinstance(exc, SafetyError) and exc.code == "not_registered":
+                        return  # the robot is gone (stopping): nothing left to guard
                     delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
                     if attempt < len(RETRY_SECONDS) or attempt % 30 == 0:
                         log.error("guardian: robot %r: bringing the guardian back failed (%s); retrying in %.2f s",

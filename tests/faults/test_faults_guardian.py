@@ -1,0 +1,230 @@
+"""Faults of the guardian: killed, stopped, fed oversize or malformed input.
+
+Each test drives a robot with ``Settings(guardian=True)`` in this process (its guardian
+is a real child process) and waits on the callbacks' FIFO and on published messages.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import threading
+
+import fparts
+import fslow
+import pytest
+
+from beambots import Actuator, Joint, Link, Robot, Settings, safety
+from beambots.errors import DisarmFailed, RegistrationError
+from beambots.guardian import HEALTH_TOPIC, MAX_LINE
+from beambots.operator import process_alive
+
+WAIT = 60.0  # bounds a broken run on a loaded machine; no test waits for it when all is well
+
+
+class Fifo:
+    """A FIFO that callbacks in any process write one line to."""
+
+    def __init__(self, path):
+        os.mkfifo(path)
+        self.path = str(path)
+        self._r = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        self._w = os.open(path, os.O_WRONLY | os.O_NONBLOCK)  # no EOF between writers
+        self._buf = b""
+
+    def lines(self, n, timeout=WAIT):
+        import select
+        import time
+        deadline = time.monotonic() + timeout
+        while self._buf.count(b"\n") < n:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            r, _, _ = select.select([self._r], [], [], left)
+            if r:
+                self._buf += os.read(self._r, 1 << 16)
+        parts = self._buf.split(b"\n")
+        got, self._buf = parts[:n], b"\n".join(parts[n:])
+        return [p.decode() for p in got if p]
+
+    def close(self):
+        os.close(self._r)
+        os.close(self._w)
+
+
+@pytest.fixture
+def fifo(tmp_path):
+    f = Fifo(tmp_path / "cb.fifo")
+    yield f
+    f.close()
+
+
+def _robot(fifo_path, **kw):
+    class R(Robot):
+        settings = Settings(guardian=True, **kw)
+        topology = Link("base", Joint("j", Actuator("servo", fparts.Servo, fifo=fifo_path)))
+
+    return R
+
+
+def _wait_health(sub, healthy):
+    while True:
+        msg = sub.get(timeout=WAIT)
+        assert msg is not None, f"no guardian health {healthy} published"
+        if msg.payload.healthy is healthy:
+            return msg.payload
+
+
+def _wait_state(sub, state):
+    seen = []
+    while True:
+        msg = sub.get(timeout=WAIT)
+        assert msg is not None, f"never reached {state}: {seen}"
+        seen.append((msg.payload.to_state, msg.payload.cause))
+        if msg.payload.to_state == state:
+            return msg.payload
+
+
+def _ran_by(fifo):
+    (line,) = fifo.lines(1)
+    return int(line.split()[2])
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGSTOP])
+def test_lost_guardian_disarms_is_reported_and_comes_back(start, fifo, sig):
+    robot = start(_robot(fifo.path))
+    health = robot.subscribe(HEALTH_TOPIC)
+    states = robot.subscribe(("state_machine",))
+    g = robot._guardian
+    old = g.guardian_pid
+    safety.arm(robot)
+    _wait_state(states, "armed")
+    os.kill(old, sig)
+    try:
+        lost = _wait_health(health, False)
+        assert lost.pid == old and lost.reason
+        assert _wait_state(states, "disarming").cause == "guardian_lost"
+        _wait_state(states, "disarmed")
+        assert _ran_by(fifo) == os.getpid()  # no guardian: the callback ran in-process
+        back = _wait_health(health, True)
+    finally:
+        if sig == signal.SIGSTOP and process_alive(old):
+            os.kill(old, signal.SIGKILL)
+    assert back.pid != old and back.restarts == 1
+    assert robot.safety_controller.last_causes(robot.name)["disarm"] == "guardian_lost"
+    # The new guardian has every callback again: the next disarm runs there.
+    safety.arm(robot)
+    safety.disarm(robot)
+    assert _ran_by(fifo) == back.pid
+
+
+def test_stopped_guardian_does_not_hold_up_a_disarm(start, fifo):
+    # A disarm timeout far beyond WAIT: waiting it out (the old behaviour) fails the test.
+    robot = start(_robot(fifo.path, disarm_timeout=3000.0, guardian_window=0.5))
+    g = robot._guardian
+    old = g.guardian_pid
+    safety.arm(robot)
+    os.kill(old, signal.SIGSTOP)
+    done = threading.Event()
+    box = {}
+
+    def disarm():
+        try:
+            safety.disarm(robot)
+        except Exception as exc:  # reported below
+            box["exc"] = exc
+        done.set()
+
+    try:
+        t = threading.Thread(target=disarm)
+        t.start()
+        assert done.wait(WAIT), "a stopped guardian held the disarm"
+        t.join()
+    finally:
+        if process_alive(old):  # recovery kills it too
+            os.kill(old, signal.SIGKILL)
+    assert "exc" not in box, box
+    assert safety.state(robot) == "disarmed"
+    assert _ran_by(fifo) == os.getpid()
+
+
+def test_registrations_beyond_the_request_limit_are_refused_at_registration(start, fifo):
+    robot = start(_robot(fifo.path))
+    blob = "x" * 8000
+    accepted = 0
+    with pytest.raises(RegistrationError, match=rf"over the guardian's {MAX_LINE}-byte limit"):
+        for i in range(40):
+            safety.register(robot, ("extra", str(i)), fparts.mark, {"fifo": fifo.path, "tag": f"e{i}", "pad": blob})
+            accepted += 1
+    assert 20 < accepted < 40
+    safety.arm(robot)
+    safety.disarm(robot)  # every accepted entry fits one request: all run in the guardian
+    pids = {int(line.split()[2]) for line in fifo.lines(accepted + 1)}
+    assert pids == {robot._guardian.guardian_pid}
+    assert robot._guardian.healthy
+
+
+@pytest.mark.parametrize("timeout", [7200.0, float("inf")])
+def test_timeout_beyond_the_wire_cap_runs_in_process_and_keeps_the_guardian(start, fifo, timeout):
+    robot = start(_robot(fifo.path))
+    safety.arm(robot)
+    safety.disarm(robot, timeout=timeout)
+    assert safety.state(robot) == "disarmed"
+    assert _ran_by(fifo) == os.getpid()
+    assert robot._guardian.healthy
+
+
+def test_slow_import_in_the_guardian_fails_that_registration_only(start, fifo):
+    robot = start(_robot(fifo.path))
+    with pytest.raises(RegistrationError, match="took longer than 5 s in the guardian"):
+        safety.register(robot, ("extra", "slow"), fslow.disarm, {})
+    assert robot._guardian.healthy
+    safety.arm(robot)
+    safety.disarm(robot)
+    assert _ran_by(fifo) == robot._guardian.guardian_pid
+
+
+def test_huge_failure_reasons_come_back_cut_and_run_once(start, fifo):
+    robot = start(_robot(fifo.path))
+    for i in range(5):
+        safety.register(robot, ("extra", str(i)), fparts.fail_long, {"fifo": fifo.path, "size": 100_000})
+    safety.arm(robot)
+    with pytest.raises(DisarmFailed) as info:
+        safety.disarm(robot)
+    failures = [f for f in info.value.failures if f[0][0] == "extra"]
+    assert len(failures) == 5 and all("chars cut" in d for _, _, d in failures)
+    lines = fifo.lines(6)
+    assert {int(line.split()[2]) for line in lines} == {robot._guardian.guardian_pid}
+    assert fifo.lines(1, timeout=0) == []  # nothing ran a second time
+    assert robot._guardian.healthy
+
+
+def test_guardian_refuses_a_deeply_nested_hello_and_keeps_serving(start, fifo):
+    robot = start(_robot(fifo.path))
+    c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    c.settimeout(WAIT)
+    c.connect(robot._guardian.socket_path)
+    c.sendall(b"[" * 1900 + b"]" * 1900 + b"\n")
+    assert c.recv(100) == b""  # dropped, no traceback in the guardian's reader
+    c.close()
+    safety.arm(robot)
+    safety.disarm(robot)
+    assert _ran_by(fifo) == robot._guardian.guardian_pid
+
+
+def test_a_zombie_is_not_alive():
+    import select
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        # Exited but not reaped (no wait yet): a zombie. Wait for the exit on its pidfd.
+        fd = os.pidfd_open(proc.pid)
+        select.select([fd], [], [], WAIT)
+        os.close(fd)
+        assert not process_alive(proc.pid)
+    finally:
+        proc.wait()
+    assert process_alive(os.getpid())
