@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -123,6 +124,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="the robot process to talk to, when robots of the same name run in several")
     p.add_argument("--timeout", type=float, default=30.0, metavar="SECONDS",
                    help="how long to wait for the robot process to answer (default 30)")
+    p.add_argument("--user", metavar="USER",
+                   help="operate the robots of this user (name or uid; root only): looks in their runtime "
+                        "folder, /run/user/<uid>/beambots or /tmp/beambots-<uid>")
 
 
 def _run(args: argparse.Namespace, body: Any) -> int:
@@ -141,8 +145,23 @@ def _run(args: argparse.Namespace, body: Any) -> int:
 
 
 # ------------------------------------------------------------------ locating robots
+def _user_uid(user: str | None) -> int | None:
+    """The uid ``--user`` names (None without it); only root may name another user."""
+    import pwd
+
+    if user is None:
+        return None
+    try:
+        uid = int(user) if user.isdigit() else pwd.getpwnam(user).pw_uid
+    except KeyError:
+        raise _Fail(2, f"--user {user!r}: no such user") from None
+    if uid != os.geteuid() and os.geteuid() != 0:
+        raise _Fail(2, f"--user {user!r}: only root may operate another user's robots")
+    return uid
+
+
 def _gather(args: argparse.Namespace) -> tuple[Path, list[op.ProcessStatus]]:
-    d = op.runtime_dir()
+    d = op.runtime_dir(_user_uid(getattr(args, "user", None)))
     procs = op.status_all(d, timeout=args.timeout)
     if getattr(args, "pid", None) is not None:
         procs = [p for p in procs if p.pid == args.pid]
@@ -323,21 +342,79 @@ def _force_disarm(args: argparse.Namespace) -> int:
 
 
 def cmd_journal(args: argparse.Namespace) -> int:
-    """``beambots journal``: delegates to :func:`beambots.journal.journal_main`."""
+    """``beambots journal``: prints the records, reading the file read-only (:func:`read_journal`)."""
     return _run(args, _journal)
 
 
 def _journal(args: argparse.Namespace) -> int:
-    import os
-
-    from .journal import journal_main
+    from .journal import parse_since
 
     path = args.journal or os.environ.get("BEAMBOTS_JOURNAL")
     if not path:
         path = _running_journal(args)
-    argv = [*(["--journal", path] if path else []), *(["--robot", args.robot] if args.robot else []),
-            *(["--since", args.since] if args.since else []), *(["--json"] if args.json else [])]
-    return journal_main(argv)
+    if not path:
+        raise _Fail(2, "no journal given: pass --journal PATH or set BEAMBOTS_JOURNAL")
+    if not os.path.exists(path):
+        raise _Fail(2, f"{path}: no such journal file")
+    try:
+        since = parse_since(args.since) if args.since is not None else None
+    except ValueError as exc:
+        raise _Fail(2, str(exc)) from None
+    for rec in read_journal(path, robot=args.robot, since=since):
+        if args.json:
+            print(json.dumps({"id": rec.id, "wall": rec.wall, "robot": rec.robot, "kind": rec.kind,
+                              "fields": rec.fields}, separators=(",", ":")))
+        else:
+            print(rec.format())
+    return 0
+
+
+def read_journal(path: str, *, robot: str | None = None, since: float | None = None) -> list[Any]:
+    """The records of the journal at ``path``, oldest first, read without changing the file.
+
+    Reading is an operator's look, not a write: the file is opened read-only (SQLite
+    ``mode=ro``), so a foreign database is never converted to WAL, given our schema or
+    otherwise modified, and a corrupt one is reported, not repaired.
+
+    Raises:
+        _Fail: status 2, naming the file, when it is not SQLite, not a beambots journal
+            (no ``records`` table, another schema version) or cannot be read.
+    """
+    import sqlite3
+    import urllib.parse
+
+    from .journal import SCHEMA_VERSION, Record
+
+    uri = "file:" + urllib.parse.quote(os.path.abspath(path)) + "?mode=ro"
+    try:
+        conn = sqlite3.connect(uri, uri=True)
+    except sqlite3.Error as exc:
+        raise _Fail(2, f"{path}: cannot open the journal read-only: {exc}") from None
+    try:
+        version = conn.execute("PRAGMA user_version").fetchone()[0]
+        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "records" not in tables or version != SCHEMA_VERSION:
+            raise _Fail(2, f"{path}: not a beambots journal (schema version {version}, "
+                        f"{'a' if 'records' in tables else 'no'} records table; expected version "
+                        f"{SCHEMA_VERSION}); it was not modified")
+        sql = "SELECT id, wall, robot, kind, data FROM records"
+        where, params = [], []
+        if robot is not None:
+            where.append("robot = ?")
+            params.append(robot)
+        if since is not None:
+            where.append("wall >= ?")
+            params.append(float(since))
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        rows = conn.execute(sql + " ORDER BY id", params).fetchall()
+        return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]
+    except sqlite3.Error as exc:
+        raise _Fail(2, f"{path}: not a readable beambots journal ({exc}); it was not modified") from None
+    except ValueError as exc:  # a data column that is not JSON
+        raise _Fail(2, f"{path}: corrupt journal record ({exc}); it was not modified") from None
+    finally:
+        conn.close()
 
 
 def _running_journal(args: argparse.Namespace) -> str | None:

@@ -61,8 +61,11 @@ log = logging.getLogger("beambots.operator")
 OPS = ("status", "arm", "disarm", "force_disarm")
 MAX_REQUEST = 4096  # bytes, newline included: every legal request fits many times over
 MAX_RESPONSE = 4 * 1024 * 1024  # a status of many robots with long failure details
-MAX_CONNECTIONS = 8  # concurrent connections; more are answered "busy" at once
+MAX_CONNECTIONS = 8  # requests running at once (disarm never counts: it always runs)
+MAX_PENDING = 64  # connections still sending their request; past that the oldest is dropped
+BACKLOG = 128  # kernel queue of connections not yet accepted (the accept thread drains it at once)
 REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
+MAX_DEPTH = 2  # JSON nesting of a request: one flat object
 JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
 NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")  # robot names on the wire
 TEXT_LIMITS = {"operator": 128, "reason": 1024}
@@ -88,8 +91,16 @@ class OperatorError(BeambotsError):
 
 
 # ------------------------------------------------------------------ runtime folder
-def runtime_dir() -> Path:
-    """``$BEAMBOTS_RUNTIME_DIR``, else ``$XDG_RUNTIME_DIR/beambots``, else ``/tmp/beambots-<uid>``."""
+def runtime_dir(uid: int | None = None) -> Path:
+    """``$BEAMBOTS_RUNTIME_DIR``, else ``$XDG_RUNTIME_DIR/beambots``, else ``/tmp/beambots-<uid>``.
+
+    With ``uid`` (another user's, for root): that user's folder as their robots would
+    choose it without ``BEAMBOTS_RUNTIME_DIR``: ``/run/user/<uid>/beambots`` when it
+    exists (a login session's ``$XDG_RUNTIME_DIR``), else ``/tmp/beambots-<uid>``.
+    """
+    if uid is not None and uid != os.geteuid():
+        session = Path(f"/run/user/{uid}/beambots")
+        return session if session.exists() else Path(f"/tmp/beambots-{uid}")
     env = os.environ.get("BEAMBOTS_RUNTIME_DIR")
     if env:
         return Path(env)
@@ -134,7 +145,10 @@ def check_runtime_dir(path: Path, *, create: bool) -> Path:
                             "(remove it, or set BEAMBOTS_RUNTIME_DIR to a private folder)", path=path)
     if not stat.S_ISDIR(st.st_mode):
         raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} is not a folder", path=path)
-    if st.st_uid != os.geteuid():
+    # Root may operate any user's robots (docs/operator.md): a 0700 folder of that user
+    # holds only sockets that user (or root) made. A robot (create=True) still serves
+    # only from a folder of its own.
+    if st.st_uid != os.geteuid() and (create or os.geteuid() != 0):
         raise OperatorError("unsafe_runtime_dir", f"runtime folder {path} is owned by uid {st.st_uid}, not by "
                             f"us (uid {os.geteuid()}); refusing it (set BEAMBOTS_RUNTIME_DIR to a folder "
                             "you own)", path=path)
@@ -196,6 +210,12 @@ def parse_request(line: bytes) -> dict[str, Any]:
         text = line.decode("utf-8")
     except UnicodeDecodeError:
         raise ValueError("request is not UTF-8") from None
+    from .guardian._protocol import json_depth
+
+    depth = json_depth(text)
+    if depth > MAX_DEPTH:
+        # json.loads recurses once per level: refuse before it can raise RecursionError.
+        raise ValueError(f"request nested {depth} levels deep; a request is one flat JSON object")
     try:
         msg = json.loads(text, object_pairs_hook=_no_duplicates, parse_constant=_no_constant)
     except ValueError as exc:
@@ -297,11 +317,20 @@ def _guardian_health(robot: Any) -> dict[str, Any] | None:
 
 # ------------------------------------------------------------------------- server
 class _Server:
-    """The process's operator socket: one accept thread, one thread per connection.
+    """The process's operator socket: one accept thread, one thread per request.
 
     Owned by the module (:func:`enroll` starts it, :func:`withdraw` stops it); every
     thread it starts is joined in :meth:`stop` or, when still running an arm/disarm
     after :data:`JOIN_SECONDS`, logged and counted in ``abandoned``.
+
+    A disarm must always get through, whatever other clients do (docs/operator.md
+    "Faults"). So the accept thread reads every request line itself, non-blocking, each
+    connection against its own :data:`REQUEST_SECONDS` deadline: an idle or slow
+    client holds no thread and no request slot. Up to :data:`MAX_PENDING` connections
+    may be sending at once; one more evicts the oldest, which is answered
+    ``bad_request``. Only complete requests get a thread: ``status``, ``arm`` and
+    ``force_disarm`` at most :data:`MAX_CONNECTIONS` at a time (more are answered
+    ``busy``); ``disarm`` always.
     """
 
     def __init__(self, directory: Path) -> None:
@@ -316,6 +345,7 @@ class _Server:
         self._robots_lock = threading.Lock()
         self._conns: dict[threading.Thread, socket.socket] = {}
         self._conns_lock = threading.Lock()
+        self._pending: dict[socket.socket, _Pending] = {}  # accept thread only
         self._stopping = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
         self._listener: socket.socket | None = None
@@ -335,7 +365,8 @@ class _Server:
             os.fchmod(lsock.fileno(), 0o600)
             lsock.bind(os.fspath(tmp))
             os.chmod(tmp, 0o600)
-            lsock.listen(MAX_CONNECTIONS)
+            lsock.listen(BACKLOG)
+            lsock.setblocking(False)  # the accept thread drains the whole backlog per wake-up
             # Published by rename only once listening, so a client never sees a
             # socket that refuses connections and takes it for a dead process's.
             os.rename(tmp, self.path)
@@ -381,6 +412,9 @@ class _Server:
                           JOIN_SECONDS)
         if self._listener is not None:
             self._listener.close()
+        for c in list(self._pending):
+            c.close()
+        self._pending.clear()
         self._wake_r.close()
         self._wake_w.close()
 
@@ -418,84 +452,123 @@ class _Server:
 
     # -- threads ----------------------------------------------------------------
     def _accept_loop(self) -> None:
-        """Body of the accept thread."""
+        """Body of the accept thread: accepts, reads request lines, hands them to threads."""
         assert self._listener is not None
-        while not self._stopping.is_set():
-            ready, _, _ = select.select([self._listener, self._wake_r], [], [])
-            if self._wake_r in ready or self._stopping.is_set():
-                return
+        try:
+            while not self._stopping.is_set():
+                now = time.monotonic()
+                for conn, p in list(self._pending.items()):
+                    if now >= p.deadline:
+                        self._drop(conn, _error("bad_request",
+                                                f"no complete request line within {REQUEST_SECONDS:.0f} s"))
+                wait = min((p.deadline for p in self._pending.values()), default=None)
+                timeout = None if wait is None else max(0.0, wait - now)
+                ready, _, _ = select.select([self._listener, self._wake_r, *self._pending], [], [], timeout)
+                if self._wake_r in ready or self._stopping.is_set():
+                    return
+                for conn in ready:
+                    if conn is self._listener:
+                        if not self._accept():
+                            return
+                    elif conn in self._pending:
+                        self._read_some(conn)
+        finally:
+            for conn in list(self._pending):
+                conn.close()
+            self._pending.clear()
+
+    def _accept(self) -> bool:
+        """Accept every connection waiting in the backlog; False when accepting broke."""
+        assert self._listener is not None
+        while True:
             try:
                 conn, _ = self._listener.accept()
             except OSError as exc:
-                if exc.errno in (errno.EAGAIN, errno.ECONNABORTED, errno.EINTR):
-                    continue
+                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNABORTED, errno.EINTR):
+                    return True
                 log.error("operator: accept failed; no longer serving %s", self.path, exc_info=True)
-                return
-            with self._conns_lock:
-                if len(self._conns) >= MAX_CONNECTIONS:
-                    full = True
-                else:
-                    full = False
-                    t = threading.Thread(target=self._connection, args=(conn,), daemon=True,
-                                         name=f"beambots-operator-conn:{self.pid}")
-                    self._conns[t] = conn
-            if full:
-                self._reply(conn, _error("busy", f"operator socket busy: {MAX_CONNECTIONS} requests running"))
-                conn.close()
+                return False
+            _pid, uid, _gid = _peer_credentials(conn)
+            # Defense in depth beside the 0700 folder and 0600 socket: only our uid or root.
+            if uid not in (os.geteuid(), 0):
+                log.warning("operator: refused a connection from uid %d", uid)
+                self._drop(conn, _error("permission_denied", f"uid {uid} may not use the operator socket of "
+                                        f"process {self.pid} (only uid {os.geteuid()} or root)"), pending=False)
                 continue
-            t.start()
+            if len(self._pending) >= MAX_PENDING:
+                oldest = min(self._pending, key=lambda c: self._pending[c].deadline)
+                self._drop(oldest, _error("bad_request", f"dropped: {MAX_PENDING} connections were sending "
+                                          "requests and this one had sent the least recently"))
+            conn.setblocking(False)
+            self._pending[conn] = _Pending(uid, time.monotonic() + REQUEST_SECONDS)
 
-    def _connection(self, conn: socket.socket) -> None:
-        """Body of a connection thread: one request, one response."""
+    def _read_some(self, conn: socket.socket) -> None:
+        """Read what ``conn`` sent; dispatch a complete line (accept thread, never blocks)."""
+        p = self._pending[conn]
         try:
-            self._reply(conn, self._serve(conn))
+            chunk = conn.recv(MAX_REQUEST + 1 - len(p.buf))
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            chunk = b""
+            p.buf = b""
+        if chunk:
+            p.buf += chunk
+            if b"\n" not in p.buf:
+                if len(p.buf) > MAX_REQUEST:
+                    self._drop(conn, _error("bad_request", f"request longer than {MAX_REQUEST} bytes"))
+                return
+        elif not p.buf:
+            del self._pending[conn]  # hung up without a request
+            conn.close()
+            return
+        # A newline, or end of stream after some bytes (EOF ends a request as a newline would).
+        del self._pending[conn]
+        line = p.buf.split(b"\n", 1)[0]
+        try:
+            req = parse_request(line)
+        except ValueError as exc:
+            self._drop(conn, _error("bad_request", str(exc)), pending=False)
+            return
+        self._start_request(conn, req, p.uid)
+
+    def _start_request(self, conn: socket.socket, req: dict[str, Any], uid: int) -> None:
+        conn.setblocking(True)
+        with self._conns_lock:
+            # Disarm is never refused for lack of room: it is how hardware is made safe.
+            full = req["op"] != "disarm" and len(self._conns) >= MAX_CONNECTIONS
+            if not full:
+                t = threading.Thread(target=self._connection, args=(conn, req, uid), daemon=True,
+                                     name=f"beambots-operator-conn:{self.pid}")
+                self._conns[t] = conn
+        if full:
+            self._drop(conn, _error("busy", f"operator socket busy: {MAX_CONNECTIONS} requests running"),
+                       pending=False)
+            return
+        t.start()
+
+    def _drop(self, conn: socket.socket, msg: dict[str, Any], *, pending: bool = True) -> None:
+        """Answer ``msg`` without blocking this thread for long, and close."""
+        if pending:
+            self._pending.pop(conn, None)
+        try:
+            conn.setblocking(True)
+            conn.settimeout(0.05)  # an answer to a client that reads nothing is not worth waiting for
+            conn.sendall(json.dumps(msg, separators=(",", ":")).encode() + b"\n")
+        except OSError:
+            pass
+        conn.close()
+
+    def _connection(self, conn: socket.socket, req: dict[str, Any], uid: int) -> None:
+        """Body of a request thread: run one request, send its response."""
+        try:
+            self._reply(conn, self._dispatch(req, uid))
         except Exception:
             log.error("operator: request failed", exc_info=True)
         finally:
             conn.close()
             with self._conns_lock:
                 self._conns.pop(threading.current_thread(), None)
-
-    def _serve(self, conn: socket.socket) -> dict[str, Any] | None:
-        _pid, uid, _gid = _peer_credentials(conn)
-        # Defense in depth beside the 0700 folder and 0600 socket: only our uid or root.
-        if uid not in (os.geteuid(), 0):
-            log.warning("operator: refused a connection from uid %d", uid)
-            return _error("permission_denied", f"uid {uid} may not use the operator socket of process "
-                          f"{self.pid} (only uid {os.geteuid()} or root)")
-        line = self._read_line(conn)
-        if line is None:
-            return None  # the peer hung up or the server is stopping
-        if isinstance(line, dict):
-            return line
-        try:
-            req = parse_request(line)
-        except ValueError as exc:
-            return _error("bad_request", str(exc))
-        return self._dispatch(req, uid)
-
-    def _read_line(self, conn: socket.socket) -> bytes | dict[str, Any] | None:
-        buf = b""
-        deadline = time.monotonic() + REQUEST_SECONDS
-        while b"\n" not in buf:
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return _error("bad_request", f"no complete request line within {REQUEST_SECONDS:.0f} s")
-            conn.settimeout(remaining)
-            try:
-                chunk = conn.recv(MAX_REQUEST + 1 - len(buf))
-            except TimeoutError:
-                return _error("bad_request", f"no complete request line within {REQUEST_SECONDS:.0f} s")
-            except OSError:
-                return None
-            if not chunk:
-                if self._stopping.is_set() or not buf:
-                    return None
-                break  # EOF ends the request as a newline would
-            buf += chunk
-            if len(buf) > MAX_REQUEST and b"\n" not in buf[:MAX_REQUEST]:
-                return _error("bad_request", f"request longer than {MAX_REQUEST} bytes")
-        return buf.split(b"\n", 1)[0]
 
     def _reply(self, conn: socket.socket, msg: dict[str, Any] | None) -> None:
         if msg is None:
@@ -554,6 +627,15 @@ class _Server:
             return _error("internal", f"{op} of robot {robot.name!r} raised {type(exc).__name__}: {exc}",
                           status=robot_status(robot))
         return {"ok": True, "pid": self.pid, "status": robot_status(robot)}
+
+
+@dataclass
+class _Pending:
+    """A connection still sending its request line (owned by the accept thread)."""
+
+    uid: int
+    deadline: float
+    buf: bytes = b""
 
 
 _lock = threading.Lock()  # guards _server: enrol/withdraw may race from robots' threads
@@ -691,6 +773,26 @@ def find_sockets(directory: Path | None = None) -> list[tuple[int, Path]]:
     return out
 
 
+def _connect(s: socket.socket, path: Path, deadline: float) -> None:
+    """``connect``, retried while the server's backlog is full (EAGAIN), until ``deadline``.
+
+    A Unix socket whose listen queue is full refuses at once with EAGAIN rather than
+    queueing the client; the server drains its queue continuously, so a short retry
+    gets in, and a server that never does is reported as unreachable, not as EAGAIN.
+    """
+    pause = 0.005
+    while True:
+        try:
+            s.connect(os.fspath(path))
+            return
+        except BlockingIOError:
+            if time.monotonic() + pause >= deadline:
+                raise OSError(errno.EAGAIN, "the robot process accepts no more connections (backlog full)") \
+                    from None
+            time.sleep(pause)  # nothing to wait on: the kernel gives no event for a free slot
+            pause = min(pause * 2, 0.1)
+
+
 def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dict[str, Any]:
     """Send one request to the operator socket at ``path``; return its JSON response.
 
@@ -699,10 +801,11 @@ def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dic
             ``timeout``), ``permission_denied`` (the file system refused), or
             ``bad_response``.
     """
+    deadline = time.monotonic() + timeout
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout)
         try:
-            s.connect(os.fspath(path))
+            _connect(s, path, deadline)
         except PermissionError as exc:
             raise OperatorError("permission_denied", f"{path}: permission denied ({exc.strerror})",
                                 path=path) from exc

@@ -127,7 +127,9 @@ def test_runtime_folder_owned_by_someone_else_is_refused(runtime, tmp_path, caps
     done = _start_robot_process(runtime, tmp_path)
     assert done.returncode != 0
     assert f"runtime folder {runtime} is owned by uid 65534, not by us" in done.stderr
-    assert main(["status"]) == 2
+    # A client trusts another user's folder only as root (who may operate any user's
+    # robots): there it finds no robot (1); anyone else is refused the folder (2).
+    assert main(["status"]) == (1 if os.geteuid() == 0 else 2)
 
 
 def _as_nobody(sock: Path, data: bytes) -> str:

@@ -40,6 +40,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from beambots._generated import RejectCode
 from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.journal import jsonable
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
@@ -622,7 +623,7 @@ class GuardianClient:
                 try:
                     self._restore()
                 except Exception as exc:  # noqa: BLE001 - any failure is retried, and logged
-                    if isinstance(exc, SafetyError) and exc.code == "not_registered":
+                    if isinstance(exc, SafetyError) and exc.code == RejectCode.NOT_REGISTERED:
                         return  # the robot is gone (stopping): nothing left to guard
                     delay = RETRY_SECONDS[min(attempt, len(RETRY_SECONDS) - 1)]
                     if attempt < len(RETRY_SECONDS) or attempt % 30 == 0:

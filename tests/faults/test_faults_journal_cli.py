@@ -1,0 +1,53 @@
+"""``beambots journal`` on files that are not (good) journals: named, exit 2, untouched."""
+
+from __future__ import annotations
+
+import hashlib
+import sqlite3
+
+import pytest
+
+from beambots.cli import main
+from beambots.journal import Journal
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_foreign_sqlite_file_is_refused_and_not_converted(tmp_path, capsys):
+    foreign = tmp_path / "photos.db"
+    with sqlite3.connect(foreign) as c:
+        c.execute("CREATE TABLE photos (id INTEGER PRIMARY KEY, name TEXT)")
+        c.execute("INSERT INTO photos (name) VALUES ('cat')")
+    c.close()
+    before = _digest(foreign)
+    assert main(["journal", "--journal", str(foreign)]) == 2
+    err = capsys.readouterr().err
+    assert str(foreign) in err and "not a beambots journal" in err and "Traceback" not in err
+    assert _digest(foreign) == before
+    with sqlite3.connect(foreign) as c:
+        assert c.execute("PRAGMA journal_mode").fetchone()[0] == "delete"  # never made WAL
+    c.close()
+    assert not (tmp_path / "photos.db-wal").exists()
+
+
+@pytest.mark.parametrize("content", [b"this is not a database at all\n" * 100, b"SQLite format 3\x00" + b"\xff" * 4000])
+def test_corrupt_file_is_named_and_exit_2(tmp_path, capsys, content):
+    bad = tmp_path / "journal.db"
+    bad.write_bytes(content)
+    assert main(["journal", "--journal", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "Traceback" not in err
+    assert bad.read_bytes() == content
+
+
+def test_a_real_journal_is_read_without_being_written(tmp_path, capsys):
+    path = tmp_path / "j.db"
+    with Journal(path) as j:
+        j.record("transition", "arm", from_state="disarmed", to_state="armed", event="arm", cause="api")
+    before = _digest(path)
+    assert main(["journal", "--journal", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "arm transition" in out and 'to_state="armed"' in out
+    assert _digest(path) == before
