@@ -228,3 +228,34 @@ def test_a_zombie_is_not_alive():
     finally:
         proc.wait()
     assert process_alive(os.getpid())
+
+
+def test_a_locked_journal_never_leaves_heartbeats_unread(start, fifo, tmp_path):
+    import sqlite3
+    import time
+
+    from beambots.journal import Journal
+
+    journal = tmp_path / "journal.db"
+    robot = start(_robot(fifo.path, journal=str(journal), guardian_window=0.5))
+    g = robot._guardian
+    holder = sqlite3.connect(journal, timeout=0, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")  # another process holding the journal's write lock
+    try:
+        safety.arm(robot)  # the guardian must journal this while the lock is held
+        # Wait, on the guardian's own answers, for far longer than its window: every
+        # heartbeat is read and answered although its journal write is stuck.
+        seen = g.alive_seen
+        deadline = time.monotonic() + WAIT
+        while g.alive_seen < seen + 60 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert g.alive_seen >= seen + 60
+        assert safety.is_armed(robot) and g.healthy and g.guardian_disarms == 0
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    safety.disarm(robot)
+    robot.stop()
+    with Journal(journal) as j:
+        states = [r.fields["to_state"] for r in j.records(robot.name, kinds=["transition"])]
+    assert states[:3] == ["armed", "disarming", "disarmed"] or states[-3:] == ["armed", "disarming", "disarmed"]

@@ -275,6 +275,7 @@ class GuardianClient:
         lost_after: seconds without any word from the guardian (it answers every
             heartbeat) before it counts as hung: ``max(3 * window, 1.0)``.
         restarts: how many times a lost guardian was restarted or reconnected.
+        alive_seen: answers to heartbeats received (over every connection).
         lost_reason: why the guardian was last lost (None while it never was).
     """
 
@@ -297,6 +298,7 @@ class GuardianClient:
         self.healthy = True
         self.guardian_disarms = 0
         self.restarts = 0
+        self.alive_seen = 0
         self.lost_reason: str | None = None
         self._controller: Any = None
         self._proxy = JournalProxy(self)
@@ -760,7 +762,9 @@ class GuardianClient:
                 self._lost(f"guardian sent an invalid message: {exc}", gen)
                 return
             self._last_heard = time.monotonic()
-            if msg["type"] == "guardian_disarm":
+            if msg["type"] == "alive":
+                self.alive_seen += 1  # only this reader writes it
+            else:
                 self._on_guardian_disarm(msg)
 
     def _on_guardian_disarm(self, msg: dict[str, Any]) -> None:
