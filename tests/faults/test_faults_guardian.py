@@ -16,7 +16,7 @@ import fslow
 import pytest
 
 from beambots import Actuator, Joint, Link, Robot, Settings, safety
-from beambots.errors import DisarmFailed, RegistrationError
+from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.guardian import HEALTH_TOPIC, MAX_LINE
 from beambots.operator import process_alive
 
@@ -121,7 +121,9 @@ def test_lost_guardian_disarms_is_reported_and_comes_back(start, fifo, sig):
 
 def test_stopped_guardian_does_not_hold_up_a_disarm(start, fifo):
     # A disarm timeout far beyond WAIT: waiting it out (the old behaviour) fails the test.
-    robot = start(_robot(fifo.path, disarm_timeout=3000.0, guardian_window=0.5))
+    # A window long enough that the request, not the hang detector (lost_after = 6 s),
+    # is what finds the stopped guardian.
+    robot = start(_robot(fifo.path, disarm_timeout=3000.0, guardian_window=2.0))
     g = robot._guardian
     old = g.guardian_pid
     safety.arm(robot)
@@ -259,3 +261,25 @@ def test_a_locked_journal_never_leaves_heartbeats_unread(start, fifo, tmp_path):
     with Journal(journal) as j:
         states = [r.fields["to_state"] for r in j.records(robot.name, kinds=["transition"])]
     assert states[:3] == ["armed", "disarming", "disarmed"] or states[-3:] == ["armed", "disarming", "disarmed"]
+
+
+def test_no_arm_without_a_live_guardian(start, fifo, tmp_path):
+    robot = start(_robot(fifo.path))
+    g = robot._guardian
+    # Keep the guardian down: every restart attempt fails while the journal path is
+    # unusable for it (a folder where a file should be).
+    bad = tmp_path / "not-a-file"
+    bad.mkdir()
+    g.journal_path = str(bad)
+    health = robot.subscribe(HEALTH_TOPIC)
+    os.kill(g.guardian_pid, signal.SIGKILL)
+    _wait_health(health, False)
+    with pytest.raises(SafetyError) as info:
+        safety.arm(robot)
+    assert info.value.code == "guardian_unavailable"
+    assert any("guardian unavailable" in b for b in safety.arm_blockers(robot))
+    assert safety.state(robot) == "disarmed"
+    g.journal_path = None  # the next restart attempt succeeds
+    _wait_health(health, True)
+    safety.arm(robot)
+    assert safety.is_armed(robot)

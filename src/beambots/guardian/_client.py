@@ -43,7 +43,7 @@ from typing import Any
 from beambots._generated import RejectCode
 from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.journal import jsonable
-from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety import Blocker, CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
@@ -497,6 +497,7 @@ class GuardianClient:
         if robot_name != self.robot:
             raise ValueError(f"guardian client for robot {self.robot!r} attached to robot {robot_name!r}")
         self._controller = controller
+        controller.add_arm_gate(robot_name, self)  # no arm without a live guardian
         self._send_state()
         if not self._proxy_used:
             log.warning("guardian: robot %r: the controller has no guardian journal proxy; forwarding transitions "
@@ -512,11 +513,15 @@ class GuardianClient:
         self._send({"type": "state", "state": str(getattr(state, "value", state)),
                     "cause": controller.last_causes(self.robot).get("state")})
 
-    def arm_blockers(self) -> list[str]:
-        """Why an arm must be refused now: the guardian is on but none is live (fast, never blocks)."""
+    def arm_blockers(self) -> Sequence[Blocker]:
+        """Arm gate: refuse while the guardian is on but none is live (fast, never blocks).
+
+        Registered with the controller by :meth:`attach`; called on every arm.
+        """
         if self.healthy:
-            return []
-        return [f"guardian unavailable ({self.lost_reason}); arming is refused until it is back"]
+            return ()
+        return (Blocker(RejectCode.GUARDIAN_UNAVAILABLE,
+                        f"guardian unavailable ({self.lost_reason}); arming is refused until it is back"),)
 
     def health(self) -> GuardianHealth:
         """The guardian's health now, as published on ``("safety", "guardian")``."""
@@ -549,6 +554,11 @@ class GuardianClient:
             self.healthy = False  # from now on a disarm runs in-process, records go to the local journal
         if self._subscription is not None:
             self._subscription.close()
+        if self._controller is not None:
+            try:
+                self._controller.remove_arm_gate(self.robot, self)
+            except SafetyError:
+                pass  # the robot was removed first: its gates went with it
         self._disconnect(timeout)
         self._proxy.close()
         self._reap(timeout)
