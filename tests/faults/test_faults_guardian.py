@@ -283,3 +283,14 @@ def test_no_arm_without_a_live_guardian(start, fifo, tmp_path):
     _wait_health(health, True)
     safety.arm(robot)
     assert safety.is_armed(robot)
+
+
+def test_wire_nesting_limit_counts_brackets_outside_strings_only():
+    from beambots.guardian._protocol import MAX_DEPTH, ProtocolError, decode, json_depth
+
+    assert json_depth('{"a": "[[[[{{{{", "b": [1, {"c": "\\\\\\"]]"}]}') == 3
+    deep = ("[" * (MAX_DEPTH + 1) + "]" * (MAX_DEPTH + 1)).encode()
+    with pytest.raises(ProtocolError, match="nested"):
+        decode(deep, {"hello"})
+    with pytest.raises(ProtocolError, match="nested"):
+        decode(b"[" * 1900 + b"]" * 1900, {"hello"})  # RecursionError territory for json.loads
