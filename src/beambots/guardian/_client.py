@@ -195,7 +195,12 @@ class GuardianRunner:
                 try:
                     reply = c._request(msg, frozenset({"result"}), timeout + GRACE,
                                        ack_within=min(timeout, c.lost_after))
-                except OSError as exc:  # no accept in time, no answer, connection gone: lost
+                except TimeoutError as exc:
+                    # Not accepted (or answered) in time: the callbacks must not wait any
+                    # longer. Whether the guardian is lost is the hang detector's call
+                    # (its heartbeat answers): a tiny timeout on a busy machine is not a loss.
+                    log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
+                except OSError as exc:  # the connection is gone: so is the guardian
                     c._lost(f"disarm request failed: {exc}", gen)
                 except P.ProtocolError as exc:  # this answer was unusable: this request failed
                     log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
@@ -372,10 +377,10 @@ class GuardianClient:
         """
         return cls(robot, socket_path, window=window, disarm_timeout=disarm_timeout, journal_path=journal_path)
 
-    def _open(self, role: str) -> socket.socket:
+    def _open(self, role: str, timeout: float = REQUEST_TIMEOUT) -> socket.socket:
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
-            sock.settimeout(REQUEST_TIMEOUT)
+            sock.settimeout(timeout)
             sock.connect(self.socket_path)
             pid, uid, _ = P.peer_credentials(sock)
             if uid != os.geteuid():
@@ -719,7 +724,8 @@ class GuardianClient:
         with self._pool_lock:
             conn = self._pool.pop() if self._pool else None
         if conn is None:
-            conn = _RunnerConn(self._open("runner"))
+            # A disarm cannot wait REQUEST_TIMEOUT for a stopped guardian's welcome.
+            conn = _RunnerConn(self._open("runner", min(timeout, ack_within or timeout)))
         try:
             reply = conn.request(msg, expect, timeout, ack_within)
         except BaseException:

@@ -407,6 +407,8 @@ class Guardian:
         if not s.send_lock.acquire(blocking=False):
             return
         try:
+            # A line this short goes into one socket buffer or not at all (EAGAIN), so a
+            # skipped answer never leaves half a line in the stream.
             s.control.send(P.encode(msg), socket.MSG_DONTWAIT | socket.MSG_NOSIGNAL)
         except OSError:
             pass  # full buffer or closing: the robot's own reader will tell it
