@@ -51,3 +51,18 @@ def test_a_real_journal_is_read_without_being_written(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "arm transition" in out and 'to_state="armed"' in out
     assert _digest(path) == before
+
+
+def test_guardian_with_a_corrupt_journal_refuses_to_start_naming_it(tmp_path):
+    import subprocess
+    import sys
+
+    bad = tmp_path / "journal.db"
+    bad.write_bytes(b"garbage" * 500)
+    run = tmp_path / "run"
+    run.mkdir(mode=0o700)
+    done = subprocess.run([sys.executable, "-m", "beambots.guardian", "--socket", str(run / "g.sock"),
+                           "--journal", str(bad)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert f"journal {bad}: file is not a database" in done.stderr and "Traceback" not in done.stderr
+    assert bad.read_bytes() == b"garbage" * 500

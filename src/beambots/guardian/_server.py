@@ -217,8 +217,14 @@ class Guardian:
         if self.journal_path:
             from beambots.journal import Journal
 
+            import sqlite3
+
+            try:
+                journal = Journal(self.journal_path)
+            except sqlite3.Error as exc:
+                raise ValueError(f"journal {self.journal_path}: {exc}") from exc
             # Readers and actions only enqueue: journal I/O never delays a heartbeat.
-            self.journal = JournalWriter(Journal(self.journal_path))
+            self.journal = JournalWriter(journal)
         self.executor.warm_up()
         self._spawn(self._watch, "beambots-guardian-watch")
         log.info("guardian %d listening on %s (journal %s)", os.getpid(), self.socket_path, self.journal_path)
