@@ -148,7 +148,10 @@ def test_stopped_guardian_does_not_hold_up_a_disarm(start, fifo):
             os.kill(old, signal.SIGKILL)
     assert "exc" not in box, box
     assert safety.state(robot) == "disarmed"
-    assert _ran_by(fifo) == os.getpid()
+    # In-process; a restarted guardian may also have run it (it is told the robot was
+    # disarming when it comes back, and a starved robot's heartbeat may be late).
+    ran = [int(line.split()[2]) for line in fifo.lines(1) + fifo.lines(1, timeout=0.5)]
+    assert os.getpid() in ran, ran
 
 
 def test_registrations_beyond_the_request_limit_are_refused_at_registration(start, fifo):
