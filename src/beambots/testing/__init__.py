@@ -5,17 +5,28 @@ bus-object level, so a driver's own code runs unchanged down to the device:
 
 * ``ManualClock``: a monotonic clock that moves only on ``advance``.
 * ``FakeSMBus`` / ``patch_smbus()``: a recording ``smbus2.SMBus`` with injectable OSError.
-* ``SimulatedDynamixelBus`` / ``SimulatedFeetechBus``: servo buses on a pty (``.port``).
+* ``SimulatedPCA9685``: the chip's registers and outputs, attached with ``FakeI2C.attach``.
+* ``SimulatedDynamixelBus`` / ``SimulatedDynamixel1Bus`` / ``SimulatedFeetechBus``: servo
+  buses on a pty (``.port``), per-model tables, broadcast, alerts, TX echo.
 * ``SimulatedWatchdog``: the heartbeat's microcontroller; reports ``power_cut``.
 * ``SimulatedEStop``: an e-stop box on a pty (EStop ``line="bytes"``).
+* ``SimulatedGpioChip`` / ``patch_gpiod()``: a GPIO chip for gpiod, faked at libgpiod's
+  extension layer (pull resistors, one owner per line, lines freed when the owner dies).
+* ``SimulatedCanMotors``: CubeMars AK (MIT mode), Damiao and ODrive axes on python-can's
+  virtual bus.
 * ``patch_modem_lines()``: RTS/DTR/CTS/DSR/CD for ptys, at pyserial's ioctl layer.
 
 Importing this module needs pyserial and smbus2 (the ``hardware`` extra).
 """
 
+from ._can import SimulatedCanMotors as SimulatedCanMotors
 from ._clock import ManualClock as ManualClock
+from ._gpio import SimulatedGpioChip as SimulatedGpioChip
+from ._gpio import patch_gpiod as patch_gpiod
 from ._modem import ModemLines as ModemLines
 from ._modem import patch_modem_lines as patch_modem_lines
+from ._pca9685 import SimulatedPCA9685 as SimulatedPCA9685
+from ._servo_bus import SimulatedDynamixel1Bus as SimulatedDynamixel1Bus
 from ._servo_bus import SimulatedDynamixelBus as SimulatedDynamixelBus
 from ._servo_bus import SimulatedFeetechBus as SimulatedFeetechBus
 from ._servo_bus import SimulatedServo as SimulatedServo
@@ -27,7 +38,7 @@ from ._watchdog import SimulatedEStop as SimulatedEStop
 from ._watchdog import SimulatedWatchdog as SimulatedWatchdog
 
 __all__ = [
-    "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedFeetechBus",
+    "ManualClock", "ModemLines", "patch_modem_lines", "SimulatedDynamixelBus", "SimulatedDynamixel1Bus", "SimulatedFeetechBus",
     "SimulatedServo", "FakeI2C", "FakeSMBus", "I2COp", "patch_smbus", "SimulatedEStop",
-    "SimulatedWatchdog",
+    "SimulatedWatchdog", "SimulatedGpioChip", "patch_gpiod", "SimulatedPCA9685", "SimulatedCanMotors",
 ]
