@@ -297,3 +297,59 @@ def test_wire_nesting_limit_counts_brackets_outside_strings_only():
         decode(deep, {"hello"})
     with pytest.raises(ProtocolError, match="nested"):
         decode(b"[" * 1900 + b"]" * 1900, {"hello"})  # RecursionError territory for json.loads
+
+
+def test_a_connected_guardian_that_dies_is_reconnected_when_it_is_back(tmp_path, fifo):
+    import subprocess
+    import sys
+
+    from beambots import SafetyController
+    from beambots.guardian import GuardianClient
+
+    run = tmp_path / "run"
+    run.mkdir(mode=0o700)
+    sock = str(run / "g.sock")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+
+    def guardian():
+        p = subprocess.Popen([sys.executable, "-m", "beambots.guardian", "--socket", sock], env=env,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL)
+        assert p.stdout.readline().startswith(b"ready")
+        return p
+
+    first = guardian()
+    second = None
+    ctl = SafetyController(install_shutdown_hooks=False)
+    client = GuardianClient.connect(sock, robot="c")
+    try:
+        ctl.add_robot("c", runner=client.runner, journal=client.journal_proxy,
+                      registration_validator=client.validate_registration)
+        client.attach(ctl, "c")
+        health = ctl.pubsub("c").subscribe(HEALTH_TOPIC)
+        states = ctl.pubsub("c").subscribe(("state_machine",))
+        ctl.register("c", ("base", "servo"), fparts.mark, {"fifo": fifo.path, "tag": "c"})
+        ctl.arm("c")
+        first.kill()
+        first.wait()
+        assert _wait_health(health, False).reason
+        assert _wait_state(states, "disarming").cause == "guardian_lost"
+        _wait_state(states, "disarmed")
+        assert _ran_by(fifo) == os.getpid()  # in-process: no guardian
+        with pytest.raises(SafetyError) as info:
+            ctl.arm("c")
+        assert info.value.code == "guardian_unavailable"
+        second = guardian()  # the service manager restarts it
+        back = _wait_health(health, True)
+        assert back.pid == second.pid and back.restarts == 1
+        ctl.arm("c")
+        ctl.disarm("c")
+        assert _ran_by(fifo) == second.pid  # registered again with the new guardian
+    finally:
+        client.close()
+        ctl.shutdown()
+        for p in (first, second):
+            if p is not None:
+                if p.poll() is None:
+                    p.terminate()
+                p.wait(WAIT)
+                p.stdout.close()
