@@ -353,3 +353,13 @@ def test_a_connected_guardian_that_dies_is_reconnected_when_it_is_back(tmp_path,
                     p.terminate()
                 p.wait(WAIT)
                 p.stdout.close()
+
+
+def test_opts_nested_beyond_the_wire_limit_are_refused_at_registration(start, fifo):
+    robot = start(_robot(fifo.path))
+    deep: object = 1
+    for _ in range(40):
+        deep = [deep]
+    with pytest.raises(RegistrationError, match="nested more than"):
+        safety.register(robot, ("extra", "deep"), fparts.mark, {"fifo": fifo.path, "deep": deep})
+    assert robot._guardian.healthy

@@ -750,7 +750,8 @@ class GuardianClient:
             if gen != self._gen:
                 return
             silent = time.monotonic() - self._last_heard
-            if silent > self.lost_after:
+            if silent > self.lost_after and not _readable(self._control):
+                # (Unread answers waiting mean this process was starved, not the guardian.)
                 self._lost(f"no answer from guardian pid {self.guardian_pid} for {silent:.1f} s (stopped or hung)",
                            gen)
                 return
@@ -794,6 +795,14 @@ class GuardianClient:
             ctl.escalate(self.robot, cause="guardian", reason=f"guardian disarmed: {msg['reason']}")
         except SafetyError as exc:
             log.info("guardian: robot %r: escalation after the guardian's disarm: %s", self.robot, exc.code)
+
+
+def _readable(sock: socket.socket) -> bool:
+    try:
+        r, _, _ = select.select([sock], [], [], 0)
+    except (OSError, ValueError):
+        return False  # closed: the reader reports that
+    return bool(r)
 
 
 def _start_guardian(robot: str, journal_path: str | None, window: float,
