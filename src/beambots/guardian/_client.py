@@ -677,6 +677,11 @@ class GuardianClient:
             self._process, self._rundir, self.socket_path = _start_guardian(self.robot, journal, self.window,
                                                                             30.0)
         self._connect()
+        if self._stop.is_set():
+            # close() ran meanwhile and did not see this connection: undo it here.
+            self._disconnect(1.0)
+            self._reap(2.0, kill=True)
+            return
         ctl = self._controller
         for e in ctl.registrations(self.robot):
             msg = {"type": "register", "path": list(e.path), "callback": self._ref(e),
