@@ -471,7 +471,12 @@ class _Server:
                         if not self._accept():
                             return
                     elif conn in self._pending:
-                        self._read_some(conn)
+                        try:
+                            self._read_some(conn)
+                        except Exception:
+                            # One client's request must never take the socket down for the rest.
+                            log.error("operator: handling a request failed", exc_info=True)
+                            self._drop(conn, _error("internal", "the request could not be handled (logged)"))
         finally:
             for conn in list(self._pending):
                 conn.close()
@@ -488,7 +493,11 @@ class _Server:
                     return True
                 log.error("operator: accept failed; no longer serving %s", self.path, exc_info=True)
                 return False
-            _pid, uid, _gid = _peer_credentials(conn)
+            try:
+                _pid, uid, _gid = _peer_credentials(conn)
+            except OSError:
+                conn.close()  # gone before we could ask who it was
+                continue
             # Defense in depth beside the 0700 folder and 0600 socket: only our uid or root.
             if uid not in (os.geteuid(), 0):
                 log.warning("operator: refused a connection from uid %d", uid)
@@ -545,7 +554,12 @@ class _Server:
             self._drop(conn, _error("busy", f"operator socket busy: {MAX_CONNECTIONS} requests running"),
                        pending=False)
             return
-        t.start()
+        try:
+            t.start()
+        except RuntimeError as exc:  # no thread to be had
+            with self._conns_lock:
+                self._conns.pop(t, None)
+            self._drop(conn, _error("internal", f"cannot run the request now: {exc}"), pending=False)
 
     def _drop(self, conn: socket.socket, msg: dict[str, Any], *, pending: bool = True) -> None:
         """Answer ``msg`` without blocking this thread for long, and close."""
