@@ -12,7 +12,8 @@ Layout (data flows top to bottom, DESIGN.md "Layers"):
   (gpiozero, gpiod), CAN (python-can), heartbeat, e-stop;
 - ``beambots.guardian`` / ``beambots.journal``: disarm from another process, a crash-proof record;
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
-- ``beambots.cli``: the ``beambots`` command.
+- ``beambots.cli``: the ``beambots`` command; ``beambots.operator``: the operator socket;
+- ``beambots._sockets``: Unix-socket helpers shared by the operator socket and the guardian.
 
 The names below are the public surface; tests outside this repo call them.
 """

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ._sockets import connect_unix
 from .errors import BeambotsError, DisarmFailed, SafetyError
 
 __all__ = [
@@ -787,26 +788,6 @@ def find_sockets(directory: Path | None = None) -> list[tuple[int, Path]]:
     return out
 
 
-def _connect(s: socket.socket, path: Path, deadline: float) -> None:
-    """``connect``, retried while the server's backlog is full (EAGAIN), until ``deadline``.
-
-    A Unix socket whose listen queue is full refuses at once with EAGAIN rather than
-    queueing the client; the server drains its queue continuously, so a short retry
-    gets in, and a server that never does is reported as unreachable, not as EAGAIN.
-    """
-    pause = 0.005
-    while True:
-        try:
-            s.connect(os.fspath(path))
-            return
-        except BlockingIOError:
-            if time.monotonic() + pause >= deadline:
-                raise OSError(errno.EAGAIN, "the robot process accepts no more connections (backlog full)") \
-                    from None
-            time.sleep(pause)  # nothing to wait on: the kernel gives no event for a free slot
-            pause = min(pause * 2, 0.1)
-
-
 def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dict[str, Any]:
     """Send one request to the operator socket at ``path``; return its JSON response.
 
@@ -819,7 +800,7 @@ def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dic
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout)
         try:
-            _connect(s, path, deadline)
+            connect_unix(s, path, deadline)
         except PermissionError as exc:
             raise OperatorError("permission_denied", f"{path}: permission denied ({exc.strerror})",
                                 path=path) from exc

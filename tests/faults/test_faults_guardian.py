@@ -363,3 +363,38 @@ def test_opts_nested_beyond_the_wire_limit_are_refused_at_registration(start, fi
     with pytest.raises(RegistrationError, match="nested more than"):
         safety.register(robot, ("extra", "deep"), fparts.mark, {"fifo": fifo.path, "deep": deep})
     assert robot._guardian.healthy
+
+
+def test_idle_and_oversize_clients_on_the_guardian_socket_change_nothing(start, fifo):
+    import time
+
+    from beambots._sockets import connect_unix
+
+    robot = start(_robot(fifo.path))
+    g = robot._guardian
+    idle = []
+    for _ in range(300):  # more than the listen queue holds
+        c = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        c.setblocking(False)
+        try:
+            c.connect(g.socket_path)
+        except BlockingIOError:
+            c.close()
+            continue
+        idle.append(c)
+    big = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    big.settimeout(WAIT)
+    try:
+        connect_unix(big, g.socket_path, time.monotonic() + WAIT)
+        try:
+            big.sendall(b"x" * (MAX_LINE + 2))  # no newline: over the line limit
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # refused before we finished: as good
+        assert big.recv(100) == b""  # dropped
+        safety.arm(robot)
+        safety.disarm(robot)
+        assert _ran_by(fifo) == g.guardian_pid and g.healthy
+    finally:
+        big.close()
+        for c in idle:
+            c.close()

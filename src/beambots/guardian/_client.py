@@ -41,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from beambots._generated import RejectCode
+from beambots._sockets import connect_unix
 from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.journal import jsonable
 from beambots.safety import Blocker, CallbackResult, DisarmReport, Entry, ThreadExecutor
@@ -381,7 +382,7 @@ class GuardianClient:
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             sock.settimeout(timeout)
-            sock.connect(self.socket_path)
+            connect_unix(sock, self.socket_path, time.monotonic() + timeout)
             pid, uid, _ = P.peer_credentials(sock)
             if uid != os.geteuid():
                 raise PermissionError(f"guardian socket {self.socket_path} is served by uid {uid}, not us "

@@ -211,7 +211,7 @@ class Guardian:
             lst.bind(self.socket_path)
         finally:
             os.umask(old)
-        lst.listen(16)
+        lst.listen(128)  # a queue drained at once: idle clients must not make the robot's own connect fail
         lst.setblocking(False)
         self._listener = lst
         if self.journal_path:
