@@ -86,6 +86,25 @@ def _wait_state(sub, state):
             return msg.payload
 
 
+def _wait_stopped(pid):
+    """Wait until every thread of ``pid`` is in the stopped state (``T``)."""
+    import time
+
+    deadline = time.monotonic() + WAIT
+    while time.monotonic() < deadline:
+        states = set()
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            try:
+                with open(f"/proc/{pid}/task/{tid}/stat", "rb") as f:
+                    states.add(f.read().rsplit(b")", 1)[1].split()[0])
+            except OSError:
+                continue
+        if states == {b"T"}:
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"process {pid} did not stop")
+
+
 def _ran_by(fifo):
     (line,) = fifo.lines(1)
     return int(line.split()[2])
@@ -128,6 +147,7 @@ def test_stopped_guardian_does_not_hold_up_a_disarm(start, fifo):
     old = g.guardian_pid
     safety.arm(robot)
     os.kill(old, signal.SIGSTOP)
+    _wait_stopped(old)  # the stop is asynchronous: the request must meet a stopped guardian
     done = threading.Event()
     box = {}
 

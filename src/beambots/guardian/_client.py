@@ -161,9 +161,11 @@ class GuardianRunner:
 
     Runs the callbacks IN THE GUARDIAN: the calling thread sends one request and
     blocks on the answer, so it needs the robot's GIL only to send and to return. When
-    the guardian is gone or does not answer within ``timeout + 1 s``, the run falls
-    back to an in-process :class:`~beambots.safety.ThreadExecutor` (logged
-    CRITICAL): the callbacks run either way.
+    the guardian is gone, does not accept the request within ``min(timeout,
+    lost_after)`` (stopped, hung) or does not answer within ``timeout + 1 s``, and when
+    the run cannot go on the wire at all (a timeout over its cap, a request over its
+    size), the run falls back to an in-process :class:`~beambots.safety.ThreadExecutor`
+    (logged CRITICAL): the callbacks run either way.
     """
 
     def __init__(self, client: GuardianClient) -> None:
