@@ -342,79 +342,19 @@ def _force_disarm(args: argparse.Namespace) -> int:
 
 
 def cmd_journal(args: argparse.Namespace) -> int:
-    """``beambots journal``: prints the records, reading the file read-only (:func:`read_journal`)."""
+    """``beambots journal``: delegates to :func:`beambots.journal.journal_main` (reads read-only)."""
     return _run(args, _journal)
 
 
 def _journal(args: argparse.Namespace) -> int:
-    from .journal import parse_since
+    from .journal import journal_main
 
     path = args.journal or os.environ.get("BEAMBOTS_JOURNAL")
     if not path:
         path = _running_journal(args)
-    if not path:
-        raise _Fail(2, "no journal given: pass --journal PATH or set BEAMBOTS_JOURNAL")
-    if not os.path.exists(path):
-        raise _Fail(2, f"{path}: no such journal file")
-    try:
-        since = parse_since(args.since) if args.since is not None else None
-    except ValueError as exc:
-        raise _Fail(2, str(exc)) from None
-    for rec in read_journal(path, robot=args.robot, since=since):
-        if args.json:
-            print(json.dumps({"id": rec.id, "wall": rec.wall, "robot": rec.robot, "kind": rec.kind,
-                              "fields": rec.fields}, separators=(",", ":")))
-        else:
-            print(rec.format())
-    return 0
-
-
-def read_journal(path: str, *, robot: str | None = None, since: float | None = None) -> list[Any]:
-    """The records of the journal at ``path``, oldest first, read without changing the file.
-
-    Reading is an operator's look, not a write: the file is opened read-only (SQLite
-    ``mode=ro``), so a foreign database is never converted to WAL, given our schema or
-    otherwise modified, and a corrupt one is reported, not repaired.
-
-    Raises:
-        _Fail: status 2, naming the file, when it is not SQLite, not a beambots journal
-            (no ``records`` table, another schema version) or cannot be read.
-    """
-    import sqlite3
-    import urllib.parse
-
-    from .journal import SCHEMA_VERSION, Record
-
-    uri = "file:" + urllib.parse.quote(os.path.abspath(path)) + "?mode=ro"
-    try:
-        conn = sqlite3.connect(uri, uri=True)
-    except sqlite3.Error as exc:
-        raise _Fail(2, f"{path}: cannot open the journal read-only: {exc}") from None
-    try:
-        version = conn.execute("PRAGMA user_version").fetchone()[0]
-        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if "records" not in tables or version != SCHEMA_VERSION:
-            raise _Fail(2, f"{path}: not a beambots journal (schema version {version}, "
-                        f"{'a' if 'records' in tables else 'no'} records table; expected version "
-                        f"{SCHEMA_VERSION}); it was not modified")
-        sql = "SELECT id, wall, robot, kind, data FROM records"
-        where, params = [], []
-        if robot is not None:
-            where.append("robot = ?")
-            params.append(robot)
-        if since is not None:
-            where.append("wall >= ?")
-            params.append(float(since))
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        rows = conn.execute(sql + " ORDER BY id", params).fetchall()
-        return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]
-    except sqlite3.Error as exc:
-        raise _Fail(2, f"{path}: not a readable beambots journal ({exc}); it was not modified") from None
-    except ValueError as exc:  # a data column that is not JSON
-        raise _Fail(2, f"{path}: corrupt journal record ({exc}); it was not modified") from None
-    finally:
-        conn.close()
+    argv = [*(["--journal", path] if path else []), *(["--robot", args.robot] if args.robot else []),
+            *(["--since", args.since] if args.since else []), *(["--json"] if args.json else [])]
+    return journal_main(argv)
 
 
 def _running_journal(args: argparse.Namespace) -> str | None:

@@ -24,7 +24,7 @@ def test_foreign_sqlite_file_is_refused_and_not_converted(tmp_path, capsys):
     before = _digest(foreign)
     assert main(["journal", "--journal", str(foreign)]) == 2
     err = capsys.readouterr().err
-    assert str(foreign) in err and "not a beambots journal" in err and "Traceback" not in err
+    assert str(foreign) in err and "not a readable beambots journal" in err and "Traceback" not in err
     assert _digest(foreign) == before
     with sqlite3.connect(foreign) as c:
         assert c.execute("PRAGMA journal_mode").fetchone()[0] == "delete"  # never made WAL

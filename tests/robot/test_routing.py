@@ -1,4 +1,4 @@
-"""Arm/disarm routed through flagged commands (reference "Failure semantics")."""
+"""Arm/disarm routed through flagged commands (docs/design.md "The flow of a disarm request")."""
 
 from __future__ import annotations
 
@@ -64,15 +64,15 @@ class BuiltinRobot(Robot):
                 Command("disarm", handler=Disarm, allowed_states=["idle"])]
 
 
-def test_builtin_arm_and_disarm_route_through_commands(start):
+def test_builtin_arm_and_disarm_route_through_commands(start, safety_transitions):
     r = start(BuiltinRobot)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert safety.state(r) == "armed" and safety.is_armed(r)
     assert r.operational_state == "idle"
     msg = sub.get(timeout=5)
     assert msg.payload.from_state == "disarmed" and msg.payload.to_state == "armed"
-    assert msg.payload.cause == "command"
+    assert msg.payload.cause == "api"  # routing keeps the caller's cause
     safety.disarm(r)
     assert safety.state(r) == "disarmed"
     assert r.operational_state == "disarmed"
@@ -143,7 +143,7 @@ def test_disarm_command_failing_before_flip_escalates_to_error(start):
     assert ei.value.code == "disarm_command_failed"
     assert isinstance(ei.value.reason, RuntimeError)
     assert safety.state(r) == "error" and safety.in_error(r)
-    assert ran.is_set()  # stricter than the reference: callbacks still ran (best effort)
+    assert ran.is_set()  # stricter than the original system: callbacks still ran (best effort)
     with pytest.raises(SafetyError) as ei:
         safety.arm(r)
     assert ei.value.code == "in_error"
