@@ -66,7 +66,7 @@ def _until(sub, state):
         msg = sub.get(timeout=60.0)
         if msg is None:
             raise RuntimeError(f"never reached {state}")
-        if msg.payload.to_state == state:
+        if msg.path == ("state_machine",) and msg.payload.to_state == state:
             return time.perf_counter()
 
 

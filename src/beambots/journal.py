@@ -195,8 +195,11 @@ class Journal:
         self.path = os.fspath(path)
         self._lock = threading.Lock()  # the connection
         # isolation_level=None: we issue BEGIN/COMMIT ourselves.
-        self._conn = sqlite3.connect(self.path, timeout=busy_timeout, isolation_level=None,
-                                     check_same_thread=False)
+        try:
+            self._conn = sqlite3.connect(self.path, timeout=busy_timeout, isolation_level=None,
+                                         check_same_thread=False)
+        except sqlite3.Error as exc:
+            raise _naming(exc, self.path) from exc
         try:
             self._conn.execute("PRAGMA journal_mode=WAL")
             self._conn.execute("PRAGMA synchronous=FULL")
@@ -206,8 +209,11 @@ class Journal:
                                             f"reads versions 1 and {SCHEMA_VERSION}")
             migrate = _MIGRATE_1 if version == 1 else _SCHEMA
             self._conn.executescript(f"BEGIN IMMEDIATE; {migrate} PRAGMA user_version={SCHEMA_VERSION}; COMMIT;")
-        except BaseException:
+        except BaseException as exc:
             self._conn.close()
+            if isinstance(exc, sqlite3.Error) and self.path not in str(exc):
+                # "unable to open database file", "file is not a database": say which file.
+                raise _naming(exc, self.path) from exc
             raise
         self._sync = "FULL"
         self._closed = False
@@ -596,6 +602,11 @@ def parse_since(text: str, *, now: float | None = None) -> float:
         raise ValueError(f"--since {text!r}: expected an ISO 8601 time (2024-05-01T12:00:00) or a number "
                          "of seconds ago (600)") from None
     return when.timestamp()
+
+
+def _naming(exc: sqlite3.Error, path: str) -> sqlite3.Error:
+    """The same kind of SQLite error, its message prefixed with the journal's path."""
+    return type(exc)(f"journal {path}: {exc}")
 
 
 def journal_main(argv: Sequence[str] | None = None) -> int:

@@ -72,6 +72,8 @@ def test_crash_loop_reaches_error_within_a_bound_independent_of_depth(start, dep
     while True:
         msg = sub.get(timeout=60.0)
         assert msg is not None, f"depth {depth}: no transition to error (transitions {seen}, {CRASHES})"
+        if msg.path != ("state_machine",):
+            continue  # an operational transition (a subtopic)
         seen.append(msg.payload.to_state)
         if msg.payload.to_state == "error":
             break

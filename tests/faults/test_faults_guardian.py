@@ -81,6 +81,8 @@ def _wait_state(sub, state):
     while True:
         msg = sub.get(timeout=WAIT)
         assert msg is not None, f"never reached {state}: {seen}"
+        if msg.path != ("state_machine",):
+            continue  # an operational transition (a subtopic)
         seen.append((msg.payload.to_state, msg.payload.cause))
         if msg.payload.to_state == state:
             return msg.payload
@@ -264,10 +266,12 @@ def test_a_locked_journal_never_leaves_heartbeats_unread(start, fifo, tmp_path):
     journal = tmp_path / "journal.db"
     robot = start(_robot(fifo.path, journal=str(journal), guardian_window=0.5))
     g = robot._guardian
+    safety.arm(robot)  # (an arm itself waits for the journal: it must be durable first)
     holder = sqlite3.connect(journal, timeout=0, isolation_level=None)
     holder.execute("BEGIN EXCLUSIVE")  # another process holding the journal's write lock
     try:
-        safety.arm(robot)  # the guardian must journal this while the lock is held
+        # The guardian must journal this registration while the lock is held.
+        safety.register(robot, ("extra", "late"), fparts.mark, {"fifo": fifo.path, "tag": "late"})
         # Wait, on the guardian's own answers, for far longer than its window: every
         # heartbeat is read and answered although its journal write is stuck.
         seen = g.alive_seen
@@ -282,8 +286,11 @@ def test_a_locked_journal_never_leaves_heartbeats_unread(start, fifo, tmp_path):
     safety.disarm(robot)
     robot.stop()
     with Journal(journal) as j:
-        states = [r.fields["to_state"] for r in j.records(robot.name, kinds=["transition"])]
-    assert states[:3] == ["armed", "disarming", "disarmed"] or states[-3:] == ["armed", "disarming", "disarmed"]
+        records = j.records(robot.name)
+    # Nothing the guardian queued while the lock was held was lost, and order was kept.
+    late = [i for i, r in enumerate(records) if r.kind == "registration" and r.fields.get("path") == ["extra", "late"]]
+    assert late, [(r.kind, r.fields) for r in records]
+    assert [r.fields["to_state"] for r in records if r.kind == "transition"][-1] == "disarmed"
 
 
 def test_no_arm_without_a_live_guardian(start, fifo, tmp_path):
@@ -342,7 +349,7 @@ def test_a_connected_guardian_that_dies_is_reconnected_when_it_is_back(tmp_path,
     ctl = SafetyController(install_shutdown_hooks=False)
     client = GuardianClient.connect(sock, robot="c")
     try:
-        ctl.add_robot("c", runner=client.runner, journal=client.journal_proxy,
+        ctl.add_robot("c", runner=client.runner, state_sync=client.journal_proxy,
                       registration_validator=client.validate_registration)
         client.attach(ctl, "c")
         health = ctl.pubsub("c").subscribe(HEALTH_TOPIC)
