@@ -66,3 +66,22 @@ def test_guardian_with_a_corrupt_journal_refuses_to_start_naming_it(tmp_path):
     assert done.returncode == 2
     assert f"journal {bad}: file is not a database" in done.stderr and "Traceback" not in done.stderr
     assert bad.read_bytes() == b"garbage" * 500
+
+
+def test_robot_with_a_corrupt_journal_refuses_to_start_naming_it(tmp_path):
+    from beambots import Link, Robot, SafetyController, Settings
+
+    bad = tmp_path / "journal.db"
+    bad.write_bytes(b"garbage" * 500)
+
+    class R(Robot):
+        settings = Settings(journal=str(bad))
+        topology = Link("base")
+
+    ctl = SafetyController(install_shutdown_hooks=False)
+    try:
+        with pytest.raises(sqlite3.DatabaseError, match=f"journal {bad}: file is not a database"):
+            R.start(safety_controller=ctl)
+    finally:
+        ctl.shutdown()
+    assert bad.read_bytes() == b"garbage" * 500
