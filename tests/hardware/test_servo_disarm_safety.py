@@ -5,11 +5,14 @@ simulator that behaves like the real servos."""
 from __future__ import annotations
 
 import logging
+import threading
 
 import pytest
+import serial
 from hardware_helpers import start_component
 
 from beambots.errors import Failed
+from beambots.hardware._serialbus import NoReply
 from beambots.hardware import dynamixel as dxl
 from beambots.hardware import dynamixel1 as dxl1
 from beambots.hardware import feetech as ft
@@ -226,3 +229,117 @@ def test_a_bus_that_fails_start_on_an_unknown_model_leaves_a_disarm_that_says_so
         disarm, registered = robot.registrations[("controller", "bus")]
         result = disarm(registered)
         assert isinstance(result, Failed) and "model 4242" in result.reason
+
+
+def test_no_disarm_is_ever_registered_with_a_guessed_model(robot):
+    # The models are read before the first registration: no window in which a disarm
+    # would write the X-series register 64 to an XL-320 (whose torque is at 24).
+    with SimulatedDynamixelBus(ids=[1, 2], models={1: 350, 2: 350}) as sim:
+        bus = dxl.DynamixelBus()
+        start_component(robot, bus, ("controller", "bus"), port=sim.port, ids=[1, 2], reply_timeout=RT)
+        bus._ser.close()
+    registered = [o["models"] for p, o in robot.registration_history if p == ("controller", "bus")]
+    assert registered == [{"1": 350, "2": 350}]
+    # Unchecked and undeclared: refused before anything is registered.
+    with pytest.raises(ValueError, match="check_ids=False needs models"):
+        start_component(robot, dxl.DynamixelBus(), ("controller", "unchecked"), port="loop://", ids=[1],
+                        check_ids=False)
+    assert ("controller", "unchecked") not in robot.registrations
+
+
+def test_a_missing_servo_at_start_leaves_a_disarm_for_the_others_at_their_own_register(robot):
+    with SimulatedDynamixelBus(ids=[1], models={1: 350}) as sim:   # servo 2 is not there
+        with pytest.raises(NoReply, match=r"ids \[2\]"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT)
+        disarm, registered = robot.registrations[("controller", "bus")]
+        assert registered["models"] == {"1": 350, "2": 350}   # the bus's one table, not the X-series guess
+        sim.set_torque(1, True)
+        result = disarm(registered)
+        assert isinstance(result, Failed) and "no answer from ids [2]" in result.reason
+        assert sim.torque()[1] is False
+
+
+def test_a_mixed_bus_refused_at_start_still_leaves_a_disarm_that_turns_every_id_off(robot):
+    with SimulatedDynamixelBus(ids=[1, 2], models={2: 350}) as sim:
+        with pytest.raises(ValueError, match="different control tables"):
+            start_component(robot, dxl.DynamixelBus(), ("controller", "bus"), port=sim.port, ids=[1, 2],
+                            reply_timeout=RT)
+        disarm, registered = robot.registrations[("controller", "bus")]
+        sim.set_torque(1, True)
+        sim.set_torque(2, True)
+        assert disarm(registered) is None
+        assert sim.torque() == {1: False, 2: False}
+
+
+def test_a_servo_that_keeps_its_torque_is_named_not_confirmed(family):
+    _, bus_cls, _, sim_cls, _ = family
+    with sim_cls(ids=[1, 2]) as sim:
+        sim.set_torque(1, True)
+        sim.set_torque(2, True)
+        sim.servos[2].ignores_writes = True     # the torque-off never took effect on id 2
+        result = bus_cls.disarm(opts(sim, [1, 2]))
+        assert isinstance(result, Failed) and "torque still on for ids [2]" in result.reason, result
+        assert sim.torque() == {1: False, 2: True}
+
+
+def test_a_servo_of_another_model_than_declared_fails_with_the_refused_read():
+    # Declared X-series (torque at 64), really an XL-320 (table ends before 64): the
+    # servo refuses the read, and that is a failure, never "torque off".
+    with SimulatedDynamixelBus(ids=[1], models={1: 350}) as sim:
+        sim.set_torque(1, True)
+        result = dxl.DynamixelBus.disarm(opts(sim, [1], models={"1": 1060}))
+        assert isinstance(result, Failed) and "read refused (id 1:" in result.reason, result
+
+
+def test_a_writer_killed_mid_packet_does_not_swallow_the_disarm(family):
+    # The robot process died (SIGKILL) halfway through a goal write; the guardian's
+    # disarm follows on the same wire. A servo's parser still waiting for the rest of
+    # that packet (its length field taken from our bytes) must not eat the torque-off.
+    mod, bus_cls, _, sim_cls, _ = family
+    goal = {"dynamixel": 116, "dynamixel1": 30, "feetech": 42}[mod.PROTOCOL.family]
+    with sim_cls(ids=[1, 2]) as sim:
+        pkt = mod.write_packet(1, goal, b"\x00\x08\x00\x00")
+        dying = serial.serial_for_url(sim.port, baudrate=57600)
+        try:
+            for cut in range(1, len(pkt)):
+                sim.set_torque(1, True)
+                sim.set_torque(2, True)
+                dying.write(pkt[:cut])
+                dying.flush()
+                assert bus_cls.disarm(opts(sim, [1, 2])) is None, f"cut after {cut} bytes"
+                assert sim.torque() == {1: False, 2: False}, f"cut after {cut} bytes"
+        finally:
+            dying.close()
+
+
+def test_echo_broadcast_and_an_alert_together(family, caplog):
+    # A one-wire echoing adapter, an unlisted servo and a servo in alert, all at once.
+    _, bus_cls, _, sim_cls, alert_bits = family
+    with sim_cls(ids=[1, 2, 3]) as sim:
+        for i in (1, 2, 3):
+            sim.set_torque(i, True)
+        sim.echo = True
+        sim.alert(2, alert_bits)
+        with caplog.at_level(logging.WARNING, logger="beambots.hardware"):
+            assert bus_cls.disarm(opts(sim, [1, 2])) is None
+        assert sim.torque() == {1: False, 2: False, 3: False}
+        assert "hardware alerts: id 2" in caplog.text
+
+
+def test_unplugging_the_adapter_mid_disarm_fails_naming_the_port(family):
+    _, bus_cls, _, sim_cls, _ = family
+    sim = sim_cls(ids=[1, 2]).start()
+    handle = sim._handle
+
+    def unplug_after_the_torque_off(pkt):
+        handle(pkt)
+        if pkt.id == sim.wire.PROTOCOL.broadcast_id and len(sim.packets) >= 2:
+            threading.Thread(target=sim.stop).start()   # the pty goes away under the read-back
+    sim._handle = unplug_after_the_torque_off
+    try:
+        result = bus_cls.disarm(opts(sim, [1, 2]))
+    finally:
+        sim.stop()
+    assert isinstance(result, Failed) and f"bus {sim.port}" in result.reason, result
+    assert "port failed during disarm" in result.reason or "no answer" in result.reason, result
