@@ -267,7 +267,7 @@ def test_a_locked_journal_never_leaves_heartbeats_unread(start, fifo, tmp_path):
     robot = start(_robot(fifo.path, journal=str(journal), guardian_window=0.5))
     g = robot._guardian
     safety.arm(robot)  # (an arm itself waits for the journal: it must be durable first)
-    holder = sqlite3.connect(journal, timeout=0, isolation_level=None)
+    holder = sqlite3.connect(journal, timeout=WAIT, isolation_level=None)  # waits out a write in flight
     holder.execute("BEGIN EXCLUSIVE")  # another process holding the journal's write lock
     try:
         # The guardian must journal this registration while the lock is held.
