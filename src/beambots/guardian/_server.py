@@ -481,6 +481,10 @@ class Guardian:
                 reason = f"dropped: {exc}"
                 log.warning("guardian: robot %r: refused message from pid %d, dropping its connection: %s",
                             robot, pid, exc)
+            except ConnectionResetError:
+                # The robot went away with our answers still unread in its buffer (a
+                # kill -9 between two heartbeats): a closed channel like any other.
+                pass
             except OSError as exc:
                 reason = f"channel_error: {exc}"
             except Exception as exc:  # noqa: BLE001 - a bug here must still leave the robot disarmed
