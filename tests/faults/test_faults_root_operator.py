@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -21,9 +22,27 @@ def test_user_option_names_that_users_folder(capsys):
     assert "no such user" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="checks what a non-root user is refused")
+@contextmanager
+def _as_a_user():
+    """Run the block as an ordinary user: as root (CI), drop the effective uid to nobody
+    and take it back after (the real uid stays 0, so seteuid(0) may restore it)."""
+    if os.geteuid() != 0:
+        yield
+        return
+    os.setegid(NOBODY)
+    os.seteuid(NOBODY)
+    try:
+        yield
+    finally:
+        os.seteuid(0)
+        os.setegid(0)
+
+
 def test_only_root_may_name_another_user(capsys):
-    assert main(["status", "--user", str(NOBODY)]) == 2
+    with _as_a_user():
+        assert os.geteuid() != 0
+        code = main(["status", "--user", str(NOBODY + 1)])
+    assert code == 2
     assert "only root may operate another user's robots" in capsys.readouterr().err
 
 
