@@ -1,8 +1,13 @@
-"""Differential tests: the table-driven machine against two independent oracles.
+"""Interop checks: the python-statemachine and SCXML exports behave like the machine.
 
-Random event traces go through ``SafetyMachine``, the generated python-statemachine
-``SafetyOracle`` and a python-statemachine class loaded from the generated SCXML; after
-every event all three must agree on the state and on accept/reject.
+These are NOT an oracle. ``SafetyOracle`` (a python-statemachine class) and the SCXML
+document are rendered from the same spec by the same generator as ``SafetyMachine``,
+so they would agree with a wrong spec. What these tests check is that the exports
+are faithful and usable by other tools: random event traces go through
+``SafetyMachine``, the generated python-statemachine class and a python-statemachine
+chart loaded from the generated SCXML, and after every event all three agree on the
+state and on accept/reject. The independent check of the machine's behaviour
+(targets, actions and codes against a hand-written model) is tests/oracle/.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ def test_machine_and_oracle_agree_on_every_event(start, trace):
     assert divergence(SafetyMachine(start), oracle, trace) is None
 
 
-def test_the_harness_catches_a_machine_that_drifts_from_the_oracle(mutate, run_source):
+def test_the_interop_harness_catches_a_machine_that_drifts_from_its_export(mutate, run_source):
     # A machine rendered from a mutated spec (error --arm--> armed) must be caught, and
     # the shrunk counterexample must end in the one offending pair.
     mutated = mutate(('arm = { reject = "in_error" }', 'arm = { to = "armed" }'))
