@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 
-.PHONY: venv verify generate test test-fast demo bench spec-diff clean
+.PHONY: venv verify generate test test-fast demo bench spec-diff clean model
 
 # The environment is (re)built when missing or when pyproject.toml changes.
 $(STAMP): pyproject.toml
@@ -18,6 +18,10 @@ venv: $(STAMP)
 ## verify: load + validate the spec, prove every obligation, score the mutants, fail on drift
 verify: $(STAMP)
 	$(BIN)/beambots verify
+
+## model: the concurrency model: every interleaving of up to three requests, old and new protocol
+model: $(STAMP)
+	$(BIN)/python -m beambots_proofs.concurrency
 
 ## generate: rewrite src/beambots/_generated/ from spec/safety.toml
 generate: $(STAMP)

@@ -1,0 +1,33 @@
+"""``python -m beambots_proofs.concurrency [--old-only|--new-only]``: run the model.
+
+Exit status 0 when the old protocol shows every known race and the new one breaks
+nothing; 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from . import RACES, check, explore_race
+
+
+def main(argv: list[str]) -> int:
+    ok = True
+    for race in RACES:
+        res = explore_race(race, new=False)
+        found = race.broken & res.findings.keys()
+        print(f"old protocol, race {race.name} ({' + '.join(race.kinds)} from {race.start}): "
+              f"{'found' if found == race.broken else 'NOT FOUND'}: {race.summary}")
+        for inv in sorted(found):
+            print("  " + res.findings[inv].render().replace("\n", "\n  "))
+        ok &= found == race.broken
+    old = check(new=False)
+    print(old.render() if "-v" in argv else old.render().split("\n")[0])
+    new = check(new=True)
+    print(new.render())
+    ok &= not new.findings
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,88 @@
+"""Run the model over every combination of requests and name what it finds."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from ._protocol import Protocol, combinations
+from ._search import Finding, Result, explore
+
+
+@dataclass(frozen=True)
+class Race:
+    """A race the old protocol has: the requests that race and what they break."""
+
+    name: str
+    kinds: tuple[str, ...]
+    start: str
+    broken: frozenset[str]
+    summary: str
+
+
+# The three races the old protocol is known to have; the model must find each one
+# from the requests alone (tests/concurrency/ replays each trace on the real code).
+RACES = (
+    Race("arm_races_stop", ("arm", "stop"), "disarmed",
+         frozenset({"nothing_arms_once_a_stop_has_begun", "never_forgotten_while_armed"}),
+         "a direct arm racing robot.stop() arms after the stop's disarm; the robot is "
+         "then forgotten while armed"),
+    Race("routed_disarm_races_stop", ("routed_disarm", "stop"), "armed",
+         frozenset({"no_error_without_a_fault", "routing_failures_are_real"}),
+         "a routed disarm during robot.stop() escalates to error (disarm_command_failed)"),
+    Race("two_routed_arms", ("routed_arm", "routed_arm"), "disarmed",
+         frozenset({"routing_failures_are_real"}),
+         "the loser of two concurrent routed arms gets arm_command_failed (not allowed "
+         "in 'executing') instead of already_armed or busy"),
+)
+
+
+def explore_race(race: Race, *, new: bool) -> Result:
+    """Every interleaving of the race's requests, from its start state."""
+    return explore(Protocol(race.kinds, new=new, starts=(race.start,)))
+
+
+@dataclass
+class Report:
+    """The whole search: figures and, per invariant, the shortest counterexample."""
+
+    new: bool
+    combinations: int = 0
+    states: int = 0
+    transitions: int = 0
+    interleavings: int = 0
+    seconds: float = 0.0
+    findings: dict[str, tuple[tuple[str, ...], Finding]] = field(default_factory=dict)
+    broken_by: dict[str, list[tuple[str, ...]]] = field(default_factory=dict)
+
+    def render(self) -> str:
+        name = "new" if self.new else "old"
+        lines = [f"{name} protocol: {self.combinations} request combinations, {self.states} states, "
+                 f"{self.transitions} transitions, {self.interleavings} complete interleavings "
+                 f"explored in {self.seconds:.2f} s"]
+        if not self.findings:
+            lines.append("  every invariant holds")
+        for inv, (kinds, finding) in sorted(self.findings.items()):
+            lines.append(f"  {inv}: broken by {len(self.broken_by[inv])} combinations; "
+                         f"shortest with {' + '.join(kinds)}:")
+            lines.append("    " + finding.render().replace("\n", "\n    "))
+        return "\n".join(lines)
+
+
+def check(*, new: bool, max_requests: int = 3) -> Report:
+    """Explore every combination of 1..``max_requests`` requests (all start states)."""
+    report = Report(new=new)
+    t0 = time.perf_counter()
+    for kinds in combinations(max_requests):
+        res = explore(Protocol(kinds, new=new))
+        report.combinations += 1
+        report.states += res.states
+        report.transitions += res.transitions
+        report.interleavings += res.finals
+        for inv, finding in res.findings.items():
+            report.broken_by.setdefault(inv, []).append(kinds)
+            best = report.findings.get(inv)
+            if best is None or len(finding.trace) < len(best[1].trace):
+                report.findings[inv] = (kinds, finding)
+    report.seconds = time.perf_counter() - t0
+    return report

@@ -1,0 +1,63 @@
+"""The concurrency model (proofs/concurrency/): finds the old races, holds on the new protocol.
+
+Each race of the old protocol is asserted found, from its requests alone, and its
+shortest interleaving printed as a readable trace (``pytest -s`` shows it; a miss
+puts it in the failure message). The new protocol is checked over every
+combination of up to three requests. Removing any one safeguard from the new
+protocol must break the invariant it protects, so no invariant is vacuous.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from beambots_proofs.concurrency import (INVARIANTS, KINDS, RACES, SAFEGUARDS, Protocol, check,
+                                         combinations, explore, explore_race)
+
+
+@pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
+def test_the_model_finds_each_race_of_the_old_protocol(race):
+    res = explore_race(race, new=False)
+    for inv in sorted(race.broken):
+        assert inv in res.findings, f"{race.name}: {inv} not broken ({race.summary})"
+        print(f"\n{race.name}: {race.summary}\n{res.findings[inv].render()}")
+
+
+@pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
+def test_the_new_protocol_closes_each_race(race):
+    assert explore_race(race, new=True).findings == {}
+
+
+def test_the_new_protocol_holds_for_every_interleaving_of_up_to_three_requests():
+    report = check(new=True)
+    print("\n" + report.render())
+    assert report.combinations == len(combinations(3)) == 8 + 36 + 120
+    assert report.findings == {}, report.render()
+    assert report.interleavings > 1000  # it really explored: thousands of complete runs
+
+
+def test_the_old_protocol_breaks_exactly_the_invariants_of_its_known_races():
+    report = check(new=False)
+    print("\n" + report.render().split("\n")[0])
+    assert set(report.findings) == set().union(*(r.broken for r in RACES)), report.render()
+
+
+@pytest.mark.parametrize("safeguard", sorted(SAFEGUARDS))
+def test_every_invariant_can_fail_without_its_safeguard(safeguard):
+    inv = SAFEGUARDS[safeguard]
+    hits = [kinds for kinds in combinations(2)
+            if inv in explore(Protocol(kinds, new=True, without={safeguard})).findings]
+    assert hits, f"removing {safeguard} should break {inv}"
+
+
+def test_every_invariant_is_shown_breakable_by_a_race_or_a_removed_safeguard():
+    shown = set(SAFEGUARDS.values()).union(*(r.broken for r in RACES))
+    assert shown == set(INVARIANTS)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="unknown request kind"):
+        Protocol(("arm", "dance"), new=True)
+    with pytest.raises(ValueError, match="unknown safeguard"):
+        Protocol(("arm",), new=True, without={"seatbelt"})
+    assert len(KINDS) == 8
