@@ -11,6 +11,8 @@ from ._check import Race as Race
 from ._check import Report as Report
 from ._check import check as check
 from ._check import explore_race as explore_race
+from ._check import Replay as Replay
+from ._check import replay as replay
 from ._protocol import INVARIANTS as INVARIANTS
 from ._protocol import KINDS as KINDS
 from ._protocol import SAFEGUARDS as SAFEGUARDS

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from ._protocol import Protocol, combinations
+from ._protocol import Proc, Protocol, combinations
 from ._search import Finding, Result, explore
 
 
@@ -86,3 +87,55 @@ def check(*, new: bool, max_requests: int = 3) -> Report:
                 report.findings[inv] = (kinds, finding)
     report.seconds = time.perf_counter() - t0
     return report
+
+
+Until = int | Callable[[Proc], bool] | None
+
+
+@dataclass
+class Replay:
+    """One interleaving chosen by hand, run through the model."""
+
+    trace: list[str]
+    codes: dict[int, str | None]
+    broken: set[str]
+    state: str
+
+    def render(self) -> str:
+        return "\n".join(f"  {i + 1:2d}. {label}" for i, label in enumerate(self.trace))
+
+
+def replay(protocol: Protocol, schedule: Sequence[tuple[int, Until]], *, start: str,
+           hw_ok: bool = True) -> Replay:
+    """Run ``schedule`` through the model: each ``(pid, until)`` moves request ``pid``
+    ``until`` steps (an int), until ``until(proc)`` holds before a step (a predicate),
+    or as far as it can go (None). Where a request could take several steps (a
+    signal's choice of thread) the first is taken.
+
+    Raises:
+        ValueError: the schedule asks a request to move where the model cannot.
+    """
+    g = next(s for s in protocol.initial() if s[0].state == start and s[0].hw_ok == hw_ok)
+    trace: list[str] = []
+    broken: set[str] = set(protocol.violations(g))
+    for pid, until in schedule:
+        n = 0
+        while True:
+            p = g[1][pid - 1]
+            if isinstance(until, int) and n == until:
+                break
+            if callable(until) and until(p):
+                break
+            moves = [(label, t) for label, t in protocol.successors(g) if label.startswith(f"p{pid} ")]
+            if not moves:
+                if until is None or p.done:
+                    break
+                raise ValueError(f"p{pid} cannot move at step {len(trace) + 1} "
+                                 f"(pc {p.pc!r}); trace so far:\n" + "\n".join(trace))
+            label, g = moves[0]
+            trace.append(label)
+            broken |= set(protocol.violations(g))
+            n += 1
+    if not any(True for _ in protocol.successors(g)):
+        broken |= set(protocol.final_violations(g))
+    return Replay(trace, {p.pid: p.code for p in g[1]}, broken, g[0].state)

@@ -1,0 +1,138 @@
+"""The model's interleavings of the three races, replayed on the real code.
+
+Each test names one schedule, runs it through the model (proofs/concurrency/) on
+the old and the new protocol, then makes the real controller and robot runtime
+follow the same schedule with the shims of :mod:`.scheduler`, and asserts what
+the new protocol guarantees. Model step and real pause point correspond as the
+comments say; both traces are printed (``pytest -s``).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from beambots import Command, Robot, SafetyController, Settings, safety
+from beambots.commands import Arm, Disarm
+from beambots.journal import Journal
+from beambots_proofs.concurrency import RACES, Protocol, replay
+
+from .scheduler import Actor, Gate, GatedLock, gated, named, on
+
+RACE = {r.name: r for r in RACES}
+
+# Evidence of the old bug: on the code before the protocol fixes each replay shows
+# the race, so the test fails; strict, so a replay that stops showing it is noticed.
+OLD_CODE_RACE = pytest.mark.xfail(strict=True, raises=AssertionError,
+                                   reason="the race of the old protocol, replayed on its code")
+
+
+@pytest.fixture
+def controller():
+    ctl = SafetyController(install_shutdown_hooks=False)
+    yield ctl
+    ctl.shutdown()
+
+
+def model_says(race_name: str, schedule, start: str) -> None:
+    """The schedule breaks the race's invariants on the old model and nothing on the new."""
+    race = RACE[race_name]
+    old = replay(Protocol(race.kinds, new=False), schedule, start=start)
+    new = replay(Protocol(race.kinds, new=True), schedule, start=start)
+    print(f"\nmodel, old protocol ({race.summary}):\n{old.render()}\nmodel, new protocol:\n{new.render()}")
+    assert race.broken <= old.broken, old.render()
+    assert new.broken == set(), new.render()
+
+
+def write_lock(controller: SafetyController, robot) -> GatedLock:
+    """Put a :class:`GatedLock` around the controller's write lock for ``robot``."""
+    rec = controller._records[robot.name]
+    lock = GatedLock(rec.lock)
+    rec.lock = lock
+    return lock
+
+
+@OLD_CODE_RACE
+def test_replay_a_direct_arm_racing_stop(controller):
+    # model: p1 arm looks the robot up | p2 stop runs to the end | p1 arm fires
+    model_says("arm_races_stop", [(1, 1), (2, None), (1, None)], "disarmed")
+
+    class R(Robot):
+        pass
+
+    r = R.start(safety_controller=controller)
+    rec = controller._records[r.name]
+    a = Actor("A safety.arm (direct)", lambda: safety.arm(r))
+    takes_lock = Gate("A takes the write lock")  # p1 at _fire(arm)
+    write_lock(controller, r).gate(on(lambda: a.thread), takes_lock)
+    a.start()
+    a.until(takes_lock)
+    b = Actor("B robot.stop", r.stop).start()
+    b.to_end()
+    takes_lock.release()
+    a.to_end()
+    print(f"real code: arm got {a.code or 'ok'}; the stopped robot's record reads {rec.state}")
+    assert a.code == "stopping"
+    assert rec.state != "armed"
+
+
+@OLD_CODE_RACE
+def test_replay_a_routed_disarm_during_stop(controller, tmp_path):
+    # model: p1 routed disarm looks up + pre-check | p2 stop until its callbacks run |
+    #        p1 as far as it goes | p2 to the end | p1 to the end
+    model_says("routed_disarm_races_stop",
+               [(1, 2), (2, lambda p: p.pc == "F_run"), (1, None), (2, None), (1, None)], "armed")
+    journal = str(tmp_path / "journal.db")
+
+    class R(Robot):
+        settings = Settings(journal=journal, disarm_timeout=120.0)
+        commands = [Command("disarm", handler=Disarm, disarm=True, allowed_states=["idle"])]
+
+    r = R.start(safety_controller=controller)
+    callbacks_run = Gate("the stop's disarm callbacks run")  # p2 at its callbacks
+    safety.register(r, ("base", "servo"), gated(lambda opts: None, callbacks_run, lambda t: True))
+    safety.arm(r)
+    rec = controller._records[r.name]
+    a = Actor("A safety.disarm (routed)", lambda: safety.disarm(r))
+    executes = Gate("A calls robot.execute")  # p1 after its pre-check
+    r.execute = gated(r.execute, executes, on(lambda: a.thread))
+    a.start()
+    a.until(executes)
+    b = Actor("B robot.stop", r.stop).start()
+    b.until(callbacks_run)
+    executes.release()
+    a.as_far_as_it_goes()
+    callbacks_run.release()
+    b.to_end()
+    a.to_end()
+    with Journal(journal) as j:
+        restart = j.startup_state(r.name)[0]
+    print(f"real code: routed disarm got {a.code or 'ok'}; record reads {rec.state}; "
+          f"the next start would be in {restart or 'disarmed'}")
+    assert a.code in (None, "stopping")
+    assert rec.state == "disarmed"
+    assert restart != "error"
+
+
+@OLD_CODE_RACE
+def test_replay_two_concurrent_routed_arms(controller):
+    # model: p1 routed arm until its command thread flips | p2 routed arm to the end | p1 to the end
+    model_says("two_routed_arms", [(1, lambda p: p.pc == "F0" and p.thread == "cmd"), (2, None), (1, None)],
+               "disarmed")
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, arm=True, allowed_states=["disarmed"])]
+
+    r = R.start(safety_controller=controller)
+    flips = Gate("A's arm command takes the write lock")  # p1's command at _fire(arm)
+    write_lock(controller, r).gate(named("beambots-cmd:"), flips)
+    a = Actor("A safety.arm (routed)", lambda: safety.arm(r)).start()
+    a.until(flips)
+    b = Actor("B safety.arm (routed)", lambda: safety.arm(r)).start()
+    b.to_end()
+    flips.release()
+    a.to_end()
+    print(f"real code: A got {a.code or 'ok'}, B got {b.code or 'ok'}; robot {safety.state(r)}")
+    assert a.code is None
+    assert b.code in ("busy", "already_armed")
+    assert safety.state(r) == "armed"
+    r.stop()
