@@ -9,6 +9,9 @@ protocol must break the invariant it protects, so no invariant is vacuous.
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
 
 from beambots_proofs.concurrency import (INVARIANTS, KINDS, RACES, SAFEGUARDS, Protocol, check,
@@ -61,3 +64,11 @@ def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="unknown safeguard"):
         Protocol(("arm",), new=True, without={"seatbelt"})
     assert len(KINDS) == 8
+
+
+def test_the_snippet_in_docs_concurrency_runs():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "concurrency.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    assert blocks, "docs/concurrency.md should carry a runnable python snippet"
+    for block in blocks:
+        exec(compile(block, "docs/concurrency.md", "exec"), {})
