@@ -39,7 +39,7 @@ import itertools
 from collections.abc import Iterable, Iterator, Sequence
 from typing import NamedTuple
 
-from beambots._generated.safety_machine import REJECTION_CODES, Event, step
+from beambots._generated import Event, RejectCode, step
 
 DISARMED, ARMED, DISARMING, ERROR = "disarmed", "armed", "disarming", "error"
 
@@ -47,12 +47,9 @@ DISARMED, ARMED, DISARMING, ERROR = "disarmed", "armed", "disarming", "error"
 KINDS = ("arm", "routed_arm", "disarm", "routed_disarm", "stop", "topology_down",
          "shutdown", "force_disarm")
 
-# Codes a caller may be given: the machine's cells plus the codes the runtime
-# declares outside the cells; "ok" is a request that succeeded.
-TABLE_CODES = frozenset(REJECTION_CODES) | frozenset({
-    "ok", "not_registered", "prearm_failed", "guardian_unavailable", "journal_unavailable",
-    "fleet_estop", "busy", "stopping", "disarm_failed", "disarm_command_failed",
-    "arm_command_failed", "not_allowed", "safety_error", "unknown_command"})
+# Codes a caller may be given (the spec declares every one, in and outside the
+# cells); "ok" is a request that succeeded.
+TABLE_CODES = frozenset(c.value for c in RejectCode) | {"ok"}
 
 # Rejections of a flip that mean another request already does what was asked.
 SUPERSEDED = frozenset({"already_armed", "already_disarmed", "already_disarming", "already_in_error"})
@@ -381,7 +378,9 @@ class Protocol:
             if p.exc in SUPERSEDED or (self.new and p.exc == "stopping"):
                 return self._done("routed arm superseded", sh, p, p.exc)
             if "code_translation" in self.without:
-                return self._done("routed arm passes its command's error on", sh, p, p.exc)
+                # The command's own exception, passed on untranslated: not a code.
+                return self._done("routed arm passes its command's exception on", sh, p,
+                                  f"{p.exc}: raised in the command thread")
             return [("arm command failed before the flip: fire arm_command_failed", sh,
                      self._call_fire(p, Event.ARM_COMMAND_FAILED, "rfail_done"))]
         if p.pc == "rfail_done":

@@ -15,7 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from beambots._generated import safety_machine as generated
+import beambots._generated as generated
+from beambots._generated.safety_machine import SafetyMachine
 
 from . import reference_model as ref
 
@@ -60,16 +61,30 @@ def test_cell(state, event):
     assert generated_step(state, event) == tuple(ref.cell(state, event))
 
 
-def test_state_kinds_and_admission_agree():
+def test_state_kinds_admission_start_states_and_restart_rule_agree():
     assert {s.value: k for s, k in generated.STATE_KIND.items()} == ref.KIND
+    by_kind = {"safe": generated.SAFE_STATES, "operational": generated.OPERATIONAL_STATES,
+               "transient": generated.TRANSIENT_STATES, "fault": generated.FAULT_STATES}
+    for kind, states in by_kind.items():
+        assert {s.value for s in states} == {s for s, k in ref.KIND.items() if k == kind}, kind
     assert {s.value for s in generated.ADMITS_COMMANDS} == ref.ADMITS_COMMANDS
-    assert {s.value for s in generated.TRANSIENT} == {s for s, k in ref.KIND.items() if k == "transient"}
+    assert {s.value for s in generated.START_STATES} == ref.START_STATES
+    assert {a.value: b.value for a, b in generated.RESTART_AS.items()} == ref.RESTART_AS
+
+
+def test_actions_are_a_sequence_and_every_cell_code_is_a_declared_code():
+    # The model's cells list actions in order, so the spec must run them as listed.
+    assert generated.ACTION_ORDER == "listed"
+    codes = {c.value for c in generated.RejectCode}
+    assert {c.reject for row in ref.MODEL.values() for c in row.values() if c.reject} <= codes
+    assert {a for row in ref.MODEL.values() for c in row.values() for a in c.actions} == {
+        a.value for a in generated.Action}
 
 
 @TRACES
 @given(start=st.sampled_from(ref.STATES), trace=st.lists(st.sampled_from(ref.EVENTS), max_size=40))
 def test_random_traces_agree_step_by_step(start, trace):
-    machine = generated.SafetyMachine(start)
+    machine = SafetyMachine(start)
     for i, (before, want) in enumerate(ref.run(start, trace)):
         assert machine.state.value == before, (start, trace[:i])
         got = machine.fire(trace[i])
