@@ -296,34 +296,31 @@ class Protocol:
     def _done(label: str, sh: Shared, p: Proc, code: str) -> Steps:
         return [(f"{label} -> returns {code}", sh, p._replace(pc="done", code=code))]
 
-    def _arm(self, sh: Shared, p: Proc, procs) -> Steps:
-        # safety.arm(direct) / flip_arm: look the robot up, then fire arm.
+    def _look_up(self, sh: Shared, p: Proc, label: str, then: Proc) -> Steps:
+        """The controller's ``_rec``: ``not_registered`` once the robot is forgotten."""
+        if not sh.registered:
+            return self._done("look up the robot: not registered", sh, p, "not_registered")
+        return [(label, sh, then)]
+
+    def _direct(self, sh: Shared, p: Proc, event: Event) -> Steps:
+        """A direct request (``flip_arm``, ``flip_disarm``, ``force_disarm``): look the
+        robot up without a lock, then fire ``event``."""
         if p.pc == "start":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("looks the robot up (no lock)", sh, self._call_fire(p, Event.ARM, "fired"))]
-        if p.pc == "fired":
-            return self._done("arm", sh, p, "ok" if p.fres == "accepted" else p.fres[7:])
-        raise AssertionError(p.pc)
+            return self._look_up(sh, p, "looks the robot up (no lock)", self._call_fire(p, event, "fired"))
+        if p.pc != "fired":
+            raise AssertionError(p.pc)
+        if event == Event.DISARM:
+            return self._done("disarm", sh, p, self._disarm_code(sh, p.fres))
+        return self._done(event.value, sh, p, "ok" if p.fres == "accepted" else p.fres[7:])
+
+    def _arm(self, sh: Shared, p: Proc, procs) -> Steps:
+        return self._direct(sh, p, Event.ARM)
 
     def _force_disarm(self, sh: Shared, p: Proc, procs) -> Steps:
-        if p.pc == "start":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("looks the robot up (no lock)", sh, self._call_fire(p, Event.FORCE_DISARM, "fired"))]
-        if p.pc == "fired":
-            return self._done("force_disarm", sh, p, "ok" if p.fres == "accepted" else p.fres[7:])
-        raise AssertionError(p.pc)
+        return self._direct(sh, p, Event.FORCE_DISARM)
 
     def _disarm(self, sh: Shared, p: Proc, procs) -> Steps:
-        # safety.disarm(direct) / flip_disarm: fire disarm, then report.
-        if p.pc == "start":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("looks the robot up (no lock)", sh, self._call_fire(p, Event.DISARM, "fired"))]
-        if p.pc == "fired":
-            return self._done("disarm", sh, p, self._disarm_code(sh, p.fres))
-        raise AssertionError(p.pc)
+        return self._direct(sh, p, Event.DISARM)
 
     @staticmethod
     def _disarm_code(sh: Shared, fres: str) -> str:
@@ -339,10 +336,8 @@ class Protocol:
                 return self._done("topology stopped because the robot stops: not a failure", sh, p, "ok")
             return [("topology supervisor stopped (robot not stopping)", sh, p._replace(pc="rec"))]
         if p.pc == "rec":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("topology_down looks the robot up", sh._replace(faulted=True),
-                     self._call_fire(p, Event.TOPOLOGY_DOWN, "fired"))]
+            return self._look_up(sh._replace(faulted=True), p, "topology_down looks the robot up",
+                                 self._call_fire(p, Event.TOPOLOGY_DOWN, "fired"))
         if p.pc == "fired":
             return self._done("topology_down", sh, p, "ok" if not p.fres.startswith("reject:") else p.fres[7:])
         raise AssertionError(p.pc)
@@ -350,9 +345,7 @@ class Protocol:
     # -- routing: the flagged commands run on their own thread ---------------
     def _routed_arm(self, sh: Shared, p: Proc, procs) -> Steps:
         if p.pc == "start":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("looks the robot up", sh, p._replace(pc="pre"))]
+            return self._look_up(sh, p, "looks the robot up", p._replace(pc="pre"))
         if p.pc == "pre":
             if self.new and (sh.robot_stopping or sh.ctl_stopping):
                 return self._done("route_arm: robot stopping", sh, p, "stopping")
@@ -389,9 +382,7 @@ class Protocol:
 
     def _routed_disarm(self, sh: Shared, p: Proc, procs) -> Steps:
         if p.pc == "start":
-            if not sh.registered:
-                return self._done("look up the robot: not registered", sh, p, "not_registered")
-            return [("looks the robot up", sh, p._replace(pc="pre"))]
+            return self._look_up(sh, p, "looks the robot up", p._replace(pc="pre"))
         if p.pc == "pre":
             if self.new and (sh.robot_stopping or sh.ctl_stopping):
                 return [("route_disarm: robot stopping, joins the stop's disarm", sh, p._replace(pc="join"))]

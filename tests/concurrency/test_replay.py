@@ -33,6 +33,36 @@ def controller():
     ctl.shutdown()
 
 
+@pytest.fixture
+def start(controller):
+    """Start a robot on the test's controller; every robot is stopped afterwards."""
+    robots = []
+
+    def _start(cls):
+        r = cls.start(safety_controller=controller)
+        robots.append(r)
+        return r
+
+    yield _start
+    for r in robots:
+        r.stop()  # idempotent: most schedules stop their robot themselves
+
+
+@pytest.fixture
+def gate():
+    """Make a :class:`Gate`; every gate is released afterwards, so no thread is left waiting."""
+    gates: list[Gate] = []
+
+    def _gate(name: str) -> Gate:
+        g = Gate(name)
+        gates.append(g)
+        return g
+
+    yield _gate
+    for g in gates:
+        g.release()
+
+
 def model_says(race_name: str, schedule, start: str) -> None:
     """The schedule breaks the race's invariants on the old model and nothing on the new."""
     race = RACE[race_name]
@@ -52,17 +82,17 @@ def write_lock(controller: SafetyController, robot) -> GatedLock:
 
 
 @OLD_CODE_RACE
-def test_replay_a_direct_arm_racing_stop(controller):
+def test_replay_a_direct_arm_racing_stop(controller, start, gate):
     # model: p1 arm looks the robot up | p2 stop runs to the end | p1 arm fires
     model_says("arm_races_stop", [(1, 1), (2, None), (1, None)], "disarmed")
 
     class R(Robot):
         pass
 
-    r = R.start(safety_controller=controller)
+    r = start(R)
     rec = controller._records[r.name]
     a = Actor("A safety.arm (direct)", lambda: safety.arm(r))
-    takes_lock = Gate("A takes the write lock")  # p1 at _fire(arm)
+    takes_lock = gate("A takes the write lock")  # p1 at _fire(arm)
     write_lock(controller, r).gate(on(lambda: a.thread), takes_lock)
     a.start()
     a.until(takes_lock)
@@ -76,7 +106,7 @@ def test_replay_a_direct_arm_racing_stop(controller):
 
 
 @OLD_CODE_RACE
-def test_replay_a_routed_disarm_during_stop(controller, tmp_path):
+def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
     # model: p1 routed disarm looks up + pre-check | p2 stop until its callbacks run |
     #        p1 as far as it goes | p2 to the end | p1 to the end
     model_says("routed_disarm_races_stop",
@@ -87,13 +117,13 @@ def test_replay_a_routed_disarm_during_stop(controller, tmp_path):
         settings = Settings(journal=journal, disarm_timeout=120.0)
         commands = [Command("disarm", handler=Disarm, disarm=True, allowed_states=["idle"])]
 
-    r = R.start(safety_controller=controller)
-    callbacks_run = Gate("the stop's disarm callbacks run")  # p2 at its callbacks
+    r = start(R)
+    callbacks_run = gate("the stop's disarm callbacks run")  # p2 at its callbacks
     safety.register(r, ("base", "servo"), gated(lambda opts: None, callbacks_run, lambda t: True))
     safety.arm(r)
     rec = controller._records[r.name]
     a = Actor("A safety.disarm (routed)", lambda: safety.disarm(r))
-    executes = Gate("A calls robot.execute")  # p1 after its pre-check
+    executes = gate("A calls robot.execute")  # p1 after its pre-check
     r.execute = gated(r.execute, executes, on(lambda: a.thread))
     a.start()
     a.until(executes)
@@ -114,7 +144,7 @@ def test_replay_a_routed_disarm_during_stop(controller, tmp_path):
 
 
 @OLD_CODE_RACE
-def test_replay_two_concurrent_routed_arms(controller):
+def test_replay_two_concurrent_routed_arms(controller, start, gate):
     # model: p1 routed arm until its command thread flips | p2 routed arm to the end | p1 to the end
     model_says("two_routed_arms", [(1, lambda p: p.pc == "F0" and p.thread == "cmd"), (2, None), (1, None)],
                "disarmed")
@@ -122,8 +152,8 @@ def test_replay_two_concurrent_routed_arms(controller):
     class R(Robot):
         commands = [Command("arm", handler=Arm, arm=True, allowed_states=["disarmed"])]
 
-    r = R.start(safety_controller=controller)
-    flips = Gate("A's arm command takes the write lock")  # p1's command at _fire(arm)
+    r = start(R)
+    flips = gate("A's arm command takes the write lock")  # p1's command at _fire(arm)
     write_lock(controller, r).gate(named("beambots-cmd:"), flips)
     a = Actor("A safety.arm (routed)", lambda: safety.arm(r)).start()
     a.until(flips)
@@ -135,4 +165,3 @@ def test_replay_two_concurrent_routed_arms(controller):
     assert a.code is None
     assert b.code in ("busy", "already_armed")
     assert safety.state(r) == "armed"
-    r.stop()

@@ -193,3 +193,11 @@ def run(start: str, events: list[str]) -> list[tuple[str, Cell]]:
         if c.target is not None:
             state = c.target
     return out
+
+
+def final(start: str, events: list[str]) -> str:
+    """The state after replaying ``events`` from ``start``."""
+    state = start
+    for event in events:
+        state = cell(state, event).target or state
+    return state

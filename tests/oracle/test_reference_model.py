@@ -90,8 +90,7 @@ def test_random_traces_agree_step_by_step(start, trace):
         got = machine.fire(trace[i])
         assert (None if got.target is None else got.target.value, tuple(got.actions),
                 got.reject) == tuple(want), (start, trace[: i + 1])
-    assert machine.state.value == (ref.run(start, trace)[-1][1].target or ref.run(start, trace)[-1][0]
-                                   if trace else start)
+    assert machine.state.value == ref.final(start, trace)
 
 
 # -- the comparison can fail: every one-cell edit of the table is caught ----------
