@@ -6,6 +6,7 @@ the old protocol (where it must find the known races) and the new one (where it
 must find nothing). docs/concurrency.md explains the model and its limits.
 """
 
+from ._check import OPEN as OPEN
 from ._check import RACES as RACES
 from ._check import Race as Race
 from ._check import Report as Report
@@ -13,6 +14,7 @@ from ._check import check as check
 from ._check import explore_race as explore_race
 from ._check import Replay as Replay
 from ._check import replay as replay
+from ._protocol import GUARDIAN as GUARDIAN
 from ._protocol import INVARIANTS as INVARIANTS
 from ._protocol import KINDS as KINDS
 from ._protocol import SAFEGUARDS as SAFEGUARDS

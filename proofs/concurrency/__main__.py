@@ -1,14 +1,14 @@
 """``python -m beambots_proofs.concurrency [--old-only|--new-only]``: run the model.
 
 Exit status 0 when the old protocol shows every known race and the new one breaks
-nothing; 1 otherwise.
+nothing but the declared open findings (``OPEN``); 1 otherwise.
 """
 
 from __future__ import annotations
 
 import sys
 
-from . import RACES, check, explore_race
+from . import OPEN, RACES, check, explore_race
 
 
 def main(argv: list[str]) -> int:
@@ -26,6 +26,14 @@ def main(argv: list[str]) -> int:
     new = check(new=True)
     print(new.render())
     ok &= not new.findings
+    lost_old = check(new=False, guardian=True)
+    print(lost_old.render() if "-v" in argv else lost_old.render().split("\n")[0])
+    lost_new = check(new=True, guardian=True)
+    print(lost_new.render())
+    open_ = set().union(*(f.broken for f in OPEN))
+    for finding in OPEN:
+        print(f"OPEN (not fixed by the new protocol): {finding.name}: {finding.summary}")
+    ok &= set(lost_new.findings) == open_
     return 0 if ok else 1
 
 

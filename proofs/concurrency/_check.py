@@ -21,7 +21,8 @@ class Race:
     summary: str
 
 
-# The three races the old protocol is known to have; the model must find each one
+# The races the old protocol is known to have (the three of concurrent requests and
+# the guardian's own commit); the model must find each one
 # from the requests alone (tests/concurrency/ replays each trace on the real code).
 RACES = (
     Race("arm_races_stop", ("arm", "stop"), "disarmed",
@@ -31,10 +32,26 @@ RACES = (
     Race("routed_disarm_races_stop", ("routed_disarm", "stop"), "armed",
          frozenset({"no_error_without_a_fault", "routing_failures_are_real"}),
          "a routed disarm during robot.stop() escalates to error (disarm_command_failed)"),
+    Race("guardian_commits_off_the_table", ("process_lost",), "armed",
+         frozenset({"commits_follow_the_table"}),
+         "the guardian commits armed -> disarmed by its own rule, an edge the table does not have"),
     Race("two_routed_arms", ("routed_arm", "routed_arm"), "disarmed",
          frozenset({"routing_failures_are_real"}),
          "the loser of two concurrent routed arms gets arm_command_failed (not allowed "
          "in 'executing') instead of already_armed or busy"),
+)
+
+
+# What the new protocol still lets through, found by the model and not fixed by N1-N4.
+# Each is asserted found (tests/concurrency/test_model.py), so fixing one fails the
+# test until it is removed from here: an open finding never goes silent.
+OPEN = (
+    Race("failed_callbacks_then_process_lost", ("process_lost", "topology_down"), "disarmed",
+         frozenset({"a_failed_run_never_ends_in_disarmed"}),
+         "a topology failure of a disarmed robot runs every callback under the write lock "
+         "before it commits error; when a callback fails and the process dies before that "
+         "commit, the guardian's mirror still reads disarmed, process_lost in disarmed does "
+         "nothing, and the next start is disarmed although a callback failed"),
 )
 
 
@@ -48,6 +65,7 @@ class Report:
     """The whole search: figures and, per invariant, the shortest counterexample."""
 
     new: bool
+    guardian: bool = False
     combinations: int = 0
     states: int = 0
     transitions: int = 0
@@ -57,8 +75,8 @@ class Report:
     broken_by: dict[str, list[tuple[str, ...]]] = field(default_factory=dict)
 
     def render(self) -> str:
-        name = "new" if self.new else "old"
-        lines = [f"{name} protocol: {self.combinations} request combinations, {self.states} states, "
+        name = ("new" if self.new else "old") + (" protocol, robot process lost" if self.guardian else " protocol")
+        lines = [f"{name}: {self.combinations} request combinations, {self.states} states, "
                  f"{self.transitions} transitions, {self.interleavings} complete interleavings "
                  f"explored in {self.seconds:.2f} s"]
         if not self.findings:
@@ -70,11 +88,12 @@ class Report:
         return "\n".join(lines)
 
 
-def check(*, new: bool, max_requests: int = 3) -> Report:
-    """Explore every combination of 1..``max_requests`` requests (all start states)."""
-    report = Report(new=new)
+def check(*, new: bool, max_requests: int = 3, guardian: bool = False) -> Report:
+    """Explore every combination of 1..``max_requests`` requests (all start states);
+    with ``guardian``, the robot process dying amid up to ``max_requests - 1``."""
+    report = Report(new=new, guardian=guardian)
     t0 = time.perf_counter()
-    for kinds in combinations(max_requests):
+    for kinds in combinations(max_requests, guardian=guardian):
         res = explore(Protocol(kinds, new=new))
         report.combinations += 1
         report.states += res.states

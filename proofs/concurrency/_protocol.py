@@ -39,13 +39,20 @@ import itertools
 from collections.abc import Iterable, Iterator, Sequence
 from typing import NamedTuple
 
-from beambots._generated import Event, RejectCode, step
+from beambots._generated import Event, RejectCode, SafetyState, step
 
 DISARMED, ARMED, DISARMING, ERROR = "disarmed", "armed", "disarming", "error"
 
 # Every request kind the model can run concurrently.
 KINDS = ("arm", "routed_arm", "disarm", "routed_disarm", "stop", "topology_down",
          "shutdown", "force_disarm")
+# The robot process dies and the guardian (another process) makes the robot safe.
+GUARDIAN = "process_lost"
+
+# Every (from, to) the table allows: a commit outside this set is the runtime
+# deciding by itself.
+EDGES = frozenset((s.value, st.target.value) for s in SafetyState for e in Event
+                  if (st := step(s, e)).target is not None)
 
 # Codes a caller may be given (the spec declares every one, in and outside the
 # cells); "ok" is a request that succeeded.
@@ -61,6 +68,7 @@ SAFEGUARDS = {
     "signal_reentry_check": "no_deadlock",
     "code_translation": "every_request_gets_a_code_from_the_table",
     "outcome_from_report": "a_failed_run_never_ends_in_disarmed",
+    "guardian_acts": "a_lost_robot_ends_safe_or_in_fault",
 }
 
 INVARIANTS = (
@@ -72,6 +80,8 @@ INVARIANTS = (
     "routing_failures_are_real",
     "no_error_without_a_fault",
     "no_deadlock",
+    "commits_follow_the_table",
+    "a_lost_robot_ends_safe_or_in_fault",
 )
 
 
@@ -102,6 +112,8 @@ class Shared(NamedTuple):
     acks: int = 0                    # acknowledgements so far (a run started before one is old news)
     faulted: bool = False            # a run failed, a topology went down, or started in error
     admitted_while_disarming: bool = False
+    dead: bool = False               # the robot process is gone: its threads move no more
+    off_table: bool = False          # a commit the table has no edge for
 
 
 class Proc(NamedTuple):
@@ -146,9 +158,9 @@ class Protocol:
     def __init__(self, kinds: Sequence[str], *, new: bool,
                  starts: Iterable[str] = (DISARMED, ARMED, ERROR),
                  without: Iterable[str] = ()) -> None:
-        unknown = [k for k in kinds if k not in KINDS]
+        unknown = [k for k in kinds if k not in KINDS and k != GUARDIAN]
         if unknown:
-            raise ValueError(f"unknown request kind(s) {unknown}; expected some of {KINDS}")
+            raise ValueError(f"unknown request kind(s) {unknown}; expected some of {KINDS + (GUARDIAN,)}")
         self.kinds = tuple(kinds)
         self.new = new
         self.starts = tuple(starts)
@@ -166,7 +178,7 @@ class Protocol:
     def successors(self, g: Global) -> Iterator[tuple[str, Global]]:
         sh, procs = g
         for i, p in enumerate(procs):
-            if p.done or self._interrupted(p, procs):
+            if p.done or self._interrupted(p, procs) or (sh.dead and p.kind != GUARDIAN):
                 continue
             for label, sh2, p2 in self._step(sh, p, procs):
                 yield f"p{p.pid} {p.kind}: {label}", (sh2, procs[:i] + (p2,) + procs[i + 1:])
@@ -188,11 +200,16 @@ class Protocol:
                 yield "routing_failures_are_real"
         if sh.state == ERROR and not sh.faulted:
             yield "no_error_without_a_fault"
+        if sh.off_table:
+            yield "commits_follow_the_table"
 
     def final_violations(self, g: Global) -> Iterator[str]:
         sh, procs = g
-        if not all(p.done for p in procs):
+        # The requests of a dead process never finish: that is not a deadlock.
+        if not all(p.done or (sh.dead and p.kind != GUARDIAN) for p in procs):
             yield "no_deadlock"
+        if sh.dead and sh.state not in (DISARMED, ERROR):
+            yield "a_lost_robot_ends_safe_or_in_fault"
         if sh.state == DISARMED and sh.doubt:
             # Checked at the end only: mid-way, a thread interrupted by a signal may
             # still be about to commit error.
@@ -208,6 +225,7 @@ class Protocol:
     @staticmethod
     def _commit(sh: Shared, target: str) -> Shared:
         return sh._replace(state=target, leaving=False,
+                           off_table=sh.off_table or (target != sh.state and (sh.state, target) not in EDGES),
                            armed_after_stop=sh.armed_after_stop or (target == ARMED and sh.stop_begun),
                            disarmed_in_doubt=sh.disarmed_in_doubt or (target == DISARMED and sh.doubt))
 
@@ -280,10 +298,12 @@ class Protocol:
                      p._replace(pc=p.ret, fres=f"report:{p.fres}"))]
         if p.pc == "F_locked":
             sh, outcome = self._ran_callbacks(sh)
+            return [(f"callbacks {outcome} under the lock", sh, p._replace(pc="F_commit", fres=outcome))]
+        if p.pc == "F_commit":
             if p.ftarget != p.fsrc:
                 sh = self._commit(sh, p.ftarget)
-            return [(f"callbacks {outcome} under the lock, {p.fsrc} -> {p.ftarget}, lock released",
-                     sh._replace(lock=None, leaving=False), p._replace(pc=p.ret, fres=f"report:{outcome}"))]
+            return [(f"commits {p.fsrc} -> {p.ftarget}, lock released", sh._replace(lock=None, leaving=False),
+                     p._replace(pc=p.ret, fres=f"report:{p.fres}"))]
         raise AssertionError(p.pc)
 
     # -- the requests -------------------------------------------------------
@@ -563,9 +583,54 @@ class Protocol:
         raise AssertionError(p.pc)
 
 
-def combinations(max_requests: int = 3) -> list[tuple[str, ...]]:
+    # -- the guardian: the robot process is gone -----------------------------
+    def _process_lost(self, sh: Shared, p: Proc, procs) -> Steps:
+        if p.pc == "start":
+            return [("the robot process dies; the guardian sees its control connection close",
+                     sh._replace(dead=True, faulted=True), p._replace(pc="g1"))]
+        if p.pc == "g1":
+            # The guardian's mirror is the last state the robot reported, written under
+            # the write lock before each commit was published: the committed state.
+            src = sh.state
+            if "guardian_acts" in self.without:
+                return self._done("guardian: does nothing", sh, p, "ok")
+            if not self.new:
+                # Old rule, decided by hand: armed or disarming -> every callback, then
+                # disarmed when they all succeeded, else error.
+                if src not in (ARMED, DISARMING):
+                    return self._done(f"guardian: robot was {src}, nothing to do", sh, p, "ok")
+                sh, outcome = self._ran_callbacks(sh)
+                target = DISARMED if outcome == "ok" else ERROR
+                return self._done(f"guardian: callbacks {outcome}, commits {src} -> {target}",
+                                  self._commit(sh, target), p, "ok")
+            st = step(src, Event.PROCESS_LOST)
+            if "run_callbacks" not in st.actions:
+                return self._done(f"guardian: process_lost in {src} -> {st.target.value}",
+                                  self._commit(sh, st.target.value), p, "ok")
+            target = st.target.value
+            if target != src and step(target, Event.CALLBACKS_OK).reject is None:
+                sh = self._commit(sh, target)
+                return [(f"guardian: process_lost in {src} -> {target}, runs the callbacks", sh,
+                         p._replace(pc="g2", ftarget=target))]
+            sh, outcome = self._ran_callbacks(sh)
+            return self._done(f"guardian: callbacks {outcome}, process_lost {src} -> {target}",
+                              self._commit(sh, target), p, "ok")
+        if p.pc == "g2":
+            sh, outcome = self._ran_callbacks(sh)
+            ev = Event.CALLBACKS_OK if outcome == "ok" else Event.CALLBACKS_FAILED
+            target = step(p.ftarget, ev).target.value
+            return self._done(f"guardian: callbacks {outcome}, {p.ftarget} -> {target}",
+                              self._commit(sh, target), p, "ok")
+        raise AssertionError(p.pc)
+
+
+def combinations(max_requests: int = 3, *, guardian: bool = False) -> list[tuple[str, ...]]:
     """Every multiset of 1..``max_requests`` request kinds (order does not matter:
-    every interleaving is explored)."""
+    every interleaving is explored). With ``guardian``, each combination is the
+    robot process dying (``process_lost``) plus up to ``max_requests - 1`` requests
+    it interrupts."""
+    if guardian:
+        return [(GUARDIAN,)] + [(GUARDIAN,) + c for c in combinations(max_requests - 1)]
     out: list[tuple[str, ...]] = []
     for n in range(1, max_requests + 1):
         out.extend(itertools.combinations_with_replacement(KINDS, n))

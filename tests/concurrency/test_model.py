@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from beambots_proofs.concurrency import (INVARIANTS, KINDS, RACES, SAFEGUARDS, Protocol, check,
-                                         combinations, explore, explore_race)
+from beambots_proofs.concurrency import (GUARDIAN, INVARIANTS, KINDS, OPEN, RACES, SAFEGUARDS, Protocol,
+                                         check, combinations, explore, explore_race)
 
 
 @pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
@@ -42,13 +42,31 @@ def test_the_new_protocol_holds_for_every_interleaving_of_up_to_three_requests()
 def test_the_old_protocol_breaks_exactly_the_invariants_of_its_known_races():
     report = check(new=False)
     print("\n" + report.render().split("\n")[0])
-    assert set(report.findings) == set().union(*(r.broken for r in RACES)), report.render()
+    concurrent = [r for r in RACES if GUARDIAN not in r.kinds]
+    assert set(report.findings) == set().union(*(r.broken for r in concurrent)), report.render()
+
+
+def test_when_the_robot_process_is_lost_the_new_protocol_breaks_only_the_open_findings():
+    old = check(new=False, guardian=True)
+    new = check(new=True, guardian=True)
+    print("\n" + old.render().split("\n")[0] + "\n" + new.render())
+    assert "commits_follow_the_table" in old.findings
+    assert set(new.findings) == set().union(*(f.broken for f in OPEN)), new.render()
+
+
+@pytest.mark.parametrize("finding", OPEN, ids=lambda f: f.name)
+def test_each_open_finding_is_still_found_on_the_new_protocol(finding):
+    # Fixing it makes this fail: then take it out of OPEN (it becomes a closed race).
+    res = explore_race(finding, new=True)
+    for inv in sorted(finding.broken):
+        assert inv in res.findings, f"{finding.name} no longer breaks {inv}: remove it from OPEN"
+        print(f"\nOPEN {finding.name}: {finding.summary}\n{res.findings[inv].render()}")
 
 
 @pytest.mark.parametrize("safeguard", sorted(SAFEGUARDS))
 def test_every_invariant_can_fail_without_its_safeguard(safeguard):
     inv = SAFEGUARDS[safeguard]
-    hits = [kinds for kinds in combinations(2)
+    hits = [kinds for kinds in combinations(2) + combinations(2, guardian=True)
             if inv in explore(Protocol(kinds, new=True, without={safeguard})).findings]
     assert hits, f"removing {safeguard} should break {inv}"
 
