@@ -63,11 +63,25 @@ def gate():
         g.release()
 
 
-def model_says(race_name: str, schedule, start: str) -> None:
-    """The schedule breaks the race's invariants on the old model and nothing on the new."""
-    race = RACE[race_name]
-    old = replay(Protocol(race.kinds, new=False), schedule, start=start)
-    new = replay(Protocol(race.kinds, new=True), schedule, start=start)
+# The interleaving each real-code replay below follows, as a model schedule:
+# (request, how far it moves): a number of steps, "until" a predicate on its state,
+# or None (as far as it can go).
+SCHEDULES = {
+    # p1 arm looks the robot up | p2 stop runs to the end | p1 arm fires
+    "arm_races_stop": [(1, 1), (2, None), (1, None)],
+    # p1 routed disarm looks up + pre-check | p2 stop until its callbacks run |
+    # p1 as far as it goes | p2 to the end | p1 to the end
+    "routed_disarm_races_stop": [(1, 2), (2, lambda p: p.pc == "F_run"), (1, None), (2, None), (1, None)],
+    # p1 routed arm until its command thread flips | p2 routed arm to the end | p1 to the end
+    "two_routed_arms": [(1, lambda p: p.pc == "F0" and p.thread == "cmd"), (2, None), (1, None)],
+}
+
+
+@pytest.mark.parametrize("name", sorted(SCHEDULES))
+def test_each_replayed_schedule_shows_its_race_in_the_old_model_and_nothing_in_the_new(name):
+    race = RACE[name]
+    old = replay(Protocol(race.kinds, new=False), SCHEDULES[name], start=race.start)
+    new = replay(Protocol(race.kinds, new=True), SCHEDULES[name], start=race.start)
     print(f"\nmodel, old protocol ({race.summary}):\n{old.render()}\nmodel, new protocol:\n{new.render()}")
     assert race.broken <= old.broken, old.render()
     assert new.broken == set(), new.render()
@@ -83,9 +97,7 @@ def write_lock(controller: SafetyController, robot) -> GatedLock:
 
 @OLD_CODE_RACE
 def test_replay_a_direct_arm_racing_stop(controller, start, gate):
-    # model: p1 arm looks the robot up | p2 stop runs to the end | p1 arm fires
-    model_says("arm_races_stop", [(1, 1), (2, None), (1, None)], "disarmed")
-
+    # SCHEDULES["arm_races_stop"] on the real code.
     class R(Robot):
         pass
 
@@ -107,10 +119,7 @@ def test_replay_a_direct_arm_racing_stop(controller, start, gate):
 
 @OLD_CODE_RACE
 def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
-    # model: p1 routed disarm looks up + pre-check | p2 stop until its callbacks run |
-    #        p1 as far as it goes | p2 to the end | p1 to the end
-    model_says("routed_disarm_races_stop",
-               [(1, 2), (2, lambda p: p.pc == "F_run"), (1, None), (2, None), (1, None)], "armed")
+    # SCHEDULES["routed_disarm_races_stop"] on the real code.
     journal = str(tmp_path / "journal.db")
 
     class R(Robot):
@@ -145,10 +154,7 @@ def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
 
 @OLD_CODE_RACE
 def test_replay_two_concurrent_routed_arms(controller, start, gate):
-    # model: p1 routed arm until its command thread flips | p2 routed arm to the end | p1 to the end
-    model_says("two_routed_arms", [(1, lambda p: p.pc == "F0" and p.thread == "cmd"), (2, None), (1, None)],
-               "disarmed")
-
+    # SCHEDULES["two_routed_arms"] on the real code.
     class R(Robot):
         commands = [Command("arm", handler=Arm, arm=True, allowed_states=["disarmed"])]
 
