@@ -1,9 +1,9 @@
 """A deterministic scheduler for replaying chosen interleavings on the real code.
 
 Threads of the real controller and robot runtime are paused at named points by
-event-gated shims that a test installs: :class:`GatedLock` wraps the controller's
-per-robot write lock, :func:`gated` wraps a callable (``robot.execute``, a disarm
-callback). The test then moves one actor at a time, exactly as a model trace does
+event-gated shims that a test installs: :class:`GatedLock` wraps a lock (the
+controller's per-robot write lock, the robot runtime's own lock), :func:`gated`
+wraps a callable (a disarm callback). The test then moves one actor at a time, exactly as a model trace does
 (proofs/concurrency/): "A until its gate", "B to the end", "release A". Nothing
 sleeps: every wait is on an event or on a condition of the threads themselves, and
 the only bound (:data:`WAIT`) turns a schedule the code cannot follow into a

@@ -132,8 +132,12 @@ def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
     safety.arm(r)
     rec = controller._records[r.name]
     a = Actor("A safety.disarm (routed)", lambda: safety.disarm(r))
-    executes = gate("A calls robot.execute")  # p1 after its pre-check
-    r.execute = gated(r.execute, executes, on(lambda: a.thread))
+    # p1 after its pre-check: the command's admission is the first time the routed
+    # disarm takes the robot's own lock.
+    executes = gate("A's command admission takes the robot's lock")
+    robot_lock = GatedLock(r._lock)
+    robot_lock.gate(on(lambda: a.thread), executes)
+    r._lock = robot_lock
     a.start()
     a.until(executes)
     b = Actor("B robot.stop", r.stop).start()
