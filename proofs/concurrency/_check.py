@@ -21,8 +21,8 @@ class Race:
     summary: str
 
 
-# The races the old protocol is known to have (the three of concurrent requests and
-# the guardian's own commit); the model must find each one
+# The races the old protocol has (the three known ones of concurrent requests, the
+# guardian's own commit, and one more the model found); the model must find each one
 # from the requests alone (tests/concurrency/ replays each trace on the real code).
 RACES = (
     Race("arm_races_stop", ("arm", "stop"), "disarmed",
@@ -39,6 +39,12 @@ RACES = (
          frozenset({"routing_failures_are_real"}),
          "the loser of two concurrent routed arms gets arm_command_failed (not allowed "
          "in 'executing') instead of already_armed or busy"),
+    # Found by the model beyond the known three: the same symptom with a disarm command.
+    Race("routed_arm_after_routed_disarm", ("routed_arm", "routed_disarm"), "armed",
+         frozenset({"routing_failures_are_real"}),
+         "a routed arm after a routed disarm flipped to disarmed, while the disarm "
+         "command's thread is still finishing, gets arm_command_failed (not allowed in "
+         "'executing') instead of busy"),
 )
 
 

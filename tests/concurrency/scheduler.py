@@ -63,28 +63,34 @@ class Gate:
 class GatedLock:
     """A lock that pauses chosen threads on their way in, before they acquire it.
 
-    ``gate(rule, gate)``: the first acquisition by a thread for which ``rule(thread)``
-    holds pauses at ``gate`` (each rule fires once). Everything else is the wrapped
+    ``gate(rule, gate, nth=1)``: the ``nth`` acquisition by a thread for which
+    ``rule(thread)`` holds pauses at ``gate`` (each rule fires once). Everything else is the wrapped
     lock's behaviour.
     """
 
     def __init__(self, inner: Any) -> None:
         self._inner = inner
-        self._rules: list[tuple[Callable[[threading.Thread], bool], Gate]] = []
+        self._rules: list[list[Any]] = []  # [rule, gate, acquisitions left before the pause]
         self._guard = threading.Lock()
 
-    def gate(self, rule: Callable[[threading.Thread], bool], gate: Gate) -> None:
+    def gate(self, rule: Callable[[threading.Thread], bool], gate: Gate, *, nth: int = 1) -> None:
+        """Pause the ``nth`` acquisition by a thread matching ``rule`` at ``gate``."""
         with self._guard:
-            self._rules.append((rule, gate))
+            self._rules.append([rule, gate, nth])
 
     def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
         me = threading.current_thread()
+        hit: Gate | None = None
         with self._guard:
-            hit = next(((r, g) for r, g in self._rules if r(me)), None)
-            if hit is not None:
-                self._rules.remove(hit)
+            for rule in self._rules:
+                if rule[0](me):
+                    rule[2] -= 1
+                    if rule[2] == 0:
+                        hit = rule[1]
+                        self._rules.remove(rule)
+                    break
         if hit is not None:
-            hit[1].pause()
+            hit.pause()
         return self._inner.acquire(blocking, timeout)
 
     def release(self) -> None:

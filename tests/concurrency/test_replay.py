@@ -74,6 +74,9 @@ SCHEDULES = {
     "routed_disarm_races_stop": [(1, 2), (2, lambda p: p.pc == "F_run"), (1, None), (2, None), (1, None)],
     # p1 routed arm until its command thread flips | p2 routed arm to the end | p1 to the end
     "two_routed_arms": [(1, lambda p: p.pc == "F0" and p.thread == "cmd"), (2, None), (1, None)],
+    # p2 routed disarm until its command flipped (its thread still running) |
+    # p1 routed arm to the end | p2 to the end
+    "routed_arm_after_routed_disarm": [(2, lambda p: p.pc == "cmd_end"), (1, None), (2, None)],
 }
 
 
@@ -175,3 +178,37 @@ def test_replay_two_concurrent_routed_arms(controller, start, gate):
     assert a.code is None
     assert b.code in ("busy", "already_armed")
     assert safety.state(r) == "armed"
+
+
+# Found by the model beyond the three known races; it is still open on the runtime
+# with the protocol fixes (the arm-in-flight check covers a second arm, not a disarm
+# command that is still finishing), hence kept as xfail there too.
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="found by the model: a disarm command still finishing turns a routed arm "
+                          "into arm_command_failed")
+def test_replay_a_routed_arm_while_a_disarm_command_finishes(controller, start, gate):
+    # SCHEDULES["routed_arm_after_routed_disarm"] on the real code.
+    finishing = gate("the disarm command flipped and still works")  # p2 at cmd_end
+
+    class DisarmThenPark(Disarm):
+        # A disarm command with work after its flip (parking, logging): its thread
+        # is still running while the robot already reads disarmed.
+        def run(self, goal, ctx):
+            super().run(goal, ctx)
+            finishing.pause()
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, arm=True, allowed_states=["disarmed"]),
+                    Command("disarm", handler=DisarmThenPark, disarm=True, allowed_states=["idle"])]
+
+    r = start(R)
+    safety.arm(r)
+    b = Actor("B safety.disarm (routed)", lambda: safety.disarm(r)).start()
+    b.until(finishing)
+    a = Actor("A safety.arm (routed)", lambda: safety.arm(r)).start()
+    a.to_end()
+    finishing.release()
+    b.to_end()
+    print(f"real code: A got {a.code or 'ok'} ({a.exc}), B got {b.code or 'ok'}; robot {safety.state(r)}")
+    assert b.code is None
+    assert a.code in (None, "busy")
