@@ -27,19 +27,49 @@ class FakeSafety:
         return self.state == "armed"
 
 
+class FakeSettings:
+    # Generous: the simulators share two loaded cores, so tests use long reply
+    # timeouts, and the bus refuses ids x reply_timeout beyond 80% of this.
+    disarm_timeout = 30.0
+
+
+class FakeSafetyController:
+    """The arm-gate seam of the safety controller (records the gates)."""
+
+    def __init__(self) -> None:
+        self.gates: list[Any] = []
+
+    def add_arm_gate(self, robot: str, gate: Any) -> None:
+        if gate not in self.gates:
+            self.gates.append(gate)
+
+    def remove_arm_gate(self, robot: str, gate: Any) -> None:
+        self.gates = [g for g in self.gates if g is not gate]
+
+    def arm_blockers(self) -> list[Any]:
+        return [b for g in self.gates for b in g.arm_blockers()]
+
+
 class FakeRobot:
     def __init__(self, name: str = "bot") -> None:
         self.name = name
+        self.settings = FakeSettings()
+        self.safety_controller = FakeSafetyController()
         self.safety = FakeSafety()
         self.pubsub = PubSub()
         self.controllers: dict[str, Any] = {}
+        self.components: dict[tuple[str, ...], Any] = {}
         self.registrations: dict[tuple[str, ...], tuple[Any, Any]] = {}
+        self.registration_history: list[tuple[tuple[str, ...], Any]] = []   # every registration, in order
         self.errors: list[tuple[tuple[str, ...], object]] = []
         self.emergencies: list[tuple[str, object]] = []
         self.emergency = threading.Event()
 
     def controller(self, name: str) -> Any:
         return self.controllers[name]
+
+    def component(self, path: tuple[str, ...]) -> Any:
+        return self.components[path]
 
     def emergency_disarm(self, *, cause: str = "estop", reason: object = None) -> None:
         self.emergencies.append((cause, reason))
@@ -54,6 +84,7 @@ class FakeRobot:
         cls_name, meth = disarm.__qualname__.split(".")
         assert getattr(getattr(owner, cls_name), meth) is disarm
         self.registrations[cctx.path] = (disarm, opts)
+        self.registration_history.append((cctx.path, json.loads(json.dumps(opts))))
 
     def _report_error(self, path: tuple[str, ...], error: object) -> None:
         self.errors.append((path, error))
@@ -64,6 +95,7 @@ def start_component(robot: FakeRobot, component: Any, path: tuple[str, ...], joi
     ctx = ComponentContext(options=options, path=path, robot=robot, stopping=threading.Event(),
                            component=component, joint=joint)
     component.start(ctx)
+    robot.components[path] = component
     if path[0] == "controller":
         robot.controllers[path[1]] = component
     return ctx
