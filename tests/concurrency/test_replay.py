@@ -20,10 +20,9 @@ from .scheduler import Actor, Gate, GatedLock, gated, named, on
 
 RACE = {r.name: r for r in RACES}
 
-# Evidence of the old bug: on the code before the protocol fixes each replay shows
-# the race, so the test fails; strict, so a replay that stops showing it is noticed.
-OLD_CODE_RACE = pytest.mark.xfail(strict=True, raises=AssertionError,
-                                   reason="the race of the old protocol, replayed on its code")
+# On the code before the protocol fixes each of the first three replays showed its
+# race (it was kept as xfail(strict=True) until the fixes landed; what each one saw
+# is in docs/concurrency.md "Replays on the old code"). They pass on the new code.
 
 
 @pytest.fixture
@@ -98,7 +97,6 @@ def write_lock(controller: SafetyController, robot) -> GatedLock:
     return lock
 
 
-@OLD_CODE_RACE
 def test_replay_a_direct_arm_racing_stop(controller, start, gate):
     # SCHEDULES["arm_races_stop"] on the real code.
     class R(Robot):
@@ -120,7 +118,6 @@ def test_replay_a_direct_arm_racing_stop(controller, start, gate):
     assert rec.state != "armed"
 
 
-@OLD_CODE_RACE
 def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
     # SCHEDULES["routed_disarm_races_stop"] on the real code.
     journal = str(tmp_path / "journal.db")
@@ -159,7 +156,6 @@ def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
     assert restart != "error"
 
 
-@OLD_CODE_RACE
 def test_replay_two_concurrent_routed_arms(controller, start, gate):
     # SCHEDULES["two_routed_arms"] on the real code.
     class R(Robot):
