@@ -18,12 +18,17 @@ from beambots_proofs.concurrency import (GUARDIAN, INVARIANTS, KINDS, OPEN, RACE
                                          check, combinations, explore, explore_race)
 
 
+def assert_found(race, *, new: bool, hint: str) -> None:
+    """Every invariant ``race`` names is broken on that protocol; print each trace."""
+    res = explore_race(race, new=new)
+    for inv in sorted(race.broken):
+        assert inv in res.findings, f"{race.name}: {inv} not broken ({hint})"
+        print(f"\n{race.name}: {race.summary}\n{res.findings[inv].render()}")
+
+
 @pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
 def test_the_model_finds_each_race_of_the_old_protocol(race):
-    res = explore_race(race, new=False)
-    for inv in sorted(race.broken):
-        assert inv in res.findings, f"{race.name}: {inv} not broken ({race.summary})"
-        print(f"\n{race.name}: {race.summary}\n{res.findings[inv].render()}")
+    assert_found(race, new=False, hint=race.summary)
 
 
 @pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
@@ -57,10 +62,7 @@ def test_when_the_robot_process_is_lost_the_new_protocol_breaks_only_the_open_fi
 @pytest.mark.parametrize("finding", OPEN, ids=lambda f: f.name)
 def test_each_open_finding_is_still_found_on_the_new_protocol(finding):
     # Fixing it makes this fail: then take it out of OPEN (it becomes a closed race).
-    res = explore_race(finding, new=True)
-    for inv in sorted(finding.broken):
-        assert inv in res.findings, f"{finding.name} no longer breaks {inv}: remove it from OPEN"
-        print(f"\nOPEN {finding.name}: {finding.summary}\n{res.findings[inv].render()}")
+    assert_found(finding, new=True, hint="fixed? remove it from OPEN")
 
 
 @pytest.mark.parametrize("safeguard", sorted(SAFEGUARDS))
