@@ -180,17 +180,27 @@ class Actor:
             raise ScheduleError(f"scheduler: {self.name} did not finish")
         self.thread.join(WAIT)
 
-    def as_far_as_it_goes(self) -> None:
-        """Run until the actor ends or parks in a wait (it waits for another actor)."""
-        wait_until(lambda: self.done.is_set() or parked(self.thread), f"{self.name} ending or parking")
+    def as_far_as_it_goes(self, within: frozenset[str] = frozenset()) -> None:
+        """Run until the actor ends or parks in a wait (it waits for another actor).
+
+        Args:
+            within: names of functions one of which the wait must be inside (the
+                point the schedule means), so a brief wait elsewhere on the way (a
+                journal write) is not taken for it.
+        """
+        wait_until(lambda: self.done.is_set() or parked(self.thread, within),
+                   f"{self.name} ending or parking")
 
 
-def parked(thread: threading.Thread) -> bool:
-    """True while ``thread`` waits on a condition, an event or a gate."""
+def parked(thread: threading.Thread, within: frozenset[str] = frozenset()) -> bool:
+    """True while ``thread`` waits on a condition, an event or a gate (inside one of
+    the functions named in ``within``, when given)."""
     frame = sys._current_frames().get(thread.ident or -1)
     waits = (threading.Condition.wait.__code__, Gate.pause.__code__)
+    waiting = False
     while frame is not None:
-        if frame.f_code in waits:
+        waiting = waiting or frame.f_code in waits
+        if waiting and (not within or frame.f_code.co_name in within):
             return True
         frame = frame.f_back
     return False

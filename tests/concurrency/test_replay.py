@@ -20,6 +20,9 @@ from .scheduler import Actor, Gate, GatedLock, gated, named, on
 
 RACE = {r.name: r for r in RACES}
 
+# Where the new runtime's routed disarm waits for the stop's own disarm.
+JOIN = frozenset({"await_stop"})
+
 # On the code before the protocol fixes each of the first three replays showed its
 # race (it was kept as xfail(strict=True) until the fixes landed; what each one saw
 # is in docs/concurrency.md "Replays on the old code"). They pass on the new code.
@@ -143,7 +146,9 @@ def test_replay_a_routed_disarm_during_stop(controller, start, gate, tmp_path):
     b = Actor("B robot.stop", r.stop).start()
     b.until(callbacks_run)
     executes.release()
-    a.as_far_as_it_goes()
+    # As far as it goes: the old code ends; the new one joins the stop's disarm
+    # (the controller's await_stop) and waits there.
+    a.as_far_as_it_goes(within=JOIN)
     callbacks_run.release()
     b.to_end()
     a.to_end()
@@ -208,3 +213,31 @@ def test_replay_a_routed_arm_while_a_disarm_command_finishes(controller, start, 
     print(f"real code: A got {a.code or 'ok'} ({a.exc}), B got {b.code or 'ok'}; robot {safety.state(r)}")
     assert b.code is None
     assert a.code in (None, "busy")
+
+
+# Found by this harness, not by the model (the model's join never looks the robot
+# up): a routed disarm refused because the robot is stopping joins the stop's
+# disarm through the controller, which no longer knows the robot once the stop has
+# forgotten it.
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="a routed disarm that joins the stop only after the stop forgot the robot "
+                          "gets not_registered")
+def test_replay_a_routed_disarm_that_joins_a_stop_already_over(controller, start, gate):
+    class R(Robot):
+        commands = [Command("disarm", handler=Disarm, disarm=True, allowed_states=["idle"])]
+
+    r = start(R)
+    safety.arm(r)
+    a = Actor("A safety.disarm (routed)", lambda: safety.disarm(r))
+    admitted = gate("A's command admission takes the robot's lock")
+    robot_lock = GatedLock(r._lock)
+    robot_lock.gate(on(lambda: a.thread), admitted)
+    r._lock = robot_lock
+    a.start()
+    a.until(admitted)  # past its pre-check (armed)
+    b = Actor("B robot.stop", r.stop).start()
+    b.to_end()  # the stop disarms, then forgets the robot
+    admitted.release()
+    a.to_end()  # refused (stopping): joins a stop that is over
+    print(f"real code: routed disarm got {a.code or 'ok'}")
+    assert a.code in (None, "stopping")
