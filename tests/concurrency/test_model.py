@@ -1,0 +1,94 @@
+"""The concurrency model (proofs/concurrency/): finds the old races, holds on the new protocol.
+
+Each race of the old protocol is asserted found, from its requests alone, and its
+shortest interleaving printed as a readable trace (``pytest -s`` shows it; a miss
+puts it in the failure message). The new protocol is checked over every
+combination of up to three requests. Removing any one safeguard from the new
+protocol must break the invariant it protects, so no invariant is vacuous.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from beambots_proofs.concurrency import (GUARDIAN, INVARIANTS, KINDS, OPEN, RACES, SAFEGUARDS, Protocol,
+                                         check, combinations, explore, explore_race)
+
+
+def assert_found(race, *, new: bool, hint: str) -> None:
+    """Every invariant ``race`` names is broken on that protocol; print each trace."""
+    res = explore_race(race, new=new)
+    for inv in sorted(race.broken):
+        assert inv in res.findings, f"{race.name}: {inv} not broken ({hint})"
+        print(f"\n{race.name}: {race.summary}\n{res.findings[inv].render()}")
+
+
+@pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
+def test_the_model_finds_each_race_of_the_old_protocol(race):
+    assert_found(race, new=False, hint=race.summary)
+
+
+@pytest.mark.parametrize("race", RACES, ids=lambda r: r.name)
+def test_the_new_protocol_closes_each_race(race):
+    assert explore_race(race, new=True).findings == {}
+
+
+def test_the_new_protocol_holds_for_every_interleaving_of_up_to_three_requests():
+    report = check(new=True)
+    print("\n" + report.render())
+    assert report.combinations == len(combinations(3)) == 8 + 36 + 120
+    assert report.findings == {}, report.render()
+    assert report.interleavings > 1000  # it really explored: thousands of complete runs
+
+
+def test_the_old_protocol_breaks_exactly_the_invariants_of_its_known_races():
+    report = check(new=False)
+    print("\n" + report.render().split("\n")[0])
+    concurrent = [r for r in RACES if GUARDIAN not in r.kinds]
+    assert set(report.findings) == set().union(*(r.broken for r in concurrent)), report.render()
+
+
+def test_when_the_robot_process_is_lost_the_new_protocol_breaks_only_the_open_findings():
+    old = check(new=False, guardian=True)
+    new = check(new=True, guardian=True)
+    print("\n" + old.render().split("\n")[0] + "\n" + new.render())
+    assert "commits_follow_the_table" in old.findings
+    assert set(new.findings) == set().union(*(f.broken for f in OPEN)), new.render()
+
+
+@pytest.mark.parametrize("finding", OPEN, ids=lambda f: f.name)
+def test_each_open_finding_is_still_found_on_the_new_protocol(finding):
+    # Fixing it makes this fail: then take it out of OPEN (it becomes a closed race).
+    assert_found(finding, new=True, hint="fixed? remove it from OPEN")
+
+
+@pytest.mark.parametrize("safeguard", sorted(SAFEGUARDS))
+def test_every_invariant_can_fail_without_its_safeguard(safeguard):
+    inv = SAFEGUARDS[safeguard]
+    hits = [kinds for kinds in combinations(2) + combinations(2, guardian=True)
+            if inv in explore(Protocol(kinds, new=True, without={safeguard})).findings]
+    assert hits, f"removing {safeguard} should break {inv}"
+
+
+def test_every_invariant_is_shown_breakable_by_a_race_or_a_removed_safeguard():
+    shown = set(SAFEGUARDS.values()).union(*(r.broken for r in RACES))
+    assert shown == set(INVARIANTS)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="unknown request kind"):
+        Protocol(("arm", "dance"), new=True)
+    with pytest.raises(ValueError, match="unknown safeguard"):
+        Protocol(("arm",), new=True, without={"seatbelt"})
+    assert len(KINDS) == 8
+
+
+def test_the_snippet_in_docs_concurrency_runs():
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "concurrency.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    assert blocks, "docs/concurrency.md should carry a runnable python snippet"
+    for block in blocks:
+        exec(compile(block, "docs/concurrency.md", "exec"), {})
