@@ -13,7 +13,12 @@ Rows (all in one run, interleaved where two paths are compared):
 1. ``safety.disarm(robot)`` on a robot with 10 actuators routed through the flagged
    built-in Disarm command (the README robot), in-process executor vs
    ``Settings(guardian=True)``, idle and with four CPU-bound threads in the robot
-   process. Goal: guardian under load p99 <= 15 ms.
+   process. Goal: guardian under load p99 <= 15 ms. The same robot without flagged
+   commands ("direct": ``safety.disarm`` steps the machine on the caller's thread)
+   runs beside it, to separate the controller's path from the command hand-off.
+   Under load each row is measured again with a 1 ms switch interval: the rise from 1
+   to 5 ms, divided by 4 ms, estimates how many GIL hand-offs remain on the path
+   (each costs up to one switch interval when CPU-bound threads hold the GIL).
 2. ``kill -9`` of an armed guardian robot process → every callback run by the guardian.
 3. No-op fan-out through ``safety.disarm(robot)`` with N = 100 and 1000 registered
    callbacks (the call returns when every callback returned). Goals: N=100 <= 325 us
@@ -79,15 +84,17 @@ def noop(opts: Any) -> None:
     """A no-op disarm callback (fan-out rows)."""
 
 
-def robot_class(fifo: str, *, guardian: bool, n: int = N_ACTUATORS) -> type[Robot]:
-    """The README robot shape: flagged Arm/Disarm commands, ``n`` actuators on joints."""
+def robot_class(fifo: str, *, guardian: bool, n: int = N_ACTUATORS, routed: bool = True) -> type[Robot]:
+    """The README robot shape: flagged Arm/Disarm commands (unless not ``routed``),
+    ``n`` actuators on joints."""
     joints = [Joint(f"j{i}", Actuator("servo", StampServo, fifo=fifo)) for i in range(n)]
+    commands = [Command("arm", handler=Arm, allowed_states=["disarmed"]),
+                Command("disarm", handler=Disarm, allowed_states=["idle", "executing"])] if routed else []
     return type("BenchArm", (Robot,), {
         "__module__": __name__,
         "name": "bench_arm",
         "settings": Settings(guardian=guardian, guardian_window=5.0),
-        "commands": [Command("arm", handler=Arm, allowed_states=["disarmed"]),
-                     Command("disarm", handler=Disarm, allowed_states=["idle", "executing"])],
+        "commands": commands,
         "topology": Link("base", *joints),
     })
 
@@ -108,7 +115,7 @@ def pct(xs: list[float], p: float) -> float:
 def row(name: str, xs: list[float], unit: str = "ms") -> str:
     k = 1e3 if unit == "ms" else 1e6
     v = [x * k for x in xs]
-    return (f"{name:<52} n={len(v):<4} p50 {pct(v, 50):9.3f} {unit}  p95 {pct(v, 95):9.3f} {unit}  "
+    return (f"{name:<64} n={len(v):<4} p50 {pct(v, 50):9.3f} {unit}  p95 {pct(v, 95):9.3f} {unit}  "
             f"p99 {pct(v, 99):9.3f} {unit}  max {max(v):9.3f} {unit}")
 
 
@@ -155,7 +162,7 @@ def _burn(stop: threading.Event) -> None:
 
 
 class Load:
-    """Four CPU-bound threads in this (the robot's) process while the block runs."""
+    """CPU-bound threads (four by default) in this, the robot's, process while the block runs."""
 
     def __init__(self, threads: int = 4) -> None:
         self.stop = threading.Event()
@@ -173,26 +180,31 @@ class Load:
 
 
 # ---------------------------------------------------------------------- 1. latency
+PATHS = (("in-process", False, True), ("guardian", True, True),
+         ("in-process direct", False, False), ("guardian direct", True, False))
+LOADS = (("idle", 0, 0.005), ("4 CPU-bound threads", 4, 0.005), ("4 CPU-bound threads, 1 ms switch", 4, 0.001))
+
+
 def bench_latency(trials: int) -> dict[str, list[float]]:
+    """Rows ``"<path>, <load>: last callback ran"`` and ``"...: disarm() returned"``."""
     mod = importlib.import_module("bench_public_disarm")  # see the note at the imports
     d = tempfile.mkdtemp(prefix="bb-bench-")
     stamps = Stamps(d)
     robots: dict[str, Robot] = {}
+    interval = sys.getswitchinterval()
     try:
-        for label, guardian in (("in-process", False), ("guardian", True)):
-            cls = mod.robot_class(stamps.path, guardian=guardian)
-            robots[label] = cls.start(name=f"bench_{label.replace('-', '_')}")
-        for _ in range(10):  # warm both paths (imports, pools, connections)
+        for label, guardian, routed in PATHS:
+            cls = mod.robot_class(stamps.path, guardian=guardian, routed=routed)
+            robots[label] = cls.start(name=f"bench_{label.replace('-', '_').replace(' ', '_')}")
+        for _ in range(10):  # warm every path (imports, pools, connections)
             for r in robots.values():
                 safety.arm(r)
                 safety.disarm(r)
                 stamps.take(N_ACTUATORS)
         out: dict[str, list[float]] = {}
-        for load in (False, True):
-            ctx = Load() if load else None
-            if ctx:
-                ctx.__enter__()
-            try:
+        for load, threads, switch in LOADS:
+            sys.setswitchinterval(switch)
+            with Load(threads):
                 for i in range(trials):
                     items = list(robots.items())
                     for label, r in (items if i % 2 == 0 else items[::-1]):
@@ -201,18 +213,21 @@ def bench_latency(trials: int) -> dict[str, list[float]]:
                         safety.disarm(r)
                         returned = time.monotonic()
                         last = max(stamps.take(N_ACTUATORS))
-                        key = f"{label}, {'4 CPU-bound threads' if load else 'idle'}"
-                        out.setdefault(f"{key}: last callback ran", []).append(last - t0)
-                        out.setdefault(f"{key}: disarm() returned", []).append(returned - t0)
-            finally:
-                if ctx:
-                    ctx.__exit__(None, None, None)
+                        out.setdefault(f"{label}, {load}: last callback ran", []).append(last - t0)
+                        out.setdefault(f"{label}, {load}: disarm() returned", []).append(returned - t0)
         return out
     finally:
+        sys.setswitchinterval(interval)
         for r in robots.values():
             r.stop()
         stamps.close()
         shutil.rmtree(d, ignore_errors=True)
+
+
+def handoffs(at5: list[float], at1: list[float], p: float) -> float:
+    """GIL hand-offs left on a path, estimated from percentile ``p`` at 5 and 1 ms switch
+    intervals: each hand-off to a CPU-bound thread costs about one interval."""
+    return (pct(at5, p) - pct(at1, p)) / (0.005 - 0.001)
 
 
 # ------------------------------------------------------------------------- 2. kill -9
@@ -283,13 +298,14 @@ for n <- [100, 1000] do
     System.monotonic_time(:nanosecond) - t0
   end
   sorted = Enum.sort(times)
-  IO.puts("#{n} #{Enum.at(sorted, div(length(sorted), 2))}")
+  at = fn p -> Enum.at(sorted, min(length(sorted) - 1, round(p / 100 * (length(sorted) - 1)))) end
+  IO.puts("#{n} #{at.(50)} #{at.(95)} #{at.(99)}")
 end
 """
 
 
-def beam_fanout(trials: int) -> dict[int, float] | str:
-    """BEAM's median no-op fan-out in seconds by N, or why there is none."""
+def beam_fanout(trials: int) -> dict[int, tuple[float, float, float]] | str:
+    """BEAM's no-op fan-out (p50, p95, p99) in seconds by N, or why there is none."""
     exe = shutil.which("elixir")
     if exe is None:
         return "elixir not installed (apt-get install elixir): no BEAM baseline in this run"
@@ -300,8 +316,9 @@ def beam_fanout(trials: int) -> dict[int, float] | str:
     out = {}
     for line in res.stdout.split("\n"):
         if line.strip():
-            n, ns = line.split()
-            out[int(n)] = int(ns) / 1e9
+            n, *ns = line.split()
+            p50, p95, p99 = (int(x) / 1e9 for x in ns)
+            out[int(n)] = (p50, p95, p99)
     return out
 
 
@@ -321,8 +338,19 @@ def main(argv: list[str] | None = None) -> None:
     lat = bench_latency(args.trials)
     for name, xs in lat.items():
         print(row(name, xs))
-    g = lat["guardian, 4 CPU-bound threads: last callback ran"]
+    loaded = "4 CPU-bound threads"
+    g = lat[f"guardian, {loaded}: last callback ran"]
     print(goal("guardian under load, p99", pct(g, 99) * 1e3, 15.0, "ms"))
+    print("  GIL hand-offs left on each path under load (rise from a 1 ms to a 5 ms switch interval / 4 ms):")
+    for label, _, _ in PATHS:
+        at5 = lat[f"{label}, {loaded}: last callback ran"]
+        at1 = lat[f"{label}, {loaded}, 1 ms switch: last callback ran"]
+        print(f"    {label:<20} p50 {handoffs(at5, at1, 50):5.1f}  p99 {handoffs(at5, at1, 99):5.1f}")
+    if pct(g, 99) > 0.015:
+        gd = lat[f"guardian direct, {loaded}: last callback ran"]
+        print(f"  why: the routed request waits for the disarm command's own thread (the 'direct' rows skip "
+              f"it: guardian direct p99 {pct(gd, 99) * 1e3:.3f} ms); each hand-off to that thread, and on from it, "
+              "waits for four CPU-bound threads to yield the GIL")
 
     _section("2. kill -9 of an armed guardian robot → every callback run by the guardian")
     print(row("kill -9 → last callback ran", bench_kill(args.kills)))
@@ -334,8 +362,10 @@ def main(argv: list[str] | None = None) -> None:
         print(row(f"beambots N={n}", xs, unit="us"))
         med = statistics.median(xs) * 1e6
         if isinstance(beam, dict):
-            print(f"  BEAM Task.async_stream N={n}: median {beam[n] * 1e6:.1f} us "
-                  f"(beambots median is {med / (beam[n] * 1e6):.2f}x BEAM's)")
+            b50, b95, b99 = (x * 1e6 for x in beam[n])
+            print(f"{'BEAM Task.async_stream N=' + str(n):<64} n={args.fanout:<4} p50 {b50:9.3f} us  "
+                  f"p95 {b95:9.3f} us  p99 {b99:9.3f} us")
+            print(f"  beambots median is {med / b50:.2f}x BEAM's")
         print(goal(f"N={n} median", med, limit_us, "us"))
     if isinstance(beam, str):
         print(f"  BEAM baseline: {beam}")

@@ -61,7 +61,7 @@ from . import _shutdown
 from ._executor import DisarmReport, Entry, Runner, ThreadExecutor
 from ._gates import ArmGate, Blocker
 from ._registry import Registry, Validator
-from ._seams import Pooled, Recorder, RobotHooks, Router, StateSync
+from ._seams import Launched, Launching, Pooled, Recorder, RobotHooks, Router, StateSync
 
 __all__ = ["SafetyController", "CAUSES", "STATE_INDEX"]
 
@@ -89,7 +89,7 @@ class _Robot:
     __slots__ = ("name", "state", "lock", "owner", "driver", "registry", "pubsub", "timeout", "router",
                  "hooks", "runner", "recorder", "sync", "causes", "acknowledged", "run_id", "run_done",
                  "last_report", "leaving", "gates", "stopping", "stop_done", "stop_report", "arming",
-                 "handle", "controller")
+                 "handle", "controller", "launch")
 
     def __init__(self, name: str, state: SafetyState, pubsub: PubSub, timeout: float,
                  router: Router | None, hooks: RobotHooks | None, runner: Runner,
@@ -107,6 +107,9 @@ class _Robot:
         self.router = router
         self.hooks = hooks
         self.runner = runner
+        # Decided once: an isinstance against a runtime-checkable protocol costs
+        # microseconds, too much on every disarm.
+        self.launch = runner.launch if isinstance(runner, Launching) else None
         self.recorder = recorder
         self.sync = sync
         self.causes: dict[str, str | None] = {"arm": None, "disarm": None, "state": cause}
@@ -865,11 +868,8 @@ class SafetyController:
             while actions:
                 action = actions.pop(0)
                 if action is Action.RUN_CALLBACKS and moving and target in TRANSIENT_STATES:
-                    self._commit(rec, src, target, event, cause, reason)
-                    rec.run_id += 1
-                    rec.run_done = threading.Event()
-                    return _Applied(None, _Run(rec.run_id, target, rec.registry.snapshot(), t, tuple(actions),
-                                               rec.run_done, event, cause, operator, reason))
+                    return _Applied(None, self._begin_run(rec, src, target, event, cause, t, tuple(actions),
+                                                          operator, reason))
                 report = self._act(rec, action, src, event, cause, t, operator, reason) or report
         finally:
             # Whatever an action did (a callback raising included), the cell's target is
@@ -878,6 +878,42 @@ class SafetyController:
                 self._commit(rec, src, target, event, cause, reason)
             rec.leaving = None
         return _Applied(report, None)
+
+    def _begin_run(self, rec: _Robot, src: SafetyState, target: SafetyState, event: Event, cause: str,
+                   timeout: float, after: tuple[Action, ...], operator: str | None, reason: object) -> _Run:
+        """Commit the transient ``target`` and start its callbacks; caller holds ``rec.lock``.
+
+        With a :class:`Launching` runner the request leaves first (docs/design.md "The
+        flow of a disarm request"): the run's id and done-event are set, the state is
+        assigned (the point every reader sees), the callbacks are launched, and only
+        then are the guardian's view, the journal, the log and the subscribers told.
+        Nothing before the launch blocks, logs or releases the GIL on purpose, so four
+        CPU-bound threads cannot insert a switch interval between the request and its
+        leaving. Every reader still sees ``disarming`` before any callback runs: the
+        assignment precedes the launch, and an arm needs this lock.
+        """
+        entries = rec.registry.snapshot()
+        rec.run_id += 1
+        done = rec.run_done = threading.Event()
+        launched: Launched | None = None
+        if rec.launch is None:
+            self._commit(rec, src, target, event, cause, reason)
+        else:
+            self._assign(rec, src, target, cause)
+            try:
+                launched = rec.launch(rec.name, entries, timeout)
+            except Exception:
+                launched = None  # _drive runs them with run() instead; logged after the bookkeeping
+            try:
+                self._announce(rec, src, target, event, cause, reason)
+            except Exception:
+                # The callbacks are under way: the run must still be driven to its outcome.
+                _log.error("robot %r: announcing %s -> %s failed", rec.name, src, target, exc_info=True)
+            if launched is None:
+                _log.error("robot %r: launching the disarm callbacks failed; running them in turn",
+                           rec.name, exc_info=True)
+        return _Run(rec.run_id, target, entries, timeout, after, done, event, cause, operator, reason,
+                    launched)
 
     def _act(self, rec: _Robot, action: Action, src: SafetyState, event: Event, cause: str, timeout: float,
              operator: str | None, reason: object) -> DisarmReport | None:
@@ -899,7 +935,10 @@ class SafetyController:
         report: DisarmReport | None = None
         try:
             rec.causes["disarm"] = run.cause
-            report = self._run(rec, run.entries, run.timeout)
+            if run.launched is not None:
+                report = self._ran(rec, run.launched.wait(), run.timeout)
+            else:
+                report = self._run(rec, run.entries, run.timeout)
             if run.after:
                 with rec.lock:
                     for action in run.after:
@@ -929,7 +968,10 @@ class SafetyController:
                 rec.owner = None
 
     def _run(self, rec: _Robot, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
-        report = rec.runner.run(rec.name, entries, timeout)
+        return self._ran(rec, rec.runner.run(rec.name, entries, timeout), timeout)
+
+    def _ran(self, rec: _Robot, report: DisarmReport, timeout: float) -> DisarmReport:
+        """A run's bookkeeping once its callbacks ended: report, journal, log, publish."""
         rec.last_report = report
         self._abandoned.extend((rec.name, p) for p in report.abandoned)
         self._tell(rec, "disarm_run", ok=report.ok, seconds=report.seconds, timeout=timeout,
@@ -945,12 +987,21 @@ class SafetyController:
 
     def _commit(self, rec: _Robot, src: SafetyState, target: SafetyState, event: Event,
                 cause: str, reason: object) -> None:
-        # Caller holds rec.lock. The assignment is the linearisation point readers see.
-        fields = {"from_state": src.value, "to_state": target.value, "event": event.value, "cause": cause}
-        toward_danger = target in OPERATIONAL_STATES
-        if toward_danger:
+        # Caller holds rec.lock.
+        if target in OPERATIONAL_STATES:
             # The guardian must know the robot is live before anything can move it.
-            self._sync(rec, "transition", **fields)
+            self._sync(rec, "transition", from_state=src.value, to_state=target.value, event=event.value,
+                       cause=cause)
+            self._assign(rec, src, target, cause)
+            self._announce(rec, src, target, event, cause, reason, synced=True)
+        else:
+            self._assign(rec, src, target, cause)
+            self._announce(rec, src, target, event, cause, reason)
+
+    @staticmethod
+    def _assign(rec: _Robot, src: SafetyState, target: SafetyState, cause: str) -> None:
+        """The commit itself (caller holds rec.lock): plain assignments, nothing that can
+        block or release the GIL. ``rec.state = target`` is the linearisation point."""
         rec.state = target
         rec.leaving = None
         rec.causes["state"] = cause
@@ -958,7 +1009,13 @@ class SafetyController:
             rec.causes["arm"] = cause
         elif src in OPERATIONAL_STATES:
             rec.causes["disarm"] = cause
-        if not toward_danger:
+
+    def _announce(self, rec: _Robot, src: SafetyState, target: SafetyState, event: Event, cause: str,
+                  reason: object, *, synced: bool = False) -> None:
+        """Tell everyone of a committed transition (caller holds rec.lock, so two
+        transitions are announced in the order they were committed)."""
+        fields = {"from_state": src.value, "to_state": target.value, "event": event.value, "cause": cause}
+        if not synced:
             self._sync(rec, "transition", **fields)
         self._record(rec, "transition", **fields)  # queued: never waits for a disk
         if target in FAULT_STATES:
@@ -1078,6 +1135,7 @@ class _Run(NamedTuple):
     cause: str
     operator: str | None
     reason: object
+    launched: Launched | None  # the callbacks already under way (a Launching runner), else None
 
 
 class _Applied(NamedTuple):

@@ -14,6 +14,8 @@ only through these protocols (and :class:`~beambots.safety.ArmGate`, the
   takes effect.
 * :class:`StateSync`: the guardian's view of the robot, told of every transition and
   (de)registration synchronously, before it is published.
+* :class:`Launching` / :class:`Launched`: a runner that starts a disarm run at once
+  and is waited on later, so the callbacks start before the bookkeeping.
 """
 
 from __future__ import annotations
@@ -22,9 +24,9 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
-    from ._executor import DisarmReport
+    from ._executor import DisarmReport, Entry
 
-__all__ = ["Pooled", "Recorder", "RobotHooks", "Router", "StateSync"]
+__all__ = ["Launched", "Launching", "Pooled", "Recorder", "RobotHooks", "Router", "StateSync"]
 
 
 @runtime_checkable
@@ -125,4 +127,30 @@ class Pooled(Protocol):
 
     def cool_down(self) -> None:
         """A robot that used the runner is gone (the last one drains the pool)."""
+        ...
+
+
+@runtime_checkable
+class Launched(Protocol):
+    """A disarm run already under way (see :class:`Launching`)."""
+
+    def wait(self) -> DisarmReport:
+        """Block until every callback returned or its timeout passed; the run's report."""
+        ...
+
+
+@runtime_checkable
+class Launching(Protocol):
+    """A runner that can start a run now and be waited on later.
+
+    The controller starts a transient disarm with :meth:`launch` the moment the state
+    is committed, inside the write lock and before it tells the guardian's view,
+    journals, logs or publishes anything, so the callbacks (or the guardian's request)
+    leave before the bookkeeping; it then waits with :meth:`Launched.wait` outside the
+    lock. ``launch`` must not block, log or take a lock another thread may hold long:
+    it runs with the robot's write lock held.
+    """
+
+    def launch(self, robot: str, entries: Sequence[Entry], timeout: float) -> Launched:
+        """Start running every entry's callback, each within ``timeout``; do not wait."""
         ...
