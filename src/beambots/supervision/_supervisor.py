@@ -37,6 +37,7 @@ from typing import Any, Literal
 from beambots.errors import BeambotsError
 
 from . import _census
+from ._budget import RestartBudget
 from ._child import ChildSpec, WorkerContext
 from ._events import (
     CRASHED,
@@ -197,6 +198,12 @@ class Supervisor:
             One more and the supervisor stops all its children in reverse order and
             fails (reason ``"reached_max_restart_intensity"``) to its parent and monitors.
         max_seconds: the sliding window, in seconds of ``clock``.
+        shared_budget: a :class:`RestartBudget` this supervisor charges too, on top of
+            its own, for every restart it grants; give the same one to every supervisor
+            of a subtree so that a crash loop at any depth exhausts it within
+            ``shared_budget.max_restarts + 1`` crashes (docs/supervision.md "Bounded
+            escalation"). A restart it refuses makes this supervisor fail, as its own
+            budget would.
         clock: monotonic clock for the window only (tests pass a manual clock); real
             waits (shutdown timeouts) always use ``time.monotonic``.
         on_event: optional hook given every event of this supervisor
@@ -212,23 +219,17 @@ class Supervisor:
 
     def __init__(self, name: str, children: Sequence[ChildSpec] = (), *,
                  strategy: Strategy = "one_for_one", max_restarts: int = 3,
-                 max_seconds: float = 5.0, clock: Callable[[], float] = time.monotonic,
+                 max_seconds: float = 5.0, shared_budget: RestartBudget | None = None,
+                 clock: Callable[[], float] = time.monotonic,
                  on_event: Callable[[SupervisionEvent], None] | None = None) -> None:
         if not isinstance(name, str) or not name:
             raise ValueError(f"Supervisor name must be a non-empty str, got {name!r}")
         if strategy not in STRATEGIES:
             raise ValueError(f"supervisor {name!r}: strategy must be one of "
                              f"{', '.join(STRATEGIES)}; got {strategy!r}")
-        if isinstance(max_restarts, bool) or not isinstance(max_restarts, int) \
-                or max_restarts < 0:
-            raise ValueError(f"supervisor {name!r}: max_restarts must be an int >= 0, "
-                             f"got {max_restarts!r}")
-        if isinstance(max_seconds, bool) or not isinstance(max_seconds, (int, float)) \
-                or math.isnan(max_seconds) or max_seconds <= 0:
-            raise ValueError(f"supervisor {name!r}: max_seconds must be a number > 0, "
-                             f"got {max_seconds!r}")
-        if not callable(clock):
-            raise TypeError(f"supervisor {name!r}: clock must be callable, got {clock!r}")
+        if shared_budget is not None and not isinstance(shared_budget, RestartBudget):
+            raise TypeError(f"supervisor {name!r}: shared_budget must be a RestartBudget or None, "
+                            f"got {shared_budget!r}")
         if on_event is not None and not callable(on_event):
             raise TypeError(f"supervisor {name!r}: on_event must be callable or None")
         specs = list(children)
@@ -243,13 +244,17 @@ class Supervisor:
 
         self.name = name
         self.strategy: str = strategy
+        if not callable(clock):
+            raise TypeError(f"supervisor {name!r}: clock must be callable, got {clock!r}")
+        # Its own budget is the same sliding window as a shared one, charged only here.
+        self._budget = RestartBudget(f"supervisor {name!r}", max_restarts, max_seconds, clock=clock)
         self.max_restarts = max_restarts
         self.max_seconds = float(max_seconds)
         self._clock = clock
         self._on_event = on_event
+        self.shared_budget = shared_budget
 
         self._slots = [_Slot(s) for s in specs]
-        self._restarts: collections.deque[float] = collections.deque()
         self._restart_count = 0
         self._abandoned_count = 0
 
@@ -577,19 +582,18 @@ class Supervisor:
             return  # restarted meanwhile by another restart (one_for_all/rest_for_one)
         self._restart(slot, notice.reason, notice.exc)
 
-    def _add_restart(self) -> int:
-        # OTP add_restart/3: keep restarts no older than the window, add this one.
-        now = self._clock()
-        threshold = now - self.max_seconds
-        while self._restarts and self._restarts[0] < threshold:
-            self._restarts.popleft()
-        self._restarts.append(now)
-        return len(self._restarts)
-
     def _grant_restart(self, slot: _Slot, reason: str, exc: BaseException | None) -> None:
         """Count a restart against the budget or escalate (raises :class:`_Escalate`)."""
-        count = self._add_restart()
+        count = self._budget.charge()  # OTP add_restart/3
         if count > self.max_restarts:
+            raise _Escalate(StopInfo(self.name, MAX_RESTART_INTENSITY, False, exc,
+                                     child=slot.spec.id))
+        shared = self.shared_budget
+        if shared is not None and shared.charge() > shared.max_restarts:
+            # The subtree as a whole has crashed too often: fail now, and let each
+            # ancestor's refused restart carry the failure to the budget's owner.
+            log.warning("supervisor %r: restart of %r refused: the shared budget %r is spent",
+                        self.name, slot.spec.id, shared.name)
             raise _Escalate(StopInfo(self.name, MAX_RESTART_INTENSITY, False, exc,
                                      child=slot.spec.id))
         self._restart_count += 1
