@@ -23,6 +23,7 @@ import pytest
 
 from beambots import Command, CommandHandler, Link, Robot, Settings, safety
 from beambots.errors import SafetyError
+from beambots.guardian import GuardianRunner
 from beambots.safety import DisarmReport, Entry, RejectCode, SafetyState, ThreadExecutor
 from beambots.safety._seams import Launched, Launching
 
@@ -55,9 +56,10 @@ def robot() -> Iterator[Any]:
     r.stop()
 
 
-def test_the_in_process_executor_launches() -> None:
-    # The reordering below is only exercised when the default runner launches.
-    assert isinstance(ThreadExecutor(warm=0), Launching)
+def test_both_runners_launch() -> None:
+    # The reordering below is only exercised when the runners launch.
+    assert issubclass(ThreadExecutor, Launching)
+    assert issubclass(GuardianRunner, Launching)
 
 
 def test_a_callback_sees_disarming_and_no_arm_slips_in(robot: Any) -> None:
@@ -156,20 +158,43 @@ def test_running_commands_are_cancelled_before_a_callback_runs() -> None:
 
 
 class _Refusing(ThreadExecutor):
-    """The real executor whose launch fails: the run must still happen, in turn."""
+    """The real executor whose launch fails; ``run`` still works unless ``broken``."""
+
+    def __init__(self, *, broken: bool = False) -> None:
+        super().__init__(warm=0)
+        self.broken = broken
 
     def launch(self, robot: str, entries: Sequence[Entry], timeout: float) -> Launched:
         raise RuntimeError("test: launch refused")
 
+    def run(self, robot: str, entries: Sequence[Entry], timeout: float) -> DisarmReport:
+        if self.broken:
+            raise RuntimeError("test: run refused")
+        return super().launch(robot, entries, timeout).wait()
+
+
+def _controller(runner: ThreadExecutor) -> safety.SafetyController:
+    ctl = safety.SafetyController(install_shutdown_hooks=False, executor=runner)
+    ctl.add_robot("r")
+    return ctl
+
 
 def test_a_failed_launch_still_runs_every_callback() -> None:
     ran = threading.Event()
-    ctl = safety.SafetyController(install_shutdown_hooks=False, executor=_Refusing(warm=0))
-    ctl.add_robot("r")
+    ctl = _controller(_Refusing())
     ctl.register("r", ("c",), lambda opts: ran.set())
     ctl.arm("r")
     assert ctl.disarm("r").ok
     assert ran.is_set() and ctl.state("r") is SafetyState.DISARMED
+
+
+def test_a_runner_that_cannot_run_at_all_ends_in_error() -> None:
+    ctl = _controller(_Refusing(broken=True))
+    ctl.register("r", ("c",), lambda opts: None)
+    ctl.arm("r")
+    with pytest.raises(RuntimeError, match="run refused"):
+        ctl.disarm("r")
+    assert ctl.state("r") is SafetyState.ERROR  # unconfirmed callbacks: fail safe
 
 
 # --------------------------------------------------------------------- the guardian

@@ -129,9 +129,19 @@ class _RunnerConn:
         (a disarm: a guardian that does not even read the request is found long
         before the callbacks' timeout).
         """
+        start = self.send(msg, timeout)
+        return self.receive(msg, expect, timeout, ack_within, start)
+
+    def send(self, msg: dict[str, Any], timeout: float) -> float:
+        """Send ``msg`` holding the GIL (no switch interval on the way); when it was sent."""
         start = time.monotonic()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(timeout))
         _send_holding_gil(self.sock, P.encode(msg))
+        return start
+
+    def receive(self, msg: dict[str, Any], expect: frozenset[str], timeout: float, ack_within: float | None,
+                start: float) -> dict[str, Any]:
+        """The answer to ``msg`` sent at ``start`` (after its ``accepted``, with ``ack_within``)."""
         if ack_within is not None:
             self._read(msg, frozenset({"accepted"}), start + ack_within, "accept")
         return self._read(msg, expect, start + timeout, "answer")
@@ -173,6 +183,41 @@ class GuardianRunner:
         self._fallback: ThreadExecutor | None = None
         self._lock = threading.Lock()
 
+    def launch(self, robot: str, entries: Sequence[Entry], timeout: float) -> _GuardianRun:
+        """Send the disarm request now, on a pooled connection, and return at once.
+
+        The controller calls this under the robot's write lock right after the state
+        is assigned: nothing here logs, waits or opens a connection, and the request
+        goes out holding the GIL. Whatever keeps it from going (no pooled connection,
+        a wire limit, a lost guardian) is left to :meth:`_GuardianRun.wait`, which
+        then takes the full :meth:`run` path (and its logging).
+        """
+        entries = tuple(entries)
+        c = self._client
+        if entries and c.healthy and c.cannot_send(timeout) is None:
+            try:
+                msg = self._message(entries, timeout)
+            except (RegistrationError, P.ProtocolError):
+                return _GuardianRun(self, robot, entries, timeout)
+            gen = c._gen
+            conn = c._pooled()
+            if conn is not None:
+                c._number(msg)
+                try:
+                    start = conn.send(msg, timeout + GRACE)
+                except OSError:
+                    conn.close()  # the wait's run() finds out why (and whether the guardian is gone)
+                else:
+                    return _GuardianRun(self, robot, entries, timeout, conn, msg, gen, start)
+        return _GuardianRun(self, robot, entries, timeout)
+
+    def _message(self, entries: tuple[Entry, ...], timeout: float) -> dict[str, Any]:
+        c = self._client
+        wire = [{"path": list(e.path), "callback": c._ref(e), "opts": dict(e.opts)} for e in entries]
+        msg: dict[str, Any] = {"type": "disarm", "timeout": timeout, "entries": wire}
+        P.encode({**msg, "id": 0})  # every limit checked before anything is sent
+        return msg
+
     def run(self, robot: str, entries: Sequence[Entry], timeout: float) -> DisarmReport:
         """Run every entry's callback in the guardian, each within ``timeout`` seconds.
 
@@ -188,32 +233,42 @@ class GuardianRunner:
             log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, why)
         elif c.healthy:
             try:
-                wire = [{"path": list(e.path), "callback": c._ref(e), "opts": dict(e.opts)} for e in entries]
-                msg: dict[str, Any] = {"type": "disarm", "timeout": timeout, "entries": wire}
-                P.encode({**msg, "id": 0})  # every limit checked before anything is sent
+                msg = self._message(entries, timeout)
             except (RegistrationError, P.ProtocolError) as exc:
                 log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
             else:
-                gen = c._gen
-                try:
-                    reply = c._request(msg, frozenset({"result"}), timeout + GRACE,
-                                       ack_within=min(timeout, c.lost_after))
-                except TimeoutError as exc:
-                    # Not accepted (or answered) in time: the callbacks must not wait any
-                    # longer. Whether the guardian is lost is the hang detector's call
-                    # (its heartbeat answers): a tiny timeout on a busy machine is not a loss.
-                    log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
-                except OSError as exc:  # the connection is gone: so is the guardian
-                    c._lost(f"disarm request failed: {exc}", gen)
-                except P.ProtocolError as exc:  # this answer was unusable: this request failed
-                    log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
-                else:
-                    results = tuple(CallbackResult(tuple(r["path"]), r["ok"], r["kind"], r["detail"], r["seconds"])
-                                    for r in reply["results"])
-                    if len(results) == len(entries):
-                        return DisarmReport(robot, timeout, results, reply["seconds"])
-                    log.critical("guardian runner: robot %r: the guardian answered %d results for %d callbacks",
-                                 robot, len(results), len(entries))
+                report = self._answer(robot, entries, timeout, c._gen, lambda: c._request(
+                    msg, frozenset({"result"}), timeout + GRACE, ack_within=min(timeout, c.lost_after)))
+                if report is not None:
+                    return report
+        return self._in_process(robot, entries, timeout)
+
+    def _answer(self, robot: str, entries: tuple[Entry, ...], timeout: float, gen: int,
+                reply_of: Callable[[], dict[str, Any]]) -> DisarmReport | None:
+        """The report from the guardian's answer, or None (logged) when the callbacks
+        must run in-process after all."""
+        c = self._client
+        try:
+            reply = reply_of()
+        except TimeoutError as exc:
+            # Not accepted (or answered) in time: the callbacks must not wait any
+            # longer. Whether the guardian is lost is the hang detector's call
+            # (its heartbeat answers): a tiny timeout on a busy machine is not a loss.
+            log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
+        except OSError as exc:  # the connection is gone: so is the guardian
+            c._lost(f"disarm request failed: {exc}", gen)
+        except P.ProtocolError as exc:  # this answer was unusable: this request failed
+            log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
+        else:
+            results = tuple(CallbackResult(tuple(r["path"]), r["ok"], r["kind"], r["detail"], r["seconds"])
+                            for r in reply["results"])
+            if len(results) == len(entries):
+                return DisarmReport(robot, timeout, results, reply["seconds"])
+            log.critical("guardian runner: robot %r: the guardian answered %d results for %d callbacks",
+                         robot, len(results), len(entries))
+        return None
+
+    def _in_process(self, robot: str, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
         with self._lock:
             if self._fallback is None:
                 self._fallback = ThreadExecutor(warm=0)
@@ -221,6 +276,30 @@ class GuardianRunner:
         log.critical("guardian runner: robot %r: guardian unavailable; running %d disarm callbacks in-process",
                      robot, len(entries))
         return fallback.run(robot, entries, timeout)
+
+
+class _GuardianRun:
+    """A disarm of :meth:`GuardianRunner.launch`: sent (``conn`` set) or left to :meth:`wait`."""
+
+    def __init__(self, runner: GuardianRunner, robot: str, entries: tuple[Entry, ...], timeout: float,
+                 conn: _RunnerConn | None = None, msg: dict[str, Any] | None = None, gen: int = 0,
+                 start: float = 0.0) -> None:
+        self._runner, self._robot, self._entries, self._timeout = runner, robot, entries, timeout
+        self._conn, self._msg, self._gen, self._start = conn, msg, gen, start
+
+    def wait(self) -> DisarmReport:
+        """The guardian's report (or, when the request did not go or was not answered,
+        the in-process run's, as :meth:`GuardianRunner.run`)."""
+        runner, conn, msg = self._runner, self._conn, self._msg
+        if conn is None or msg is None:
+            return runner.run(self._robot, self._entries, self._timeout)
+        c = runner._client
+        report = runner._answer(self._robot, self._entries, self._timeout, self._gen,
+                                lambda: c._receive(conn, msg, frozenset({"result"}), self._timeout + GRACE,
+                                                   min(self._timeout, c.lost_after), self._start))
+        if report is not None:
+            return report
+        return runner._in_process(self._robot, self._entries, self._timeout)
 
 
 class JournalProxy:
@@ -726,16 +805,33 @@ class GuardianClient:
 
     def _request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float,
                  ack_within: float | None = None) -> dict[str, Any]:
-        with self._ids_lock:
-            self._ids += 1
-            msg["id"] = self._ids
-        with self._pool_lock:
-            conn = self._pool.pop() if self._pool else None
+        self._number(msg)
+        conn = self._pooled()
         if conn is None:
             # A disarm cannot wait REQUEST_TIMEOUT for a stopped guardian's welcome.
             conn = _RunnerConn(self._open("runner", min(timeout, ack_within or timeout)))
         try:
-            reply = conn.request(msg, expect, timeout, ack_within)
+            start = conn.send(msg, timeout)
+        except BaseException:
+            conn.close()
+            raise
+        return self._receive(conn, msg, expect, timeout, ack_within, start)
+
+    def _number(self, msg: dict[str, Any]) -> None:
+        with self._ids_lock:
+            self._ids += 1
+            msg["id"] = self._ids
+
+    def _pooled(self) -> _RunnerConn | None:
+        """A connected runner connection from the pool (None when none is free)."""
+        with self._pool_lock:
+            return self._pool.pop() if self._pool else None
+
+    def _receive(self, conn: _RunnerConn, msg: dict[str, Any], expect: frozenset[str], timeout: float,
+                 ack_within: float | None, start: float) -> dict[str, Any]:
+        """Read the answer to ``msg`` sent on ``conn``; the connection goes back to the pool."""
+        try:
+            reply = conn.receive(msg, expect, timeout, ack_within, start)
         except BaseException:
             conn.close()  # a half-read answer would confuse the next request
             raise

@@ -203,6 +203,21 @@ class _Call:
         return not late
 
 
+class LaunchedRun:
+    """A run of :meth:`ThreadExecutor.launch` under way; :meth:`wait` once for its report."""
+
+    __slots__ = ("_executor", "_run", "_timeout")
+
+    def __init__(self, executor: ThreadExecutor, run: _Run, timeout: float) -> None:
+        self._executor = executor
+        self._run = run
+        self._timeout = timeout
+
+    def wait(self) -> DisarmReport:
+        """Block until every callback returned or its timeout passed (abandoning the late)."""
+        return self._executor._wait(self._run, self._timeout)
+
+
 class ThreadExecutor:
     """Default :class:`Runner`: callbacks on warm, growable worker threads.
 
@@ -360,20 +375,34 @@ class ThreadExecutor:
         Returns:
             The :class:`DisarmReport`; failures are in ``report.failures``.
         """
+        return self.launch(robot, entries, timeout).wait()
+
+    def launch(self, robot: str, entries: Sequence[Entry], timeout: float) -> LaunchedRun:
+        """Start every entry's callback now and return at once; ``.wait()`` gives the report.
+
+        Queues the calls and wakes one parked worker (the pick-up chain does the rest),
+        so the controller can launch inside its write lock before any bookkeeping.
+        """
         clock = self._clock
         started = clock()
         entries = tuple(entries)
+        run = _Run(robot, entries, started + timeout, started, clock)
+        if entries:
+            calls = [_Call(run, i) for i in range(len(entries))]
+            with self._lock:
+                self._queue.extend(calls)
+                signal = self._pending == 0
+                if signal:
+                    self._pending += 1
+            if signal:
+                self._signal_one()
+        return LaunchedRun(self, run, timeout)
+
+    def _wait(self, run: _Run, timeout: float) -> DisarmReport:
+        """Wait for a launched run: every callback returned or the deadline passed."""
+        robot, entries, clock, started = run.robot, run.entries, run.clock, run.started
         if not entries:
             return DisarmReport(robot, timeout, (), 0.0)
-        run = _Run(robot, entries, started + timeout, started, clock)
-        calls = [_Call(run, i) for i in range(len(entries))]
-        with self._lock:
-            self._queue.extend(calls)
-            signal = self._pending == 0
-            if signal:
-                self._pending += 1
-        if signal:
-            self._signal_one()
         abandoned: list[Path] = []
         with run.cond:
             while run.remaining:
