@@ -132,11 +132,12 @@ class _RunnerConn:
         start = self.send(msg, timeout)
         return self.receive(msg, expect, timeout, ack_within, start)
 
-    def send(self, msg: dict[str, Any], timeout: float) -> float:
-        """Send ``msg`` holding the GIL (no switch interval on the way); when it was sent."""
+    def send(self, msg: dict[str, Any], timeout: float, data: bytes | None = None) -> float:
+        """Send ``msg`` (already encoded as ``data``, if given) holding the GIL (no switch
+        interval on the way); when it was sent."""
         start = time.monotonic()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, _timeval(timeout))
-        _send_holding_gil(self.sock, P.encode(msg))
+        _send_holding_gil(self.sock, P.encode(msg) if data is None else data)
         return start
 
     def receive(self, msg: dict[str, Any], expect: frozenset[str], timeout: float, ack_within: float | None,
@@ -196,25 +197,29 @@ class GuardianRunner:
         c = self._client
         if entries and c.healthy and c.cannot_send(timeout) is None:
             try:
-                msg = self._message(entries, timeout)
+                msg = self._wire(entries, timeout)
+                c._number(msg)
+                data = P.encode(msg)  # every limit checked, once, before anything is sent
             except (RegistrationError, P.ProtocolError):
-                return _GuardianRun(self, robot, entries, timeout)
+                return _GuardianRun(self, robot, entries, timeout)  # run() says why
             gen = c._gen
             conn = c._pooled()
             if conn is not None:
-                c._number(msg)
                 try:
-                    start = conn.send(msg, timeout + GRACE)
+                    start = conn.send(msg, timeout + GRACE, data)
                 except OSError:
                     conn.close()  # the wait's run() finds out why (and whether the guardian is gone)
                 else:
                     return _GuardianRun(self, robot, entries, timeout, conn, msg, gen, start)
         return _GuardianRun(self, robot, entries, timeout)
 
-    def _message(self, entries: tuple[Entry, ...], timeout: float) -> dict[str, Any]:
+    def _wire(self, entries: tuple[Entry, ...], timeout: float) -> dict[str, Any]:
         c = self._client
         wire = [{"path": list(e.path), "callback": c._ref(e), "opts": dict(e.opts)} for e in entries]
-        msg: dict[str, Any] = {"type": "disarm", "timeout": timeout, "entries": wire}
+        return {"type": "disarm", "timeout": timeout, "entries": wire}
+
+    def _message(self, entries: tuple[Entry, ...], timeout: float) -> dict[str, Any]:
+        msg = self._wire(entries, timeout)
         P.encode({**msg, "id": 0})  # every limit checked before anything is sent
         return msg
 
