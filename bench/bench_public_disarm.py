@@ -333,6 +333,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--fanout", type=int, default=300, help="fan-out trials per N (default 300)")
     args = ap.parse_args(argv)
     os.environ.setdefault("BEAMBOTS_OPERATOR", "off")  # no socket needed to measure
+    print("load average at start: {:.2f} {:.2f} {:.2f} ({} cores)".format(*os.getloadavg(), os.cpu_count()))
 
     _section(f"1. safety.disarm(robot), {N_ACTUATORS} actuators, routed through the flagged Disarm command")
     lat = bench_latency(args.trials)
@@ -345,7 +346,10 @@ def main(argv: list[str] | None = None) -> None:
     for label, _, _ in PATHS:
         at5 = lat[f"{label}, {loaded}: last callback ran"]
         at1 = lat[f"{label}, {loaded}, 1 ms switch: last callback ran"]
-        print(f"    {label:<20} p50 {handoffs(at5, at1, 50):5.1f}  p99 {handoffs(at5, at1, 99):5.1f}")
+        h50, h99 = handoffs(at5, at1, 50), handoffs(at5, at1, 99)
+        noisy = "  (below zero: this tail is the machine's own load, not the switch interval)" \
+            if min(h50, h99) < 0 else ""
+        print(f"    {label:<20} p50 {h50:5.1f}  p99 {h99:5.1f}{noisy}")
     if pct(g, 99) > 0.015:
         gd = lat[f"guardian direct, {loaded}: last callback ran"]
         print(f"  why: the routed request waits for the disarm command's own thread (the 'direct' rows skip "
@@ -369,6 +373,7 @@ def main(argv: list[str] | None = None) -> None:
         print(goal(f"N={n} median", med, limit_us, "us"))
     if isinstance(beam, str):
         print(f"  BEAM baseline: {beam}")
+    print("\nload average at the end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
 
 
 if __name__ == "__main__":
