@@ -49,6 +49,9 @@ MISSING_PARAMETER = "missing_parameter"
 BUSY = "busy"
 OK = "ok"
 
+# Fields the schema requires that beambots does not measure (their values are fixed).
+UNMEASURED = ("powerSupply",)
+
 # Parameters beambots.forceDisarm requires (an acknowledgement names who and why).
 FORCE_PARAMETERS = ("operator", "reason")
 
@@ -57,6 +60,15 @@ def timestamp(wall: float | None = None) -> str:
     """ISO 8601 UTC with milliseconds: ``2026-12-15T21:40:03.123Z`` (VDA 5050 header)."""
     t = datetime.fromtimestamp(time.time() if wall is None else wall, tz=timezone.utc)
     return t.strftime("%Y-%m-%dT%H:%M:%S.") + f"{t.microsecond // 1000:03d}Z"
+
+
+def parse_timestamp(text: str) -> datetime | None:
+    """A header timestamp as an aware UTC datetime; None when it is not ISO 8601 with a zone."""
+    try:
+        t = datetime.fromisoformat(text.replace("Z", "+00:00") if text.endswith("Z") else text)
+    except ValueError:
+        return None
+    return t.astimezone(timezone.utc) if t.tzinfo is not None else None
 
 
 class Headers:
@@ -148,7 +160,9 @@ def state(header: Mapping[str, Any], snap: Snapshot, actions: Sequence[ActionRec
         "orderId": "", "orderUpdateId": 0, "lastNodeId": "", "lastNodeSequenceId": 0,
         "nodeStates": [], "edgeStates": [], "driving": False, "actionStates": [],
         "instantActionStates": [a.as_json() for a in actions],
-        # beambots measures no battery; a robot on mains reports a full, not charging supply.
+        # Required by the schema, with no value for "unknown": beambots measures no
+        # battery, so it reports a full supply that is not charging (a fleet controller
+        # then sends no charge orders) and names the field in beambots.unmeasured.
         "powerSupply": {"stateOfCharge": 100.0, "charging": False},
         "operatingMode": "AUTOMATIC",
         "errors": errors,
@@ -161,6 +175,7 @@ def state(header: Mapping[str, Any], snap: Snapshot, actions: Sequence[ActionRec
             "fleetEstop": dict(snap.hold) if snap.hold else None,
             "deadman": snap.deadman,
             "connectedSince": snap.connected_since,
+            "unmeasured": list(UNMEASURED),
         },
     }
 
