@@ -78,3 +78,10 @@ def test_console_script_runs():
     exe = Path(sys.executable).with_name("beambots")
     r = subprocess.run([str(exe), "diagram"], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0 and "disarmed --> armed : arm" in r.stdout
+
+
+def test_verify_of_a_bare_module_name_suggests_module_class(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["verify", "myrobot"]) == 2
+    err = capsys.readouterr().err
+    assert "myrobot:RobotClass" in err and "module:Class" in err and "cannot read spec" not in err

@@ -58,6 +58,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.target and not Path(args.target).exists() and looks_like_robot(args.target):
         robot_proofs = _need("beambots_proofs.robot")
         return robot_proofs.main([args.target, *(["--spec", args.spec] if args.spec else [])])
+    if args.target and not Path(args.target).exists() and not args.target.endswith(".toml") \
+            and looks_like_robot(f"{args.target}:Robot"):
+        # A bare dotted name is far more likely a robot module than a spec file.
+        print(f"beambots: verify {args.target}: no such spec file; to prove a robot definition name its "
+              f"class too: beambots verify {args.target}:RobotClass (module:Class)", file=sys.stderr)
+        return 2
     from .spec import load_spec
 
     proofs = _need("beambots_proofs")

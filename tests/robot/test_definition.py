@@ -168,3 +168,19 @@ def test_robot_cannot_be_instantiated_directly():
     R = define()
     with pytest.raises(TypeError, match=r"started with R.start\(\)"):
         R()
+
+
+def test_next_state_not_declared_suggests_declaring_it():
+    with pytest.raises(DefinitionError, match=r"next_state 'waving'.*states = \[State\('waving'\)\]"):
+        define(commands=[Command("wave", handler=Noop, next_state="waving")])
+    # A built-in the robot may not go to gets no hint to declare it (it would clash).
+    with pytest.raises(DefinitionError, match=r"next_state 'executing', which is not idle or a custom state$"):
+        define(commands=[Command("wave", handler=Noop, next_state="executing")])
+
+
+def test_implicit_flags_of_the_builtins_show_on_the_definition():
+    R = define(commands=[Command("arm", handler=Arm, allowed_states=["disarmed"]),
+                         Command("disarm", handler=(Disarm, {}), allowed_states=["idle"])])
+    assert R.definition.arm_command.arm is True and "arm=True" in repr(R.definition.arm_command)
+    assert R.definition.disarm_command.disarm is True
+    assert Command("wave", handler=Noop).arm is False

@@ -144,15 +144,20 @@ class Command:
         object.__setattr__(self, "allowed_states", tuple(self.allowed_states))
         object.__setattr__(self, "handler_cls", h)
         object.__setattr__(self, "params", dict(params))
+        # An arming/disarming handler flags its command: store the flag itself so the
+        # definition (its repr, ``definition.arm_command``) shows what the rules see.
+        object.__setattr__(self, "arm", bool(self.arm or h.arm))
+        object.__setattr__(self, "disarm", bool(self.disarm or h.disarm))
 
     @property
     def is_arm(self) -> bool:
         """Flagged explicitly (``arm=True``) or implicitly (the handler is arming)."""
-        return self.arm or self.handler_cls.arm
+        return self.arm
 
     @property
     def is_disarm(self) -> bool:
-        return self.disarm or self.handler_cls.disarm
+        """Flagged explicitly (``disarm=True``) or implicitly (the handler is disarming)."""
+        return self.disarm
 
     def make_handler(self) -> CommandHandler:
         return self.handler_cls(**self.params)

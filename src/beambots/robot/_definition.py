@@ -20,7 +20,7 @@ says admits none (``disarming``, ``error``: invariant ``no_command_while_disarmi
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -91,9 +91,6 @@ class RobotDefinition:
     def disarm_command(self) -> Command | None:
         return next((c for c in self.commands if c.is_disarm), None)
 
-    def iter_components(self) -> Iterator[ComponentEntry]:
-        return iter(self.components)
-
     @classmethod
     def from_class(cls, robot_cls: type, reserved: frozenset[str] = frozenset()) -> RobotDefinition:
         rname = robot_cls.__dict__.get("name") or _snake(robot_cls.__name__)
@@ -135,8 +132,10 @@ class RobotDefinition:
                         f"{where}: command {c.name!r} allows state {s!r}, but the safety spec admits no "
                         f"command in {s!r} (invariant no_command_while_disarming / no_command_in_error)")
             if c.next_state is not None and c.next_state not in known - _SAFETY_NAMES - {EXECUTING}:
+                hint = ("" if c.next_state in BUILTIN_STATES
+                        else f"; declare it with states = [State({c.next_state!r})]")
                 raise DefinitionError(f"{where}: command {c.name!r} has next_state {c.next_state!r}, which is not "
-                                      "idle or a custom state")
+                                      f"idle or a custom state{hint}")
 
         arms = [c for c in commands if c.is_arm]
         disarms = [c for c in commands if c.is_disarm]
