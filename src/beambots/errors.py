@@ -6,7 +6,7 @@ may want to branch on carries a stable ``code`` string.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 from ._generated import RejectCode
 
@@ -17,7 +17,6 @@ __all__ = [
     "CommandRejected",
     "DefinitionError",
     "SpecError",
-    "ProofFailed",
     "RegistrationError",
     "DriverError",
     "Failed",
@@ -101,20 +100,6 @@ class SpecError(BeambotsError):
         if key:
             where += f": {key}"
         super().__init__(f"{where}: {message}")
-
-
-class ProofFailed(BeambotsError):
-    """A proof obligation does not hold.
-
-    Attributes:
-        obligation: name of the obligation.
-        trace: counterexample as a list of alternating states and events.
-    """
-
-    def __init__(self, obligation: str, trace: Iterable[str], message: str = "") -> None:
-        self.obligation = obligation
-        self.trace = list(trace)
-        super().__init__(f"{obligation} fails: {message} {' '.join(self.trace)}".strip())
 
 
 class RegistrationError(SafetyError):

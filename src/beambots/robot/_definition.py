@@ -197,7 +197,7 @@ class RobotDefinition:
                     raise DefinitionError(f"{where}: duplicate name {p[-1]!r} at path {'/'.join(p)}")
                 paths.add(p)
                 if isinstance(node, ComponentDef):
-                    entries.append(ComponentEntry(p, node, joint if node.kind == "actuator" else joint))
+                    entries.append(ComponentEntry(p, node, joint))
 
         for e in entries:
             # Each component class may refuse a placement it could never disarm under.

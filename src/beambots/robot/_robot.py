@@ -110,10 +110,9 @@ class _ComponentWorker:
             wctx.stopping.wait()
             return
         run(self.cctx)
-        if not wctx.stopping.is_set():
-            # A component whose run() returned has finished its job; it stays
-            # "up" (its disarm registration is kept) until the robot stops.
-            wctx.stopping.wait()
+        # A component whose run() returned has finished its job; it stays "up" (its
+        # disarm registration is kept) until the robot stops.
+        wctx.stopping.wait()
 
     def stop(self, wctx: Any) -> None:
         try:

@@ -6,7 +6,6 @@ z3 and ``generator/`` renders it with jinja2; neither reads the TOML itself.
 
 from ._loader import IDENT as IDENT
 from ._loader import ORACLE_RESERVED as ORACLE_RESERVED
-from ._loader import find_spec_file as find_spec_file
 from ._loader import load_spec as load_spec
 from ._loader import loads_spec as loads_spec
 from ._model import ACTION_ORDERS as ACTION_ORDERS
@@ -21,6 +20,6 @@ from ._model import Outcome as Outcome
 from ._model import Spec as Spec
 from ._model import StateDef as StateDef
 
-__all__ = ["IDENT", "ORACLE_RESERVED", "find_spec_file", "load_spec", "loads_spec", "ACTION_ORDERS", "ACTIONS",
+__all__ = ["IDENT", "ORACLE_RESERVED", "load_spec", "loads_spec", "ACTION_ORDERS", "ACTIONS",
            "EVENT_KINDS", "STATE_KINDS", "ActionDef", "CodeDef", "EventDef", "Invariant", "Outcome", "Spec",
            "StateDef"]

@@ -168,15 +168,6 @@ def _state(name: str, states: list[StateDef]) -> StateDef:
     return next(s for s in states if s.name == name)
 
 
-def find_spec_file(start: str | Path | None = None) -> Path | None:
-    """``spec/safety.toml`` in ``start`` (default: the current folder) or the nearest folder above."""
-    here = Path(start or Path.cwd()).resolve()
-    for d in (here, *here.parents):
-        if (d / "spec" / "safety.toml").is_file():
-            return d / "spec" / "safety.toml"
-    return None
-
-
 def load_spec(path: str | Path) -> Spec:
     """Load and validate a spec file.
 

@@ -134,10 +134,6 @@ class Spec:
         return [self.outcomes[(s, e)] for s in self.state_names for e in self.event_names
                 if self.outcomes[(s, e)].is_transition]
 
-    def rejections(self) -> list[Outcome]:
-        return [self.outcomes[(s, e)] for s in self.state_names for e in self.event_names
-                if not self.outcomes[(s, e)].is_transition]
-
     @property
     def cell_codes(self) -> tuple[str, ...]:
         """Every rejection code a cell uses, sorted and unique."""
