@@ -18,6 +18,7 @@ __all__ = [
     "DefinitionError",
     "SpecError",
     "RegistrationError",
+    "StartFailed",
     "DriverError",
     "Failed",
 ]
@@ -100,6 +101,27 @@ class SpecError(BeambotsError):
         if key:
             where += f": {key}"
         super().__init__(f"{where}: {message}")
+
+
+class StartFailed(BeambotsError):
+    """A robot did not start because one of its components' ``start()`` raised.
+
+    As in OTP, a component that fails while its robot is starting is not retried:
+    the start fails at once, every component already started is stopped, and the
+    robot is not registered. The component's exception is chained as ``__cause__``.
+
+    Attributes:
+        robot: the robot's name.
+        path: the component's path, e.g. ``("controller", "bus")``.
+    """
+
+    def __init__(self, robot: str, path: tuple[str, ...], cause: BaseException) -> None:
+        self.robot = robot
+        self.path = tuple(path)
+        detail = str(cause) or "(no message)"
+        super().__init__(f"robot {robot!r} did not start: component {'/'.join(self.path)} failed to start: "
+                         f"{type(cause).__name__}: {detail}")
+        self.__cause__ = cause
 
 
 class RegistrationError(SafetyError):

@@ -39,7 +39,7 @@ from .._generated import (
     SafetyState,
     step,
 )
-from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError
+from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError, StartFailed
 from ..pubsub import PubSub, Transition
 from ..supervision import ChildSpec, Supervisor
 from ._commands import EXECUTING, IDLE, Command, CommandContext, Result
@@ -98,7 +98,11 @@ class _ComponentWorker:
         self.cctx = ComponentContext(options=d.options, path=self.entry.path, robot=self.robot,
                                      stopping=wctx.stopping, component=self.instance, joint=self.entry.joint)
         self.robot._component_starting(self.entry, self.instance)
-        self.instance.start(self.cctx)
+        try:
+            self.instance.start(self.cctx)
+        except Exception as exc:
+            self.robot._component_start_failed(self.entry, exc)
+            raise
         # Reachable through controller()/component() only once start() returned: a
         # component still starting (or whose start raised) drives no hardware.
         self.robot._component_started(self.entry, self.instance)
@@ -259,7 +263,8 @@ class Robot:
         Raises:
             DefinitionError: called on ``Robot`` itself.
             SafetyError: a robot of that name is already running on the controller.
-            Exception: a component failed to start beyond its supervisor's budget.
+            StartFailed: a component's ``start()`` raised (``.path`` names it, the
+                exception is its ``__cause__``); nothing of the robot is left running.
         """
         if cls is Robot:
             raise DefinitionError("Robot.start(): subclass Robot to define a robot")
@@ -361,14 +366,48 @@ class Robot:
         self._audit_thread.start()
 
     def _boot(self) -> None:
+        """Start the supervision tree; a component whose start() raises fails the start.
+
+        OTP semantics: a child that fails to start while its supervisor is itself
+        starting is not restarted; the supervisor's start fails, and so does its
+        parent's. Here the first failure stops every supervisor of the booting tree
+        (the stops are only requested: the failing worker runs inside the tree), so no
+        level spends its restart budget on it and budgets never multiply across levels.
+        """
         s = self.settings
+        self._boot_failure: tuple[tuple[str, ...], BaseException] | None = None
+        self._booting: list[Supervisor] | None = []
         self._root = Supervisor(
             f"robot:{self.name}",
             [_subtree("topology", self._make_topology)],
             strategy="one_for_one", max_restarts=s.root_max_restarts, max_seconds=s.root_max_seconds,
             on_event=self._on_supervisor_event)
         self._root.monitor(self._on_root_stopped)
-        self._root.start()
+        self._booting.append(self._root)
+        try:
+            self._root.start()
+        finally:
+            with self._lock:
+                self._booting = None
+        failure = self._boot_failure
+        if failure is not None:
+            path, exc = failure
+            log.error("robot %s: component %s failed to start (%s: %s); the robot does not start",
+                      self.name, "/".join(path), type(exc).__name__, exc)
+            raise StartFailed(self.name, path, exc)
+
+    def _component_start_failed(self, entry: ComponentEntry, exc: BaseException) -> None:
+        """A component's start() raised (on its worker's thread): while booting, the
+        first such failure stops the whole booting tree instead of being retried."""
+        with self._lock:
+            booting = self._booting
+            if booting is None or self._boot_failure is not None:
+                return  # a restart after the boot: the supervisors' budgets decide
+            self._boot_failure = (entry.path, exc)
+            sups = list(booting)
+        for sup in sups:
+            # From inside the tree a stop is only requested (it never waits here).
+            sup.stop(timeout=0)
 
     def _make_topology(self) -> Supervisor:
         """Root's factory for the topology supervisor (runs on the root's thread).
@@ -402,8 +441,12 @@ class Robot:
     def _supervisor(self, name: str, children: list[ChildSpec], strategy: str = "one_for_one") -> Supervisor:
         """Every supervisor below the root spends the topology budget from Settings."""
         s = self.settings
-        return Supervisor(name, children, strategy=strategy, max_restarts=s.topology_max_restarts,
-                          max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
+        sup = Supervisor(name, children, strategy=strategy, max_restarts=s.topology_max_restarts,
+                         max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
+        with self._lock:
+            if self._booting is not None:
+                self._booting.append(sup)
+        return sup
 
     def _worker_spec(self, entry: ComponentEntry) -> ChildSpec:
         return ChildSpec(entry.path[-1], lambda: _ComponentWorker(self, entry), restart="permanent",
