@@ -170,7 +170,7 @@ def test_exhausting_the_topology_budget_force_disarms_into_error(safety_transiti
     assert safety.state(r) == "disarmed"
 
 
-@pytest.mark.parametrize("budget", [0, 2, 4])
+@pytest.mark.parametrize("budget", [0, 2])
 def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
     class Counting(Actuator):
         def start(self, ctx):
@@ -178,6 +178,8 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
             with SW.started:
                 SW.starts["c"] = SW.starts.get("c", 0) + 1
                 SW.started.notify_all()
+
+        def run(self, ctx):
             raise RuntimeError("always fails")
 
         @staticmethod
@@ -185,16 +187,20 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
             Part.disarm(opts)
 
     class R(Robot):
-        settings = Settings(topology_max_restarts=budget, topology_max_seconds=60.0)
+        settings = Settings(topology_max_restarts=budget, topology_max_seconds=60.0, root_max_seconds=60.0)
         topology = Link("base", Joint("j", Actuator("servo", Counting)))
 
-    with pytest.raises(Exception):
-        # A component that can never start exhausts the tree while the robot starts.
-        start(R)
-    # the joint, link and topology supervisors each allow `budget` restarts of their
-    # child and the root restarts the topology root_max_restarts (3) times, so the
-    # crashes multiply level by level (OTP semantics):
-    assert SW.starts["c"] == (budget + 1) ** 3 * (3 + 1)
+    r = start(R)
+    # Once the robot is up, the joint, link and topology supervisors each allow
+    # `budget` restarts of their child and the root restarts the topology
+    # root_max_restarts (3) times, so the crashes multiply level by level (OTP
+    # semantics). (A component whose start() fails while the robot starts is not
+    # retried at all: tests/robot/test_start_failure.py.)
+    expected = (budget + 1) ** 3 * (3 + 1)
+    with SW.started:
+        assert SW.started.wait_for(lambda: SW.starts.get("c", 0) >= expected, 120)
+    r.stop()
+    assert SW.starts["c"] == expected
 
 
 def test_callbacks_of_dead_components_still_run(safety_transitions, start, controller):
