@@ -11,6 +11,8 @@ from beambots import Actuator, Controller, Joint, Limits, Link, Robot, Sensor, s
 from beambots.errors import RegistrationError
 from beambots.pubsub import HardwareError
 from beambots.robot import RegistrationAudit
+from beambots.robot._audit import AUDIT_SECONDS
+from beambots.testing import ManualClock
 
 SEEN: dict = {}
 READY = threading.Event()
@@ -110,9 +112,12 @@ def test_registration_audit_reports_a_component_that_never_registers(start, capl
         sensors = [Sensor("imu", Forgetful)]
 
     caplog.set_level(logging.WARNING, logger="beambots.robot")
-    r = start(R)
+    clock = ManualClock()
+    r = start(R, clock=clock)  # the audit runs on this clock: no real second to wait
     sub = r.subscribe(("safety", "audit"))
-    msg = sub.get(timeout=10)
+    assert r.wait_running(30)
+    clock.advance(AUDIT_SECONDS)
+    msg = sub.get(timeout=30)
     assert msg is not None and isinstance(msg.payload, RegistrationAudit)
     assert msg.payload.path == ("sensor", "imu")
     assert "did not register" in caplog.text
@@ -130,3 +135,27 @@ def test_report_error_publishes_and_changes_nothing(start):
     assert isinstance(msg.payload, HardwareError) and msg.payload.path == ("sensor", "faulty")
     assert "NAK" in str(msg.payload.error)
     assert safety.state(r) == "disarmed"
+
+
+def test_registration_audit_on_a_manual_clock_waits_for_the_clock_not_real_time():
+    from beambots.robot._audit import RegistrationAuditor
+
+    clock = ManualClock()
+    reports = []
+    got = threading.Event()
+    audit = RegistrationAuditor("r", lambda rep: (reports.append(rep), got.set()), clock=clock)
+    try:
+        audit.expect(("sensor", "late"), "Late")
+        audit.expect(("sensor", "prompt"), "Prompt")
+        audit.registered(("sensor", "prompt"))
+        clock.advance(AUDIT_SECONDS / 2)
+        audit.expect(("sensor", "later"), "Later")
+        clock.advance(AUDIT_SECONDS / 2)  # "late" is due; "later" has half its time left
+        assert got.wait(30)
+        assert [rep.path for rep in reports] == [("sensor", "late")]
+        got.clear()
+        clock.advance(AUDIT_SECONDS / 2)
+        assert got.wait(30)
+        assert [rep.path for rep in reports] == [("sensor", "late"), ("sensor", "later")]
+    finally:
+        audit.close()

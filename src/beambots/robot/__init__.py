@@ -24,7 +24,7 @@ from ._definition import RobotDefinition as RobotDefinition
 from ._handles import CommandHandle as CommandHandle
 from ._robot import OPERATIONAL_TOPIC as OPERATIONAL_TOPIC
 from ._robot import OperationalTransition as OperationalTransition
-from ._robot import RegistrationAudit as RegistrationAudit
+from ._audit import RegistrationAudit as RegistrationAudit
 from ._robot import Robot as Robot
 from ._settings import Settings as Settings
 from ._topology import Joint as Joint

@@ -1,52 +1,39 @@
 """The ``Robot`` class: definition checked at class creation, runtime at ``start()``.
 
-A running robot is a supervision tree that mirrors its definition::
-
-    robot:<name>                    root (restarts the topology within its budget)
-    └── topology                    Settings.topology_max_restarts / _seconds, rest_for_one
-        ├── controllers             robot-level bus owners (start first: actuators use them)
-        ├── sensors                 robot-level sensors
-        └── link:<root>             one supervisor per link and joint, one_for_one,
-            └── joint:<j1> ...      so an elbow fault never restarts the shoulder
-
-The safety controller is told when the topology supervisor stops for any reason but
-the robot stopping (``topology_down``: every callback runs, the robot goes to
-``error``), and when the root fails (``robot_down``: the same, then the robot is
-forgotten). Commands run on their own threads, owned and joined by the robot.
+The runtime is assembled from one part per concern: the component tree and its
+supervisors (``_tree.py``), arm/disarm routed through flagged commands
+(``_routing.py``) and the registration audit (``_audit.py``). This module holds the
+lifecycle (start, stop, journal), command admission and execution, and the
+operational state. Commands run on their own threads, owned and joined by the robot.
 """
 
 from __future__ import annotations
 
-import inspect
 import logging
-import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar, NoReturn
+from typing import Any, ClassVar
 
-from .. import operator as _operator
 from .. import safety as _safety
 from .._generated import (
     ADMITS_COMMANDS,
     COMMAND_REJECT,
-    FAULT_STATES,
     OPERATIONAL_STATES,
     SAFE_STATES,
-    Event,
     RejectCode,
     SafetyState,
-    step,
 )
-from ..errors import CommandRejected, DefinitionError, DisarmFailed, RegistrationError, SafetyError, StartFailed
+from ..errors import CommandRejected, DefinitionError, SafetyError
 from ..pubsub import PubSub, Transition
-from ..supervision import ChildSpec, Supervisor
+from ..supervision import Supervisor
+from ._audit import RegistrationAuditor
 from ._commands import EXECUTING, IDLE, Command, CommandContext, Result
-from ._components import ComponentContext
-from ._definition import ComponentEntry, RobotDefinition
+from ._definition import RobotDefinition
 from ._handles import CommandHandle
-from ._topology import JointDef, Link
+from ._routing import DISARM_SUPERSEDED, CommandRouting, DirectSafety, RobotSafety
+from ._tree import ComponentTree
 
 log = logging.getLogger("beambots.robot")
 
@@ -67,157 +54,6 @@ class OperationalTransition:
     from_state: str
     to_state: str
 
-AUDIT_SECONDS = 1.0  # a component with a disarm must register within this
-
-
-class RegistrationAudit:
-    """Payload on ``("safety", "audit")``: a component with ``disarm`` did not register."""
-
-    def __init__(self, path: tuple[str, ...], component: str, seconds: float) -> None:
-        self.path = path
-        self.component = component
-        self.seconds = seconds
-
-    def __repr__(self) -> str:
-        return f"RegistrationAudit(path={self.path!r}, component={self.component!r})"
-
-
-class _ComponentWorker:
-    """Adapts a component to the supervision layer's worker protocol."""
-
-    def __init__(self, robot: Robot, entry: ComponentEntry) -> None:
-        self.robot = robot
-        self.entry = entry
-        self.instance: Any = None
-        self.cctx: ComponentContext | None = None
-
-    def start(self, wctx: Any) -> None:
-        """Runs on the supervisor's start path; a raise is a crash."""
-        d = self.entry.definition
-        self.instance = d.impl()
-        self.cctx = ComponentContext(options=d.options, path=self.entry.path, robot=self.robot,
-                                     stopping=wctx.stopping, component=self.instance, joint=self.entry.joint)
-        self.robot._component_starting(self.entry, self.instance)
-        try:
-            self.instance.start(self.cctx)
-        except Exception as exc:
-            self.robot._component_start_failed(self.entry, exc)
-            raise
-        # Reachable through controller()/component() only once start() returned: a
-        # component still starting (or whose start raised) drives no hardware.
-        self.robot._component_started(self.entry, self.instance)
-
-    def run(self, wctx: Any) -> None:
-        """Runs on the component's own thread until it returns, raises or is stopped."""
-        run = getattr(self.instance, "run", None)
-        if run is None:
-            wctx.stopping.wait()
-            return
-        run(self.cctx)
-        # A component whose run() returned has finished its job; it stays "up" (its
-        # disarm registration is kept) until the robot stops.
-        wctx.stopping.wait()
-
-    def stop(self, wctx: Any) -> None:
-        try:
-            stop = getattr(self.instance, "stop", None)
-            if stop is not None and self.cctx is not None:
-                stop(self.cctx)
-        finally:
-            self.robot._component_stopped(self.entry, self.instance)
-
-
-class _DirectSafety:
-    """``ctx.safety`` inside a command handler: flips the state directly (no routing).
-
-    A routed request's cause and the report of the disarm it ran travel on the
-    command's handle, so the caller of ``safety.disarm(robot)`` gets that report and
-    the transition records the caller's cause.
-    """
-
-    def __init__(self, robot: Robot, handle: CommandHandle) -> None:
-        self._robot = robot
-        self._handle = handle
-
-    @property
-    def state(self) -> _safety.SafetyState:
-        return self._robot.safety_controller.state(self._robot.name)
-
-    def arm(self) -> None:
-        h = self._handle
-        with h.flip_lock:
-            if h.abandoned or h.cancelled.is_set():
-                # The routed caller already reported this arm as failed (timeout) or the
-                # command was cancelled: arming now would contradict what it was told.
-                raise SafetyError(RejectCode.COMMAND_CANCELLED, f"robot {self._robot.name}: arm command "
-                                  f"{h.name!r} was cancelled or given up on; not arming", robot=self._robot.name)
-            try:
-                self._robot.safety_controller.flip_arm(self._robot.name, cause=h.cause)
-            except SafetyError as exc:
-                if exc.code in _ARM_SUPERSEDED:
-                    h.superseded = exc  # another arm got there first: not this command's failure
-                else:
-                    h.refused = exc  # a gate, a pre-arm check or the machine said no: the caller gets that code
-                raise
-            h.flipped = True
-
-    def disarm(self, timeout: float | None = None) -> None:
-        h = self._handle
-        with h.flip_lock:
-            try:
-                h.report = self._robot.safety_controller.flip_disarm(
-                    self._robot.name, timeout=timeout if timeout is not None else h.timeout, cause=h.cause)
-            except DisarmFailed:
-                h.flipped = True  # it did flip: to disarming, then to error
-                raise
-            except SafetyError as exc:
-                if exc.code == RejectCode.IN_ERROR:
-                    h.flipped = True  # it flipped; an escalation meanwhile decided error
-                elif exc.code in _DISARM_SUPERSEDED:
-                    h.superseded = exc  # another request is already making the robot safe
-                raise
-            h.flipped = True
-
-
-# Rejections that mean another request already did (or is doing) what a routed
-# arm/disarm asked for: not a failure of this command, so no routing event. For arm:
-# the spec's rejection of arm in an operational state; for disarm: every rejection of
-# disarm (already safe, already being made safe, already in error).
-_ARM_SUPERSEDED = frozenset(step(s, Event.ARM).reject for s in OPERATIONAL_STATES) - {None}
-_DISARM_SUPERSEDED = frozenset(step(s, Event.DISARM).reject for s in SafetyState) - {None}
-
-
-class RobotSafety:
-    """``robot.safety``: read the robot's safety state; arm/disarm through routing."""
-
-    def __init__(self, robot: Robot) -> None:
-        self._robot = robot
-
-    @property
-    def state(self) -> _safety.SafetyState:
-        return self._robot.safety_controller.state(self._robot.name)
-
-    @property
-    def is_armed(self) -> bool:
-        return self._robot.safety_controller.is_armed(self._robot.name)
-
-    def arm(self) -> None:
-        _safety.arm(self._robot)
-
-    def disarm(self, timeout: float | None = None) -> _safety.DisarmReport:
-        return _safety.disarm(self._robot, timeout=timeout)
-
-    def motion_refused(self, path: tuple[str, ...], code: str, message: str) -> None:
-        """An actuator refused a motion (``not_armed``, ``out_of_limits``...): logged at
-        WARNING naming the actuator and the reason, and journaled when a journal is on.
-        Called by the drivers before they raise ``MotionRefused``; never raises."""
-        r = self._robot
-        log.warning("robot %s: actuator %s refused a motion (%s): %s", r.name, "/".join(path), code, message)
-        try:
-            r.safety_controller.record(r.name, "motion_refused", path=path, code=code, message=message)
-        except SafetyError:
-            pass  # the robot is already forgotten: the log line above is all there is
-
 
 def _command_method(command: Command):
     def method(self: Robot, **goal: Any) -> CommandHandle:
@@ -228,7 +64,7 @@ def _command_method(command: Command):
     return method
 
 
-class Robot:
+class Robot(ComponentTree, CommandRouting):
     """Base class of robot definitions.
 
     Subclass it with class attributes ``topology`` (a :class:`Link`), ``controllers``
@@ -253,12 +89,15 @@ class Robot:
     # ----------------------------------------------------------------- lifecycle
     @classmethod
     def start(cls, safety_controller: _safety.SafetyController | None = None, *,
-              name: str | None = None) -> Robot:
+              name: str | None = None, clock: Callable[[], float] | None = None) -> Robot:
         """Start the robot: register it with the safety controller and start its tree.
 
         Args:
             safety_controller: the controller to register with (default: the process-wide one).
             name: the robot's name (default: the definition's, e.g. ``my_robot``).
+            clock: the monotonic clock of the robot's own timers (the registration
+                audit; default ``time.monotonic``). Tests pass a
+                :class:`beambots.testing.ManualClock` and advance it.
 
         Raises:
             DefinitionError: called on ``Robot`` itself.
@@ -274,18 +113,21 @@ class Robot:
         if name in ctl.robots():
             raise SafetyError(RejectCode.ALREADY_REGISTERED, f"robot {name!r} is already running on this safety "
                               "controller; stop it first or start this one with name=...", robot=name)
-        robot._setup(ctl, name)
+        robot._setup(ctl, name, clock)
         try:
             robot._boot()
             # Offer the robot on the operator socket (beambots status / force-disarm);
             # an unsafe runtime folder refuses the start rather than run unreachable.
-            _operator.enroll(robot)
+            from .. import operator  # at first use: importing beambots starts no service
+
+            operator.enroll(robot)
         except BaseException:
             robot._teardown(disarm=True)
             raise
         return robot
 
-    def _setup(self, controller: _safety.SafetyController, name: str) -> None:
+    def _setup(self, controller: _safety.SafetyController, name: str,
+               clock: Callable[[], float] | None = None) -> None:
         d = type(self).definition
         self.name = name
         self.safety_controller = controller
@@ -302,10 +144,10 @@ class Robot:
         self._stopped = False
         self._gone: SafetyState | None = None  # the state robot_down left the robot in (forgotten)
         self._arm_in_flight = False
-        self._audit_cond = threading.Condition()
-        self._audit_due: dict[tuple[str, ...], tuple[float, str]] = {}
         self._root: Supervisor | None = None
         self._topology: tuple[Supervisor, threading.Event] | None = None
+        self._booting: list[Supervisor] | None = None  # every supervisor of the tree, while it starts
+        self._boot_failure: tuple[tuple[str, ...], BaseException] | None = None
         self._guardian: Any = None
         runner = None
         validator = None
@@ -362,221 +204,8 @@ class Robot:
         self._op_lock = threading.Lock()
         self._op_seen = self.operational_state
         self._op_sub = self.pubsub.subscribe_callback(("state_machine",), self._on_safety_transition)
-        self._audit_thread = threading.Thread(target=self._audit_loop, name=f"beambots-audit:{name}", daemon=True)
-        self._audit_thread.start()
-
-    def _boot(self) -> None:
-        """Start the supervision tree; a component whose start() raises fails the start.
-
-        OTP semantics: a child that fails to start while its supervisor is itself
-        starting is not restarted; the supervisor's start fails, and so does its
-        parent's. Here the first failure stops every supervisor of the booting tree
-        (the stops are only requested: the failing worker runs inside the tree), so no
-        level spends its restart budget on it and budgets never multiply across levels.
-        """
-        s = self.settings
-        self._boot_failure: tuple[tuple[str, ...], BaseException] | None = None
-        self._booting: list[Supervisor] | None = []
-        self._root = Supervisor(
-            f"robot:{self.name}",
-            [_subtree("topology", self._make_topology)],
-            strategy="one_for_one", max_restarts=s.root_max_restarts, max_seconds=s.root_max_seconds,
-            on_event=self._on_supervisor_event)
-        self._root.monitor(self._on_root_stopped)
-        self._booting.append(self._root)
-        try:
-            self._root.start()
-        finally:
-            with self._lock:
-                self._booting = None
-        failure = self._boot_failure
-        if failure is not None:
-            path, exc = failure
-            log.error("robot %s: component %s failed to start (%s: %s); the robot does not start",
-                      self.name, "/".join(path), type(exc).__name__, exc)
-            raise StartFailed(self.name, path, exc)
-
-    def _component_start_failed(self, entry: ComponentEntry, exc: BaseException) -> None:
-        """A component's start() raised (on its worker's thread): while booting, the
-        first such failure stops the whole booting tree instead of being retried."""
-        with self._lock:
-            booting = self._booting
-            if booting is None or self._boot_failure is not None:
-                return  # a restart after the boot: the supervisors' budgets decide
-            self._boot_failure = (entry.path, exc)
-            sups = list(booting)
-        for sup in sups:
-            # From inside the tree a stop is only requested (it never waits here).
-            sup.stop(timeout=0)
-
-    def _make_topology(self) -> Supervisor:
-        """Root's factory for the topology supervisor (runs on the root's thread).
-
-        A topology that failed is restarted only after the controller has run every
-        disarm callback and parked the robot in error: the monitor runs after the
-        root is told, so the factory waits for it rather than let restarted
-        components race the disarm.
-        """
-        prev = self._topology
-        if prev is not None and not prev[1].wait(self.settings.disarm_timeout * 2 + 5.0):
-            log.critical("robot %s: topology_down handling still running after %.1f s; restarting the "
-                         "topology anyway", self.name, self.settings.disarm_timeout * 2 + 5.0)
-        d = type(self).definition
-        children: list[ChildSpec] = []
-        ctrls = [e for e in d.components if e.path[0] == "controller"]
-        sens = [e for e in d.components if e.path[0] == "sensor"]
-        # Bus owners first: rest_for_one restarts the actuators that use a restarted bus.
-        if ctrls:
-            children.append(_subtree("controllers", lambda: self._group("controllers", ctrls)))
-        if sens:
-            children.append(_subtree("sensors", lambda: self._group("sensors", sens)))
-        if d.topology is not None:
-            children.append(_subtree(f"link:{d.topology.name}", lambda: self._node_supervisor(d.topology, ())))
-        sup = self._supervisor("topology", children, strategy="rest_for_one")
-        handled = threading.Event()
-        self._topology = (sup, handled)
-        sup.monitor(lambda info: self._on_topology_stopped(info, handled))
-        return sup
-
-    def _supervisor(self, name: str, children: list[ChildSpec], strategy: str = "one_for_one") -> Supervisor:
-        """Every supervisor below the root spends the topology budget from Settings."""
-        s = self.settings
-        sup = Supervisor(name, children, strategy=strategy, max_restarts=s.topology_max_restarts,
-                         max_seconds=s.topology_max_seconds, on_event=self._on_supervisor_event)
-        with self._lock:
-            if self._booting is not None:
-                self._booting.append(sup)
-        return sup
-
-    def _worker_spec(self, entry: ComponentEntry) -> ChildSpec:
-        return ChildSpec(entry.path[-1], lambda: _ComponentWorker(self, entry), restart="permanent",
-                         shutdown_timeout=self.settings.component_shutdown_timeout)
-
-    def _group(self, name: str, entries: list[ComponentEntry]) -> Supervisor:
-        return self._supervisor(name, [self._worker_spec(e) for e in entries])
-
-    def _node_supervisor(self, node: Link | JointDef, prefix: tuple[str, ...]) -> Supervisor:
-        """One supervisor per link and joint, mirroring the topology."""
-        path = prefix + (node.name,)
-        by_path = {e.path: e for e in type(self).definition.components}
-        children: list[ChildSpec] = []
-        for child in node.children:
-            if isinstance(child, (Link, JointDef)):
-                children.append(_subtree(f"{_node_kind(child)}:{child.name}",
-                                         lambda c=child: self._node_supervisor(c, path)))
-            else:
-                children.append(self._worker_spec(by_path[path + (child.name,)]))
-        return self._supervisor(f"{_node_kind(node)}:{'/'.join(path)}", children)
-
-    # ------------------------------------------------------------ supervision hooks
-    def _on_topology_stopped(self, info: Any, handled: threading.Event) -> None:
-        """Monitor callback (runs on the stopping topology supervisor's thread)."""
-        try:
-            if self._stopping.is_set() or info.normal:
-                return  # the robot itself is stopping: not a failure
-            log.critical("robot %s: topology supervisor stopped (%s); running every disarm callback",
-                         self.name, info.reason)
-            try:
-                self.safety_controller.topology_down(self.name, info.reason)
-            except SafetyError as exc:  # robot already forgotten
-                log.error("robot %s: topology_down not applied: %s", self.name, exc)
-        finally:
-            handled.set()
-
-    def _on_root_stopped(self, info: Any) -> None:
-        if self._stopping.is_set() or info.normal:
-            return
-        log.critical("robot %s: root supervisor failed (%s); spec event robot_down, then the robot is "
-                     "forgotten", self.name, info.reason)
-        self._stopping.set()
-        ctl = self.safety_controller
-        try:
-            state = ctl.state(self.name)
-            self._gone = step(state, Event.ROBOT_DOWN).target or state
-            ctl.robot_down(self.name, info.reason)
-        except SafetyError as exc:
-            log.error("robot %s: robot_down not applied: %s", self.name, exc)
-
-    def _on_supervisor_event(self, event: Any) -> None:
-        self.pubsub.publish(("supervisor", type(event).__name__), event)
-
-    # -------------------------------------------------------------- components
-    def _component_started(self, entry: ComponentEntry, instance: Any) -> None:
-        with self._running_cond:
-            self._instances[entry.path] = instance
-            self._running_cond.notify_all()
-
-    def _component_starting(self, entry: ComponentEntry, instance: Any) -> None:
-        """The audit clock starts when start() begins (within AUDIT_SECONDS of starting)."""
-        if _static_disarm(type(instance)) is not None:
-            with self._audit_cond:
-                self._audit_due[entry.path] = (time.monotonic() + AUDIT_SECONDS, type(instance).__qualname__)
-                self._audit_cond.notify()
-
-    def _component_stopped(self, entry: ComponentEntry, instance: Any) -> None:
-        # A stopped component is no longer reachable through controller()/component():
-        # nothing may drive hardware through an instance whose thread has ended.
-        with self._running_cond:
-            if self._instances.get(entry.path) is instance:
-                del self._instances[entry.path]
-            self._running_cond.notify_all()
-
-    def wait_running(self, timeout: float | None = None) -> bool:
-        """Wait until every component of the definition is running (e.g. after a restart).
-
-        Returns:
-            True when all are up, False if ``timeout`` passed first.
-        """
-        want = {e.path for e in type(self).definition.components}
-        with self._running_cond:
-            return self._running_cond.wait_for(lambda: want <= self._instances.keys(), timeout)
-
-    def _register_component_disarm(self, cctx: ComponentContext, opts: Mapping[str, Any] | None) -> None:
-        cls = type(cctx.component)
-        disarm = _static_disarm(cls)
-        if disarm is None:
-            raise RegistrationError(f"component {'/'.join(cctx.path)} ({cls.__qualname__}) has no "
-                                    "@staticmethod disarm(opts) to register", robot=self.name)
-        self.safety_controller.register(self.name, cctx.path, disarm, opts)
-        with self._audit_cond:
-            self._audit_due.pop(cctx.path, None)
-
-    def _audit_loop(self) -> None:
-        """The registration audit (its own thread, joined on stop)."""
-        with self._audit_cond:
-            while not self._stopped:
-                now = time.monotonic()
-                for path, (due, comp) in list(self._audit_due.items()):
-                    if due <= now:
-                        del self._audit_due[path]
-                        log.warning("robot %s: component %s (%s) implements disarm but did not register it "
-                                    "within %.1f s of starting: the controller cannot make its hardware safe",
-                                    self.name, "/".join(path), comp, AUDIT_SECONDS)
-                        self.pubsub.publish(("safety", "audit"), RegistrationAudit(path, comp, AUDIT_SECONDS))
-                wait = min((due for due, _ in self._audit_due.values()), default=now + 3600) - now
-                self._audit_cond.wait(max(wait, 0.001))
-
-    def _report_error(self, path: tuple[str, ...], error: object) -> None:
-        self.safety_controller.report_error(self.name, path, error)
-
-    def controller(self, name: str) -> Any:
-        """The running robot-level controller component called ``name``.
-
-        Raises:
-            LookupError: no such controller, or it is not running right now.
-        """
-        inst = self._instances.get(("controller", name))
-        if inst is None:
-            raise LookupError(f"robot {self.name}: no running controller {name!r} "
-                              f"(defined: {[c.name for c in type(self).definition.controllers]})")
-        return inst
-
-    def component(self, path: tuple[str, ...]) -> Any:
-        """The running component instance at ``path`` (LookupError if none)."""
-        inst = self._instances.get(tuple(path))
-        if inst is None:
-            raise LookupError(f"robot {self.name}: no running component at {'/'.join(path)}")
-        return inst
+        self._audit = RegistrationAuditor(
+            name, lambda report: self.pubsub.publish(("safety", "audit"), report), clock=clock)
 
     def emergency_disarm(self, *, cause: str = "estop", reason: object = None,
                          timeout: float | None = None) -> None:
@@ -592,7 +221,7 @@ class Robot:
         except SafetyError as exc:
             # Another request got there first (or escalated meanwhile): the robot is
             # already leaving armed, which is all an emergency disarm asks for.
-            if exc.code not in _DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
+            if exc.code not in DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
                 raise
 
     # ---------------------------------------------------------------- commands
@@ -706,7 +335,7 @@ class Robot:
         exc: BaseException | None = None
         try:
             handler = cmd.make_handler()
-            value = handler.run(goal, CommandContext(self, cmd, handle.cancelled, _DirectSafety(self, handle)))
+            value = handler.run(goal, CommandContext(self, cmd, handle.cancelled, DirectSafety(self, handle)))
         except BaseException as e:  # the handle carries it to the caller
             exc = e
         d = type(self).definition
@@ -755,153 +384,6 @@ class Robot:
         except SafetyError:
             return False  # forgotten (robot_down)
 
-    # ----------------------------------------------------------------- router
-    # The Router and RobotHooks seams of the safety controller: arm/disarm routed
-    # through the flagged commands (docs/design.md "The flow of a disarm request").
-    @property
-    def routes_arm(self) -> bool:
-        return type(self).definition.arm_command is not None
-
-    @property
-    def routes_disarm(self) -> bool:
-        return type(self).definition.disarm_command is not None
-
-    def prearm_blockers(self) -> list[str]:
-        """Every failing pre-arm check's reason (all of them, not the first)."""
-        reasons: list[str] = []
-        for check in type(self).definition.prearm_checks:
-            label = getattr(check, "__name__", repr(check))
-            try:
-                r = check(self)
-            except Exception as exc:  # a broken check blocks arming; never passes silently
-                reasons.append(f"{label}: raised {type(exc).__name__}: {exc}")
-                continue
-            if r is None or r is True:
-                continue
-            reasons.append(f"{label}: {'failed' if r is False else r}")
-        return reasons
-
-    def route_arm(self, timeout: float | None, cause: str) -> None:
-        cmd = type(self).definition.arm_command
-        assert cmd is not None
-        with self._lock:
-            # Two routed arms at once: the second is not a failure of the arm command
-            # (it would find the robot "executing"); it is told an arm is in flight.
-            if self._arm_in_flight:
-                raise SafetyError(RejectCode.BUSY, f"robot {self.name}: an arm command is already running",
-                                  robot=self.name)
-            self._arm_in_flight = True
-        try:
-            self._route(cmd, Event.ARM, timeout, cause)
-        finally:
-            with self._lock:
-                self._arm_in_flight = False
-
-    def route_disarm(self, timeout: float, cause: str) -> _safety.DisarmReport:
-        cmd = type(self).definition.disarm_command
-        assert cmd is not None
-        ctl = self.safety_controller
-        if ctl.is_stopping(self.name):
-            # The stop disarms the robot itself and command supervision is going down:
-            # join that disarm instead of failing for want of a command.
-            return ctl.await_stop(self.name, _wait_for(timeout))
-        handle = self._route(cmd, Event.DISARM, timeout, cause)
-        if handle is None:
-            return ctl.await_stop(self.name, _wait_for(timeout))
-        report = handle.report
-        if report is None:  # the handler flipped, then something else ran the callbacks
-            report = ctl.last_report(self.name)
-        assert report is not None
-        return report
-
-    def _route(self, cmd: Command, event: Event, timeout: float | None, cause: str) -> CommandHandle | None:
-        """Run flagged command ``cmd`` for ``event``; its handler flips the state.
-
-        Returns:
-            The finished handle, or None when a disarm met the robot stopping.
-        """
-        ctl = self.safety_controller
-        before_flip = Event.ARM_COMMAND_FAILED if event is Event.ARM else Event.DISARM_COMMAND_FAILED
-        # The machine answers first: a request it rejects never runs a command
-        # (``safety.arm`` on an armed robot is ``already_armed``, not a routing failure).
-        state = ctl.state(self.name)
-        reject = step(state, event).reject
-        if reject is not None:
-            raise SafetyError(reject, f"robot {self.name}: {event.value} refused in state {state}: "
-                              f"{reject.value}", robot=self.name)
-        if event is Event.ARM:
-            # Pre-arm checks refuse before the arm command runs, with every reason at once.
-            # They run again at the flip: conditions can change while the arm command
-            # works (homing takes seconds; a battery sags), and the flip is what makes
-            # hardware live.
-            blockers = self.prearm_blockers()
-            if blockers:
-                raise SafetyError(RejectCode.PREARM_FAILED, f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
-                                  robot=self.name, reason=blockers)
-        goal = {"timeout": timeout} if event is Event.DISARM and timeout is not None else {}
-        try:
-            handle = self._execute(cmd.name, goal, cause=cause, timeout=timeout if event is Event.DISARM else None)
-        except CommandRejected as exc:
-            if exc.code == RejectCode.STOPPING:
-                if event is Event.DISARM:
-                    return None  # the stop's own disarm answers (route_disarm)
-                raise SafetyError(RejectCode.STOPPING, f"robot {self.name}: arm refused: {exc}", robot=self.name,
-                                  reason=exc) from exc
-            if exc.code in COMMAND_REJECT.values():
-                # Another request put the robot where it admits no command since the
-                # check above: its outcome stands; answer with the machine's code.
-                now = ctl.admission_state(self.name)
-                code = step(now, event).reject or exc.code
-                raise SafetyError(code, f"robot {self.name}: {event.value} refused: {exc}", robot=self.name,
-                                  reason=exc) from exc
-            self._routing_failed(before_flip, cmd, exc, "refused before the flip")
-        wait = cmd.timeout if cmd.timeout is not None else _wait_for(timeout)
-        try:
-            handle.result(wait)
-        except BaseException as exc:
-            with handle.flip_lock:  # waits for a flip in progress, so it is classified right
-                if not handle.flipped:
-                    handle.abandoned = True
-            if isinstance(exc, TimeoutError):
-                handle.cancel()
-            if handle.superseded is not None:
-                if event is Event.DISARM and ctl.is_stopping(self.name):
-                    return None  # superseded by the stop's own disarm: it answers
-                raise handle.superseded from exc
-            if handle.refused is not None and not handle.flipped:
-                raise handle.refused from exc
-            if not handle.flipped:
-                self._routing_failed(before_flip, cmd, exc, "failed before the flip")
-            ctl.fire_routing(self.name, Event.COMMAND_FAILED_AFTER_FLIP, cause=cause, reason=exc)
-            raise
-        if not handle.flipped:
-            if event is Event.DISARM and ctl.is_stopping(self.name):
-                return None
-            self._routing_failed(before_flip, cmd, "returned without flipping the safety state", "did not flip")
-        return handle
-
-    def _routing_failed(self, event: Event, cmd: Command, reason: object, what: str) -> NoReturn:
-        """A flagged command failed before its flip: fire ``event`` and raise its code."""
-        message = f"robot {self.name}: {cmd.name!r} command {what}: {reason!r}"
-        code = RejectCode(event.value)
-        try:
-            self.safety_controller.fire_routing(self.name, event, cause="command", reason=reason)
-        except SafetyError as exc:
-            # arm_command_failed is always a rejection (state unchanged); say it plainly.
-            raise SafetyError(code, message, robot=self.name, reason=reason) from exc
-        raise SafetyError(code, message, robot=self.name, reason=reason) from (
-            reason if isinstance(reason, BaseException) else None)
-
-    def cancel_commands(self) -> None:
-        """Action ``cancel_commands``: a transition is leaving the operational state.
-
-        Runs under the controller's write lock for this robot; only sets events.
-        """
-        with self._lock:
-            self._op = type(self).definition.initial_state
-            for handle, cmd in list(self._running.values()):
-                if cmd.handler_cls.cancel_on_disarm:
-                    handle.cancel()
 
     # ----------------------------------------------------------------- pub/sub
     def subscribe(self, prefix: tuple[str, ...] = (), maxsize: int = 1024) -> Any:
@@ -920,7 +402,11 @@ class Robot:
         self._teardown(disarm=self._gone is None, timeout=timeout)
 
     def _teardown(self, *, disarm: bool, timeout: float | None = None) -> None:
-        _operator.withdraw(self)
+        import sys
+
+        operator = sys.modules.get("beambots.operator")
+        if operator is not None:  # never imported: nothing was enrolled
+            operator.withdraw(self)
         self._stopping.set()
         ctl = self.safety_controller
         # Only our own record: after robot_down forgot us, a newer robot may own the name.
@@ -945,11 +431,8 @@ class Robot:
                 log.error("robot %s: command thread %s did not return on stop; abandoned", self.name, t.name)
         if self._root is not None:
             self._root.stop(timeout if timeout is not None else self.settings.component_shutdown_timeout * 4)
-        with self._audit_cond:
-            self._stopped = True
-            self._audit_cond.notify_all()
-        if self._audit_thread is not threading.current_thread():
-            self._audit_thread.join(5.0)
+        self._stopped = True
+        self._audit.close()
         watch = self._journal_watch
         if watch is not None and watch is not threading.current_thread():
             watch.join(self.settings.disarm_timeout * 2 + 5.0)
@@ -1000,32 +483,6 @@ class Robot:
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {getattr(self, 'name', '?')}>"
 
-
-def _wait_for(timeout: float | None) -> float | None:
-    """How long a routed caller waits for its command: the disarm timeout plus a
-    margin, or forever for no (or an infinite) timeout."""
-    if timeout is None or not math.isfinite(timeout):
-        return None
-    return timeout + 1.0
-
-
-def _subtree(child_id: str, factory: Any) -> ChildSpec:
-    # Supervisor children get no shutdown timeout: their own children's bound them (OTP).
-    return ChildSpec(child_id, factory, restart="permanent", shutdown_timeout=None)
-
-
-def _node_kind(node: Link | JointDef) -> str:
-    return "link" if isinstance(node, Link) else "joint"
-
-
-def _static_disarm(cls: type) -> Any:
-    try:
-        attr = inspect.getattr_static(cls, "disarm")
-    except AttributeError:
-        return None
-    if isinstance(attr, staticmethod):
-        return getattr(cls, "disarm")
-    return None
 
 
 _RESERVED = frozenset(n for n in dir(Robot) if not n.startswith("__")) | frozenset(
