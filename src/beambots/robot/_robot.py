@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar
 
 from .. import safety as _safety
+from ..fleet import _hook as _fleet
 from .._generated import (
     ADMITS_COMMANDS,
     COMMAND_REJECT,
@@ -121,6 +122,9 @@ class Robot(ComponentTree, CommandRouting):
             from .. import operator  # at first use: importing beambots starts no service
 
             operator.enroll(robot)
+            # The fleet link (when Settings.fleet or BEAMBOTS_FLEET_URL names one) runs on
+            # its own threads and connects in the background: the start never waits on it.
+            robot.fleet_link = _fleet.attach(robot)
         except BaseException:
             robot._teardown(disarm=True)
             raise
@@ -149,6 +153,7 @@ class Robot(ComponentTree, CommandRouting):
         self._booting: list[Supervisor] | None = None  # every supervisor of the tree, while it starts
         self._boot_failure: tuple[tuple[str, ...], BaseException] | None = None
         self._guardian: Any = None
+        self.fleet_link: Any = None
         runner = None
         validator = None
         journal = None
@@ -417,6 +422,9 @@ class Robot(ComponentTree, CommandRouting):
                 ctl.stop_robot(self.name, cause="shutdown")
             except SafetyError as exc:
                 log.error("robot %s: disarm on stop: %s", self.name, exc)
+        # After the disarm, so the fleet sees the final state, then OFFLINE.
+        _fleet.detach(self.fleet_link)
+        self.fleet_link = None
         with self._lock:
             for handle, _ in self._running.values():
                 handle.cancel()
