@@ -1,20 +1,37 @@
 """beambots: a formally checked safety layer for Python robots.
 
-Layout (data flows top to bottom, DESIGN.md "Layers"):
+Every module, by who uses it (docs/design.md "Layers"; data flows top to bottom).
 
-- ``spec/safety.toml`` → ``beambots.spec`` (strict loader, model) → ``proofs/`` (z3)
-  and ``generator/`` (jinja2) → ``beambots._generated`` (the table-driven machine);
-- ``beambots.safety``: the SafetyController (state per robot, disarm executor, registry);
+Runtime services (what a running robot uses):
+
+- ``beambots._generated``: the table-driven safety machine generated from
+  ``spec/safety.toml`` (states, events, codes, ``step``); never edited by hand;
+- ``beambots.safety``: the SafetyController (state per robot, disarm executor,
+  registry, arm gates, shutdown hooks);
 - ``beambots.supervision``: OTP-style supervisors with restart budgets;
-- ``beambots.robot``: the Robot DSL, definition checks, runtime and command routing;
+- ``beambots.robot``: the Robot DSL, definition checks, the component tree, command
+  routing and the registration audit (``beambots.commands``: the built-in Arm/Disarm);
 - ``beambots.pubsub``: hierarchical topics, non-blocking publish;
-- ``beambots.hardware``: PCA9685 (smbus2), Dynamixel 2.0/1.0 and Feetech (pyserial), GPIO
-  (gpiozero, gpiod), CAN (python-can), heartbeat, e-stop;
-- ``beambots.guardian`` / ``beambots.journal``: disarm from another process, a crash-proof record;
-- ``beambots.testing``: simulators and fakes for robot builders' own tests;
-- ``beambots.fleet``: robots on an MQTT broker (VDA 5050): fleet e-stop, network deadman;
-- ``beambots.cli``: the ``beambots`` command.
+- ``beambots.errors``: every error beambots raises;
+- ``beambots.hardware``: PCA9685 (smbus2), Dynamixel 2.0/1.0 and Feetech (pyserial),
+  GPIO (gpiozero, gpiod), CAN (python-can), heartbeat, e-stop;
+- ``beambots.guardian``: the process that disarms when the robot's process is gone;
+- ``beambots.journal``: the crash-proof SQLite record of every safety decision;
+- ``beambots.operator``: the per-process operator socket (status, arm, force-disarm);
+- ``beambots.fleet``: a robot on an MQTT broker, speaking VDA 5050 (extra ``fleet``).
 
+Tools (for robot builders, operators and maintainers; no robot needs them):
+
+- ``beambots.cli`` (with ``beambots._cli_ops``): the ``beambots`` command;
+- ``beambots.testing``: simulators and fakes for robot builders' own tests;
+- ``beambots.demo``: ``beambots demo``, the whole system on a simulated arm;
+- ``beambots.spec``: the spec's strict loader and neutral model (read by ``proofs/``
+  and ``generator/``, which live beside the package and ship as
+  ``beambots_proofs`` / ``beambots_generator``);
+- ``beambots.specdiff``: ``beambots spec-diff``, what a spec change does;
+- ``beambots._resources``: where the spec and generated files are (checkout or installed).
+
+Importing beambots starts nothing: hooks, threads and sockets belong to first use.
 The names below are the public surface; tests outside this repo call them.
 """
 

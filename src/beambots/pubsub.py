@@ -4,7 +4,7 @@ Topics are tuples of strings (``("state_machine",)``, ``("safety", "error")``). 
 subscription names a prefix and receives every message whose topic starts with it;
 the empty prefix ``()`` receives everything.
 
-Publishing never blocks the safety path (DESIGN.md "Runtime semantics": the controller
+Publishing never blocks the safety path (docs/design.md: the controller
 publishes while it holds a robot's write lock):
 
 * queue subscribers have a bounded queue; when it is full the OLDEST message is

@@ -10,6 +10,7 @@ operational state. Commands run on their own threads, owned and joined by the ro
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -407,8 +408,6 @@ class Robot(ComponentTree, CommandRouting):
         self._teardown(disarm=self._gone is None, timeout=timeout)
 
     def _teardown(self, *, disarm: bool, timeout: float | None = None) -> None:
-        import sys
-
         operator = sys.modules.get("beambots.operator")
         if operator is not None:  # never imported: nothing was enrolled
             operator.withdraw(self)
