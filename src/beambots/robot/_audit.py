@@ -111,7 +111,7 @@ class RegistrationAuditor:
                 self._cond.wait(max(wait, 0.001))
 
     def _report(self, path: tuple[str, ...], comp: str) -> None:
-        log.warning("robot %s: component %s (%s) implements disarm but did not register it within %.1f s of "
+        log.warning("robot %r: component %s (%s) implements disarm but did not register it within %.1f s of "
                     "starting: the controller cannot make its hardware safe",
                     self._robot, "/".join(path), comp, self._seconds)
         self._publish(RegistrationAudit(path, comp, self._seconds))

@@ -33,6 +33,7 @@ from ..supervision import Supervisor
 from ._audit import RegistrationAuditor
 from ._commands import EXECUTING, IDLE, Command, CommandContext, Result
 from ._definition import RobotDefinition
+from . import _journal_note
 from ._handles import CommandHandle
 from ._routing import DISARM_SUPERSEDED, CommandRouting, DirectSafety, RobotSafety
 from ._tree import ComponentTree
@@ -126,6 +127,8 @@ class Robot(ComponentTree, CommandRouting):
             # The fleet link (when Settings.fleet or BEAMBOTS_FLEET_URL names one) runs on
             # its own threads and connects in the background: the start never waits on it.
             robot.fleet_link = _fleet.attach(robot)
+            # Found by `beambots journal --robot NAME` even after this process is gone.
+            _journal_note.note(name, cls.definition.settings.journal)
         except BaseException:
             robot._teardown(disarm=True)
             raise
@@ -221,7 +224,7 @@ class Robot(ComponentTree, CommandRouting):
         """
         if self.safety_controller.state(self.name) not in OPERATIONAL_STATES:
             return
-        log.warning("robot %s: emergency disarm (%s) %s", self.name, cause, reason or "")
+        log.warning("robot %r: emergency disarm (%s) %s", self.name, cause, reason or "")
         try:
             self.safety_controller.flip_disarm(self.name, timeout=timeout, cause=cause)
         except SafetyError as exc:
@@ -293,18 +296,18 @@ class Robot(ComponentTree, CommandRouting):
         try:
             cmd = d.command(name)
         except KeyError:
-            raise CommandRejected(RejectCode.UNKNOWN_COMMAND, f"robot {self.name}: unknown command {name!r} "
+            raise CommandRejected(RejectCode.UNKNOWN_COMMAND, f"robot {self.name!r}: unknown command {name!r} "
                                   f"(commands: {', '.join(d.command_names) or 'none'})", command=name) from None
         with self._lock:
             if self._stopping.is_set():
-                raise CommandRejected(RejectCode.STOPPING, f"robot {self.name}: stopping; command {name!r} "
+                raise CommandRejected(RejectCode.STOPPING, f"robot {self.name!r}: stopping; command {name!r} "
                                       "refused", command=name)
             # Admission is the spec's: the state a transition under way leads to (set
             # before its first action) or the state, and its refusal code
             # (invariant no_command_while_disarming).
             s = self.safety_controller.admission_state(self.name)
             if s not in ADMITS_COMMANDS:
-                raise CommandRejected(COMMAND_REJECT[s], f"robot {self.name} is {s.value}; command {name!r} "
+                raise CommandRejected(COMMAND_REJECT[s], f"robot {self.name!r} is {s.value}; command {name!r} "
                                       f"refused ({COMMAND_REJECT[s].value})", command=name)
             op = self._op_for(s)
             # "executing" is shown over the state a command started in. The disarm
@@ -314,7 +317,7 @@ class Robot(ComponentTree, CommandRouting):
             admitted = op in cmd.allowed_states or (
                 cmd.is_disarm and op == EXECUTING and underlying in cmd.allowed_states)
             if not admitted:
-                raise CommandRejected(RejectCode.NOT_ALLOWED, f"robot {self.name}: command {name!r} is not "
+                raise CommandRejected(RejectCode.NOT_ALLOWED, f"robot {self.name!r}: command {name!r} is not "
                                       f"allowed in state {op!r} (allowed: {', '.join(cmd.allowed_states)})",
                                       command=name)
             limit = d.category_limits.get(cmd.category, 1)
@@ -322,7 +325,7 @@ class Robot(ComponentTree, CommandRouting):
             # The flagged arm/disarm commands are the safety path: a concurrency limit
             # must never stand between a running motion and its disarm.
             if busy >= limit and not (cmd.is_arm or cmd.is_disarm):
-                raise CommandRejected(RejectCode.BUSY, f"robot {self.name}: command {name!r} refused: category "
+                raise CommandRejected(RejectCode.BUSY, f"robot {self.name!r}: command {name!r} refused: category "
                                       f"{cmd.category!r} already runs {busy} of {limit}", command=name)
             handle = CommandHandle(name, cause=cause, timeout=timeout)
             started_from = underlying if op == EXECUTING else op
@@ -371,7 +374,7 @@ class Robot(ComponentTree, CommandRouting):
             except SafetyError:
                 pass  # forgotten (robot_down): nothing more to publish
         if exc is not None:
-            log.info("robot %s: command %s failed: %r", self.name, cmd.name, exc)
+            log.info("robot %r: command %s failed: %r", self.name, cmd.name, exc)
         handle._finish(value, exc)
 
     def _safety_state_shown(self, name: str) -> bool:
@@ -420,7 +423,7 @@ class Robot(ComponentTree, CommandRouting):
             try:
                 ctl.stop_robot(self.name, cause="shutdown")
             except SafetyError as exc:
-                log.error("robot %s: disarm on stop: %s", self.name, exc)
+                log.error("robot %r: disarm on stop: %s", self.name, exc)
         # After the disarm, so the fleet sees the final state, then OFFLINE.
         _fleet.detach(self.fleet_link)
         self.fleet_link = None
@@ -435,7 +438,7 @@ class Robot(ComponentTree, CommandRouting):
                 continue  # stop() called from a command handler: that thread finishes after us
             t.join(max(0.0, deadline - time.monotonic()))
             if t.is_alive():
-                log.error("robot %s: command thread %s did not return on stop; abandoned", self.name, t.name)
+                log.error("robot %r: command thread %s did not return on stop; abandoned", self.name, t.name)
         if self._root is not None:
             self._root.stop(timeout if timeout is not None else self.settings.component_shutdown_timeout * 4)
         self._stopped = True
@@ -446,7 +449,7 @@ class Robot(ComponentTree, CommandRouting):
         if self._guardian is not None:
             self._guardian.clean_stop(self.name)
         if ctl.owns(self.name, self):
-            log.critical("robot %s: stopped while %s; it stays registered with the safety controller",
+            log.critical("robot %r: stopped while %s; it stays registered with the safety controller",
                          self.name, ctl.state(self.name).value)
         if self._guardian is not None:
             self._guardian.close()
@@ -470,7 +473,7 @@ class Robot(ComponentTree, CommandRouting):
             running = self._journal_watch
             if running is not None and running.is_alive():
                 return
-            log.critical("robot %s: the journal failed while armed (%s); disarming", self.name, error)
+            log.critical("robot %r: the journal failed while armed (%s); disarming", self.name, error)
             self._journal_watch = threading.Thread(target=self._disarm_for_journal, name=f"beambots-journal-lost:"
                                                    f"{self.name}", daemon=True)
             self._journal_watch.start()
@@ -479,7 +482,7 @@ class Robot(ComponentTree, CommandRouting):
         try:
             self.safety_controller.disarm(self.name, cause="journal_lost", direct=True)
         except SafetyError as exc:
-            log.error("robot %s: disarm after the journal failed: %s", self.name, exc)
+            log.error("robot %r: disarm after the journal failed: %s", self.name, exc)
 
     def __enter__(self) -> Robot:
         return self

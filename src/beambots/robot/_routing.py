@@ -48,7 +48,7 @@ class DirectSafety:
             if h.abandoned or h.cancelled.is_set():
                 # The routed caller already reported this arm as failed (timeout) or the
                 # command was cancelled: arming now would contradict what it was told.
-                raise SafetyError(RejectCode.COMMAND_CANCELLED, f"robot {self._robot.name}: arm command "
+                raise SafetyError(RejectCode.COMMAND_CANCELLED, f"robot {self._robot.name!r}: arm command "
                                   f"{h.name!r} was cancelled or given up on; not arming", robot=self._robot.name)
             try:
                 self._robot.safety_controller.flip_arm(self._robot.name, cause=h.cause)
@@ -111,7 +111,7 @@ class RobotSafety:
         WARNING naming the actuator and the reason, and journaled when a journal is on.
         Called by the drivers before they raise ``MotionRefused``; never raises."""
         r = self._robot
-        log.warning("robot %s: actuator %s refused a motion (%s): %s", r.name, "/".join(path), code, message)
+        log.warning("robot %r: actuator %s refused a motion (%s): %s", r.name, "/".join(path), code, message)
         try:
             r.safety_controller.record(r.name, "motion_refused", path=path, code=code, message=message)
         except SafetyError:
@@ -154,7 +154,7 @@ class CommandRouting:
             # Two routed arms at once: the second is not a failure of the arm command
             # (it would find the robot "executing"); it is told an arm is in flight.
             if self._arm_in_flight:
-                raise SafetyError(RejectCode.BUSY, f"robot {self.name}: an arm command is already running",
+                raise SafetyError(RejectCode.BUSY, f"robot {self.name!r}: an arm command is already running",
                                   robot=self.name)
             self._arm_in_flight = True
         try:
@@ -193,8 +193,9 @@ class CommandRouting:
         state = ctl.state(self.name)
         reject = step(state, event).reject
         if reject is not None:
-            raise SafetyError(reject, f"robot {self.name}: {event.value} refused in state {state}: "
-                              f"{reject.value}", robot=self.name)
+            # Worded as the controller words the same refusal of a direct request.
+            raise SafetyError(reject, f"robot {self.name!r}: cannot {event.value} while {state.value} "
+                              f"({reject.value})", robot=self.name)
         if event is Event.ARM:
             # Pre-arm checks refuse before the arm command runs, with every reason at once.
             # They run again at the flip: conditions can change while the arm command
@@ -202,7 +203,7 @@ class CommandRouting:
             # hardware live.
             blockers = self.prearm_blockers()
             if blockers:
-                raise SafetyError(RejectCode.PREARM_FAILED, f"robot {self.name}: cannot arm: {'; '.join(blockers)}",
+                raise SafetyError(RejectCode.PREARM_FAILED, f"robot {self.name!r}: cannot arm: {'; '.join(blockers)}",
                                   robot=self.name, reason=blockers)
         goal = {"timeout": timeout} if event is Event.DISARM and timeout is not None else {}
         try:
@@ -211,14 +212,14 @@ class CommandRouting:
             if exc.code == RejectCode.STOPPING:
                 if event is Event.DISARM:
                     return None  # the stop's own disarm answers (route_disarm)
-                raise SafetyError(RejectCode.STOPPING, f"robot {self.name}: arm refused: {exc}", robot=self.name,
+                raise SafetyError(RejectCode.STOPPING, f"robot {self.name!r}: arm refused: {exc}", robot=self.name,
                                   reason=exc) from exc
             if exc.code in COMMAND_REJECT.values():
                 # Another request put the robot where it admits no command since the
                 # check above: its outcome stands; answer with the machine's code.
                 now = ctl.admission_state(self.name)
                 code = step(now, event).reject or exc.code
-                raise SafetyError(code, f"robot {self.name}: {event.value} refused: {exc}", robot=self.name,
+                raise SafetyError(code, f"robot {self.name!r}: {event.value} refused: {exc}", robot=self.name,
                                   reason=exc) from exc
             self._routing_failed(before_flip, cmd, exc, "refused before the flip")
         wait = cmd.timeout if cmd.timeout is not None else wait_for(timeout)
@@ -248,7 +249,7 @@ class CommandRouting:
 
     def _routing_failed(self, event: Event, cmd: Command, reason: object, what: str) -> NoReturn:
         """A flagged command failed before its flip: fire ``event`` and raise its code."""
-        message = f"robot {self.name}: {cmd.name!r} command {what}: {reason!r}"
+        message = f"robot {self.name!r}: {cmd.name!r} command {what}: {reason!r}"
         code = RejectCode(event.value)
         try:
             self.safety_controller.fire_routing(self.name, event, cause="command", reason=reason)

@@ -112,7 +112,7 @@ class ComponentTree:
         failure = self._boot_failure
         if failure is not None:
             path, exc = failure
-            log.error("robot %s: component %s failed to start (%s: %s); the robot does not start",
+            log.error("robot %r: component %s failed to start (%s: %s); the robot does not start",
                       self.name, "/".join(path), type(exc).__name__, exc)
             raise StartFailed(self.name, path, exc)
 
@@ -139,7 +139,7 @@ class ComponentTree:
         """
         prev = self._topology
         if prev is not None and not prev[1].wait(self.settings.disarm_timeout * 2 + 5.0):
-            log.critical("robot %s: topology_down handling still running after %.1f s; restarting the "
+            log.critical("robot %r: topology_down handling still running after %.1f s; restarting the "
                          "topology anyway", self.name, self.settings.disarm_timeout * 2 + 5.0)
         d = type(self).definition
         children: list[ChildSpec] = []
@@ -194,19 +194,19 @@ class ComponentTree:
         try:
             if self._stopping.is_set() or info.normal:
                 return  # the robot itself is stopping: not a failure
-            log.critical("robot %s: topology supervisor stopped (%s); running every disarm callback",
+            log.critical("robot %r: topology supervisor stopped (%s); running every disarm callback",
                          self.name, info.reason)
             try:
                 self.safety_controller.topology_down(self.name, info.reason)
             except SafetyError as exc:  # robot already forgotten
-                log.error("robot %s: topology_down not applied: %s", self.name, exc)
+                log.error("robot %r: topology_down not applied: %s", self.name, exc)
         finally:
             handled.set()
 
     def _on_root_stopped(self, info: Any) -> None:
         if self._stopping.is_set() or info.normal:
             return
-        log.critical("robot %s: root supervisor failed (%s); spec event robot_down, then the robot is "
+        log.critical("robot %r: root supervisor failed (%s); spec event robot_down, then the robot is "
                      "forgotten", self.name, info.reason)
         self._stopping.set()
         ctl = self.safety_controller
@@ -215,7 +215,7 @@ class ComponentTree:
             self._gone = step(state, Event.ROBOT_DOWN).target or state
             ctl.robot_down(self.name, info.reason)
         except SafetyError as exc:
-            log.error("robot %s: robot_down not applied: %s", self.name, exc)
+            log.error("robot %r: robot_down not applied: %s", self.name, exc)
 
     def _on_supervisor_event(self, event: Any) -> None:
         self.pubsub.publish(("supervisor", type(event).__name__), event)
@@ -269,7 +269,7 @@ class ComponentTree:
         """
         inst = self._instances.get(("controller", name))
         if inst is None:
-            raise LookupError(f"robot {self.name}: no running controller {name!r} "
+            raise LookupError(f"robot {self.name!r}: no running controller {name!r} "
                               f"(defined: {[c.name for c in type(self).definition.controllers]})")
         return inst
 
@@ -277,7 +277,7 @@ class ComponentTree:
         """The running component instance at ``path`` (LookupError if none)."""
         inst = self._instances.get(tuple(path))
         if inst is None:
-            raise LookupError(f"robot {self.name}: no running component at {'/'.join(path)}")
+            raise LookupError(f"robot {self.name!r}: no running component at {'/'.join(path)}")
         return inst
 
 
