@@ -31,14 +31,13 @@ from typing import TypeVar
 import z3
 
 from beambots.errors import SpecError
-from beambots.spec import Spec
+from beambots.spec import DEFAULT_DEPTH, Spec
 
 from . import _closed_world as world
 from ._encoding import (ACKNOWLEDGE, CANCEL_COMMANDS, NO_OUTCOME, RUN_CALLBACKS, Claim, EdgePath, Encoding,
                         MissingVocabulary, format_trace)
 from ._temporal import bmc_armed_after_error, check_induction
 
-DEFAULT_DEPTH = 12
 
 Verdict = tuple[bool, list[str], str]
 """(holds, trace, message) as returned by an obligation's query."""

@@ -17,6 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .errors import BeambotsError, SpecError
+from .spec import DEFAULT_DEPTH
 
 def _spec_path(arg: str | None) -> Path:
     """The spec a command works on: ``arg``, else the checkout's ``spec/safety.toml``
@@ -211,7 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "With module:RobotClass, prove that robot's definition together with the spec.")
     v.add_argument("target", nargs="?", help="spec file (default: spec/safety.toml) or module:RobotClass")
     v.add_argument("--spec", help="with module:RobotClass, the safety spec to check it against")
-    v.add_argument("--depth", type=int, default=12, help="bounded model-checking depth (default 12)")
+    v.add_argument("--depth", type=int, default=DEFAULT_DEPTH,
+                   help=f"bounded model-checking depth (default {DEFAULT_DEPTH})")
     v.add_argument("--no-drift", action="store_true", help="skip the generated-code drift check")
     v.add_argument("--equivalents", metavar="PATH",
                    help="the reviewed list of harmless mutants (default: equivalent-mutants.toml beside the spec)")

@@ -10,6 +10,7 @@ from ._loader import load_spec as load_spec
 from ._loader import loads_spec as loads_spec
 from ._model import ACTION_ORDERS as ACTION_ORDERS
 from ._model import ACTIONS as ACTIONS
+from ._model import DEFAULT_DEPTH as DEFAULT_DEPTH
 from ._model import ActionDef as ActionDef
 from ._model import CodeDef as CodeDef
 from ._model import EVENT_KINDS as EVENT_KINDS
@@ -20,6 +21,6 @@ from ._model import Outcome as Outcome
 from ._model import Spec as Spec
 from ._model import StateDef as StateDef
 
-__all__ = ["IDENT", "ORACLE_RESERVED", "load_spec", "loads_spec", "ACTION_ORDERS", "ACTIONS",
+__all__ = ["IDENT", "ORACLE_RESERVED", "load_spec", "loads_spec", "ACTION_ORDERS", "ACTIONS", "DEFAULT_DEPTH",
            "EVENT_KINDS", "STATE_KINDS", "ActionDef", "CodeDef", "EventDef", "Invariant", "Outcome", "Spec",
            "StateDef"]

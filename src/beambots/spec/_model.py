@@ -16,6 +16,11 @@ ACTIONS = ("run_callbacks", "acknowledge", "cancel_commands")
 #: after the other, in the order the cell lists them).
 ACTION_ORDERS = ("listed",)
 
+#: The bound of the temporal proof obligations (bounded model checking): at least 12
+#: steps, enough for every path the spec can take (docs/proofs.md). One value for
+#: ``beambots verify``, ``beambots spec-diff`` and ``proofs/``.
+DEFAULT_DEPTH = 12
+
 
 @dataclass(frozen=True)
 class StateDef:
