@@ -229,10 +229,6 @@ class Encoding:
     def true(self) -> z3.BoolRef:
         return z3.BoolVal(True, self.ctx)
 
-    def all_of(self, fs: Iterable[z3.BoolRef]) -> z3.BoolRef:
-        fs = list(fs)
-        return z3.And(fs) if fs else z3.BoolVal(True, self.ctx)
-
     def any_of(self, fs: Iterable[z3.BoolRef]) -> z3.BoolRef:
         fs = list(fs)
         return z3.Or(fs) if fs else z3.BoolVal(False, self.ctx)
