@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -123,6 +124,9 @@ def _common(p: argparse.ArgumentParser) -> None:
                    help="the robot process to talk to, when robots of the same name run in several")
     p.add_argument("--timeout", type=float, default=30.0, metavar="SECONDS",
                    help="how long to wait for the robot process to answer (default 30)")
+    p.add_argument("--user", metavar="USER",
+                   help="operate the robots of this user (name or uid; root only): looks in their runtime "
+                        "folder, /run/user/<uid>/beambots or /tmp/beambots-<uid>")
 
 
 def _run(args: argparse.Namespace, body: Any) -> int:
@@ -141,8 +145,23 @@ def _run(args: argparse.Namespace, body: Any) -> int:
 
 
 # ------------------------------------------------------------------ locating robots
+def _user_uid(user: str | None) -> int | None:
+    """The uid ``--user`` names (None without it); only root may name another user."""
+    import pwd
+
+    if user is None:
+        return None
+    try:
+        uid = int(user) if user.isdigit() else pwd.getpwnam(user).pw_uid
+    except KeyError:
+        raise _Fail(2, f"--user {user!r}: no such user") from None
+    if uid != os.geteuid() and os.geteuid() != 0:
+        raise _Fail(2, f"--user {user!r}: only root may operate another user's robots")
+    return uid
+
+
 def _gather(args: argparse.Namespace) -> tuple[Path, list[op.ProcessStatus]]:
-    d = op.runtime_dir()
+    d = op.runtime_dir(_user_uid(getattr(args, "user", None)))
     procs = op.status_all(d, timeout=args.timeout)
     if getattr(args, "pid", None) is not None:
         procs = [p for p in procs if p.pid == args.pid]
@@ -323,13 +342,11 @@ def _force_disarm(args: argparse.Namespace) -> int:
 
 
 def cmd_journal(args: argparse.Namespace) -> int:
-    """``beambots journal``: delegates to :func:`beambots.journal.journal_main`."""
+    """``beambots journal``: delegates to :func:`beambots.journal.journal_main` (reads read-only)."""
     return _run(args, _journal)
 
 
 def _journal(args: argparse.Namespace) -> int:
-    import os
-
     from .journal import journal_main
 
     path = args.journal or os.environ.get("BEAMBOTS_JOURNAL")

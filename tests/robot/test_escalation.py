@@ -129,10 +129,12 @@ class Steady(Actuator):
 def test_exhausting_a_subtree_leaves_siblings_running(start):
     # The elbow's joint supervisor tolerates 1 restart; its second crash takes the
     # elbow subtree down, and the upper link restarts it: the shoulder is untouched.
+    # Two restarts below the topology stay within its shared budget of 3.
     Elbow = _crashing("elbow", crash_runs=2)
 
     class R(Robot):
-        settings = Settings(topology_max_restarts=1, topology_max_seconds=60.0)
+        settings = Settings(supervisor_max_restarts=1, supervisor_max_seconds=60.0,
+                            topology_max_restarts=3, topology_max_seconds=60.0)
         topology = Link("base",
                         Joint("shoulder", Actuator("servo", Steady, name="shoulder"),
                               Link("upper", Joint("elbow", Actuator("servo", Elbow)))))
@@ -191,12 +193,12 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
         topology = Link("base", Joint("j", Actuator("servo", Counting)))
 
     r = start(R)
-    # Once the robot is up, the joint, link and topology supervisors each allow
-    # `budget` restarts of their child and the root restarts the topology
-    # root_max_restarts (3) times, so the crashes multiply level by level (OTP
-    # semantics). (A component whose start() fails while the robot starts is not
-    # retried at all: tests/robot/test_start_failure.py.)
-    expected = (budget + 1) ** 3 * (3 + 1)
+    # Once the robot is up, every restart below the topology is charged to its
+    # budget, so each topology incarnation ends after `budget + 1` crashes whatever
+    # the depth, and the root restarts the topology root_max_restarts (3) times.
+    # (A component whose start() fails while the robot starts is not retried at
+    # all: tests/robot/test_start_failure.py.)
+    expected = (budget + 1) * (3 + 1)
     with SW.started:
         assert SW.started.wait_for(lambda: SW.starts.get("c", 0) >= expected, 120)
     r.stop()

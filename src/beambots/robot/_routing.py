@@ -223,6 +223,8 @@ class CommandRouting:
                                   reason=exc) from exc
             self._routing_failed(before_flip, cmd, exc, "refused before the flip")
         wait = cmd.timeout if cmd.timeout is not None else wait_for(timeout)
+        if wait is not None and not math.isfinite(wait):
+            wait = None  # Command(timeout=inf): threading accepts only a finite wait
         try:
             handle.result(wait)
         except BaseException as exc:
