@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from . import operator as op
+from .errors import with_code
 
 # Server codes that mean "your request or your access is wrong", not "the safety
 # system said no": exit 2. Every other error code is a refusal: exit 1.
@@ -140,7 +141,7 @@ def _run(args: argparse.Namespace, body: Any) -> int:
             print(f"beambots {args.command}: no running robot found in {exc.path} (the folder does not exist)",
                   file=sys.stderr)
             return 1
-        print(f"beambots {args.command}: {exc} [code: {exc.code}]", file=sys.stderr)
+        print(f"beambots {args.command}: {with_code(str(exc), exc.code)}", file=sys.stderr)
         return 2
 
 
@@ -198,7 +199,11 @@ def _send(args: argparse.Namespace, proc: op.ProcessStatus, msg: dict[str, Any])
         return resp
     err = resp.get("error") or {}
     code = err.get("code", "unknown")
-    lines = [f"robot {args.robot!r} (pid {proc.pid}): {err.get('message', 'refused')} [code: {code}]"]
+    message = str(err.get("message", "refused"))
+    # The robot's own message names it already; say who once, and the code once.
+    for prefix in (f"robot {args.robot!r}: ", f"robot {args.robot}: "):
+        message = message.removeprefix(prefix)
+    lines = [f"robot {args.robot!r} (pid {proc.pid}): {with_code(message, code)}"]
     for f in err.get("failures") or []:
         lines.append(f"  {f['path']}: {f['kind']} ({f['detail']})")
     st = err.get("status")
@@ -352,22 +357,40 @@ def _journal(args: argparse.Namespace) -> int:
     path = args.journal or os.environ.get("BEAMBOTS_JOURNAL")
     if not path:
         path = _running_journal(args)
+    if not path and args.robot:
+        path = _noted_journal(args.robot)
     argv = [*(["--journal", path] if path else []), *(["--robot", args.robot] if args.robot else []),
             *(["--since", args.since] if args.since else []), *(["--json"] if args.json else [])]
     return journal_main(argv)
 
 
 def _running_journal(args: argparse.Namespace) -> str | None:
-    """The one journal the running robots write, if they agree on one."""
+    """The one journal the running robots write, if they agree on one.
+
+    Raises:
+        _Fail: they write several, or robot ``--robot`` is running without a journal.
+    """
     try:
         procs = op.status_all(op.runtime_dir())
     except op.OperatorError:
         return None
-    paths = sorted({r["journal"] for p in procs for r in p.robots
-                    if r.get("journal") and (args.robot is None or r.get("name") == args.robot)})
+    mine = [(p, r) for p in procs for r in p.robots if args.robot is None or r.get("name") == args.robot]
+    paths = sorted({r["journal"] for _, r in mine if r.get("journal")})
     if len(paths) > 1:
         raise _Fail(2, f"running robots write {len(paths)} journals ({', '.join(paths)}); pick one with --journal")
+    if not paths and args.robot and mine:
+        p, _ = mine[0]
+        raise _Fail(1, f"robot {args.robot!r} (pid {p.pid}) is running without a journal "
+                    "(its Settings(journal=...) is not set): there is nothing to print")
     return paths[0] if paths else None
+
+
+def _noted_journal(robot: str) -> str | None:
+    """The journal robot ``robot`` last ran with, as it noted it in the runtime folder
+    (found after a crash, when no running process can be asked)."""
+    from .robot._journal_note import noted
+
+    return noted(robot)
 
 
 def cmd_guardian(args: argparse.Namespace) -> int:

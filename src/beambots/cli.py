@@ -9,14 +9,13 @@ Newcomers: ``demo``. Exit codes: 0 ok, 1 a check failed / request refused,
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from .errors import BeambotsError, SpecError
+from .errors import BeambotsError, SpecError, with_code
 from .spec import DEFAULT_DEPTH
 
 def _spec_path(arg: str | None) -> Path:
@@ -255,16 +254,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _error_line(exc: BaseException) -> str:
-    """The message of ``exc`` with its code, said once: a message that already names
-    its code (``... (already_armed)``) gets no ``[code: ...]`` tail repeating it."""
-    message = str(exc)
-    code = getattr(exc, "code", None)
-    if not code or re.search(rf"\b{re.escape(str(code))}\b", message):
-        return message
-    return f"{message} [code: {code}]"
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -274,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"beambots: {exc}", file=sys.stderr)
         return 2
     except BeambotsError as exc:
-        print(f"beambots: {_error_line(exc)}", file=sys.stderr)
+        print(f"beambots: {with_code(str(exc), getattr(exc, 'code', None))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

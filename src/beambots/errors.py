@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from ._generated import RejectCode
 
 __all__ = [
+    "with_code",
     "BeambotsError",
     "SafetyError",
     "DisarmFailed",
@@ -22,6 +23,22 @@ __all__ = [
     "DriverError",
     "Failed",
 ]
+
+
+def with_code(message: str, code: object) -> str:
+    """``message`` ending in ``[code: CODE]`` once: a message that already ends by
+    naming its code (``... (already_armed)``, ``...: already_armed``) loses that tail,
+    so scripts find the code in one place and people do not read it twice."""
+    if not code:
+        return message
+    code = str(code)
+    if message.endswith(f"[code: {code}]"):
+        return message
+    for tail in (f" ({code})", f": {code}"):
+        if message.endswith(tail):
+            message = message[: -len(tail)]
+            break
+    return f"{message} [code: {code}]"
 
 
 class BeambotsError(Exception):
