@@ -665,7 +665,17 @@ def _after_fork_in_child() -> None:
         _server = None
 
 
-os.register_at_fork(after_in_child=_after_fork_in_child)
+_hooks_installed = False
+
+
+def _install_hooks() -> None:
+    """The fork and exit hooks, installed with the first server (under ``_lock``):
+    importing this module changes nothing about the process."""
+    global _hooks_installed
+    if not _hooks_installed:
+        os.register_at_fork(after_in_child=_after_fork_in_child)
+        atexit.register(_at_exit)
+        _hooks_installed = True
 
 
 def _at_exit() -> None:
@@ -676,9 +686,6 @@ def _at_exit() -> None:
             srv._remove_own_socket(srv.path)
         except OperatorError:
             pass
-
-
-atexit.register(_at_exit)
 
 
 def enroll(robot: Any) -> Path | None:
@@ -700,6 +707,7 @@ def enroll(robot: Any) -> Path | None:
         return None
     with _lock:
         if _server is None:
+            _install_hooks()
             srv = _Server(check_runtime_dir(runtime_dir(), create=True))
             srv.start()
             _server = srv

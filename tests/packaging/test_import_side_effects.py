@@ -25,9 +25,10 @@ atexit.register, os.register_at_fork = on_exit, on_fork
 import beambots
 from beambots import Robot, Command, Settings, safety  # the public surface, as a user imports it
 import beambots.robot, beambots.errors, beambots.pubsub, beambots.spec, beambots.supervision
+import beambots.operator, beambots.journal, beambots.guardian  # services: hooks at first use, not import
 print(json.dumps({"hooks": sorted({h for h in hooks if h[1].startswith("beambots")}),
                   "threads": [t.name for t in threading.enumerate() if t is not threading.main_thread()],
-                  "operator": "beambots.operator" in sys.modules}))
+}))
 """
 
 
@@ -35,4 +36,4 @@ def test_importing_beambots_registers_no_hooks_and_starts_no_threads(tmp_path):
     out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, cwd=tmp_path,
                          timeout=120, check=True).stdout
     seen = json.loads(out.strip().splitlines()[-1])
-    assert seen == {"hooks": [], "threads": [], "operator": False}, seen
+    assert seen == {"hooks": [], "threads": []}, seen
