@@ -19,7 +19,8 @@ Runtime services (what a running robot uses):
 - ``beambots.journal``: the crash-proof SQLite record of every safety decision;
 - ``beambots.operator``: the per-process operator socket (status, arm, force-disarm);
 - ``beambots.fleet``: a robot on an MQTT broker, speaking VDA 5050 (extra ``fleet``);
-- ``beambots._sockets``: Unix-socket helpers shared by the operator socket and the guardian.
+- ``beambots._wire``: the wire rules the operator socket and the guardian share (strict JSON lines,
+  names, peer credentials).
 
 Tools (for robot builders, operators and maintainers; no robot needs them):
 

@@ -40,7 +40,6 @@ import re
 import select
 import socket
 import stat
-import struct
 import threading
 import time
 from collections.abc import Mapping
@@ -48,7 +47,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ._sockets import connect_unix
+from ._wire import NAME, connect_unix, loads_line, peer_credentials
 from .errors import BeambotsError, DisarmFailed, SafetyError
 
 __all__ = [
@@ -67,12 +66,12 @@ MAX_PENDING = 64  # connections still sending their request; past that the oldes
 BACKLOG = 128  # kernel queue of connections not yet accepted (the accept thread drains it at once)
 REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
 MAX_DEPTH = 2  # JSON nesting of a request: one flat object
+RESPONSE_DEPTH = 16  # of a response: a status needs 5
 JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
-NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")  # robot names on the wire
+NAME_RE = NAME  # robot names on the wire: the guardian's rule
 TEXT_LIMITS = {"operator": 128, "reason": 1024}
 SOCKET_RE = re.compile(r"([1-9][0-9]{0,9})\.sock")
 _SUN_PATH_MAX = 107  # sizeof(sockaddr_un.sun_path) - 1 on Linux
-_UCRED = struct.Struct("3i")  # struct ucred {pid_t pid; uid_t uid; gid_t gid;} on Linux
 _ENV_DISABLE = "BEAMBOTS_OPERATOR"
 
 
@@ -165,12 +164,6 @@ def socket_path(directory: Path, pid: int) -> Path:
     return directory / f"{pid}.sock"
 
 
-def _peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
-    # The kernel records (pid, uid, gid) at connect(): a client cannot forge them.
-    pid, uid, gid = _UCRED.unpack(sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _UCRED.size))
-    return pid, uid, gid
-
-
 def _user_name(uid: int) -> str:
     try:
         return pwd.getpwuid(uid).pw_name
@@ -179,19 +172,6 @@ def _user_name(uid: int) -> str:
 
 
 # ----------------------------------------------------------------------- requests
-def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in pairs:
-        if k in out:
-            raise ValueError(f"duplicate key {k!r}")
-        out[k] = v
-    return out
-
-
-def _no_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
-
-
 _ALLOWED_KEYS = {
     "status": ({"op"}, {"robot"}),
     "arm": ({"op", "robot"}, set()),
@@ -208,19 +188,9 @@ def parse_request(line: bytes) -> dict[str, Any]:
             the key and what was expected.
     """
     try:
-        text = line.decode("utf-8")
-    except UnicodeDecodeError:
-        raise ValueError("request is not UTF-8") from None
-    from .guardian._protocol import json_depth
-
-    depth = json_depth(text)
-    if depth > MAX_DEPTH:
-        # json.loads recurses once per level: refuse before it can raise RecursionError.
-        raise ValueError(f"request nested {depth} levels deep; a request is one flat JSON object")
-    try:
-        msg = json.loads(text, object_pairs_hook=_no_duplicates, parse_constant=_no_constant)
+        msg = loads_line(line, max_depth=MAX_DEPTH)  # the guardian reads its lines the same way
     except ValueError as exc:
-        raise ValueError(f"request is not valid JSON: {exc}") from None
+        raise ValueError(f"request is {exc}") from None
     if not isinstance(msg, dict):
         raise ValueError(f"request must be a JSON object, got {type(msg).__name__}")
     op = msg.get("op")
@@ -495,7 +465,7 @@ class _Server:
                 log.error("operator: accept failed; no longer serving %s", self.path, exc_info=True)
                 return False
             try:
-                _pid, uid, _gid = _peer_credentials(conn)
+                _pid, uid, _gid = peer_credentials(conn)
             except OSError:
                 conn.close()  # gone before we could ask who it was
                 continue
@@ -839,9 +809,10 @@ def request(path: Path, msg: Mapping[str, Any], *, timeout: float = 30.0) -> dic
         raise OperatorError("bad_response", f"{path}: the robot process closed the connection without an "
                             "answer", path=path)
     try:
-        resp = json.loads(buf.split(b"\n", 1)[0])
+        # Read by the same strict rules as a request: a duplicate "ok" is not an answer.
+        resp = loads_line(buf.split(b"\n", 1)[0], max_depth=RESPONSE_DEPTH)
     except ValueError as exc:
-        raise OperatorError("bad_response", f"{path}: response is not JSON: {exc}", path=path) from exc
+        raise OperatorError("bad_response", f"{path}: response is {exc}", path=path) from exc
     if not isinstance(resp, dict) or not isinstance(resp.get("ok"), bool):
         raise OperatorError("bad_response", f"{path}: response is not an operator answer: {resp!r:.200}",
                             path=path)

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from beambots._generated import RejectCode
-from beambots._sockets import connect_unix
+from beambots._wire import connect_unix
 from beambots.errors import DisarmFailed, RegistrationError, SafetyError
 from beambots.journal import jsonable
 from beambots.safety import Blocker, CallbackResult, DisarmReport, Entry, ThreadExecutor

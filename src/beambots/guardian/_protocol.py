@@ -26,11 +26,11 @@ import json
 import math
 import re
 import socket
-import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
 from beambots._generated import Event, SafetyState
+from beambots._wire import NAME, json_depth, loads_line, peer_credentials
 from beambots.journal import KINDS as _JOURNAL_KINDS
 from beambots.safety._executor import EXCEPTION, RETURNED_ERROR, TIMEOUT
 
@@ -43,7 +43,6 @@ MAX_LINE = 256 * 1024  # bytes, newline excluded: generous for opts, bounded for
 MAX_ENTRIES = 4096
 MAX_DEPTH = 32  # JSON nesting: our messages need 4; opts get the rest
 MAX_SECONDS = 3600.0  # the longest timeout or window the wire carries (checked before sending)
-NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")
 CALLBACK_REF = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*"
                           r"(\.[A-Za-z_][A-Za-z0-9_]*)*")
 # The vocabulary comes from the generated machine, the journal and the executor, never
@@ -218,15 +217,10 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     """
     if len(line) > MAX_LINE:
         raise ProtocolError(f"line of {len(line)} bytes exceeds the {MAX_LINE}-byte limit")
-    # Counting brackets in C first keeps the exact scan off ordinary messages.
-    depth = json_depth(line) if line.count(b"[") + line.count(b"{") > MAX_DEPTH else 0
-    if depth > MAX_DEPTH:
-        # json.loads recurses once per level: a 2 KB line of brackets would raise
-        # RecursionError (not a ValueError) in the reader thread.
-        raise ProtocolError(f"JSON nested {depth} levels deep; the limit is {MAX_DEPTH}")
     try:
-        msg = json.loads(line.decode("utf-8"), parse_constant=_no_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
+        # The shared strict reader: nesting bounded before parsing, duplicate keys refused.
+        msg = loads_line(line, max_depth=MAX_DEPTH)
+    except ValueError as exc:
         raise ProtocolError(f"not a JSON line: {exc}") from None
     if not isinstance(msg, dict):
         raise ProtocolError(f"expected a JSON object, got {type(msg).__name__}")
@@ -239,37 +233,6 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     if why:
         raise ProtocolError(f"{mtype}: {why}")
     return msg
-
-
-def json_depth(data: bytes | str) -> int:
-    """The deepest bracket nesting of a JSON text, counted without parsing it.
-
-    Brackets inside strings do not count (escaped quotes are skipped). Linear time, no
-    recursion: safe on any input, so it can run before the recursive parser.
-    """
-    text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
-    depth = deepest = 0
-    in_string = escaped = False
-    for ch in text:
-        if in_string:
-            if escaped:
-                escaped = False
-            elif ch == "\\":
-                escaped = True
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-        elif ch in "[{":
-            depth += 1
-            deepest = max(deepest, depth)
-        elif ch in "]}":
-            depth -= 1
-    return deepest
-
-
-def _no_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not JSON")
 
 
 def encode(msg: Mapping[str, Any]) -> bytes:
@@ -323,17 +286,3 @@ class LineReader:
             if not data:
                 return None
             self._buf += data
-
-
-_UCRED = struct.Struct("3i")  # struct ucred {pid_t pid; uid_t uid; gid_t gid;} on Linux
-
-
-def peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
-    """``(pid, uid, gid)`` of the process that connected (or created) the peer socket.
-
-    Linux ``SO_PEERCRED``: the kernel records the credentials at ``connect()``, so a
-    client cannot forge them with its messages.
-    """
-    raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, _UCRED.size)
-    pid, uid, gid = _UCRED.unpack(raw)
-    return pid, uid, gid
