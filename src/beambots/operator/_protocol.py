@@ -1,0 +1,101 @@
+"""The operator protocol: its limits, its errors and the strict request schema."""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping
+from typing import Any
+
+from .._wire import NAME, loads_line
+from ..errors import BeambotsError
+
+OPS = ("status", "arm", "disarm", "force_disarm")
+MAX_REQUEST = 4096  # bytes, newline included: every legal request fits many times over
+MAX_RESPONSE = 4 * 1024 * 1024  # a status of many robots with long failure details
+MAX_CONNECTIONS = 8  # requests running at once (disarm never counts: it always runs)
+MAX_PENDING = 64  # connections still sending their request; past that the oldest is dropped
+BACKLOG = 128  # kernel queue of connections not yet accepted (the accept thread drains it at once)
+REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
+MAX_DEPTH = 2  # JSON nesting of a request: one flat object
+RESPONSE_DEPTH = 16  # of a response: a status needs 5
+JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
+NAME_RE = NAME  # robot names on the wire: the guardian's rule
+TEXT_LIMITS = {"operator": 128, "reason": 1024}
+SOCKET_RE = re.compile(r"([1-9][0-9]{0,9})\.sock")
+SUN_PATH_MAX = 107  # sizeof(sockaddr_un.sun_path) - 1 on Linux
+ENV_DISABLE = "BEAMBOTS_OPERATOR"
+
+
+class OperatorError(BeambotsError):
+    """The operator socket cannot be offered or reached.
+
+    Attributes:
+        code: ``unsafe_runtime_dir``, ``no_runtime_dir``, ``path_too_long``,
+            ``unreachable``, ``permission_denied``, ``bad_response``.
+        path: the folder or socket concerned.
+    """
+
+    def __init__(self, code: str, message: str, *, path: str | os.PathLike[str] | None = None) -> None:
+        self.code = code
+        self.path = None if path is None else os.fspath(path)
+        super().__init__(message)
+
+
+_ALLOWED_KEYS = {
+    "status": ({"op"}, {"robot"}),
+    "arm": ({"op", "robot"}, set()),
+    "disarm": ({"op", "robot"}, set()),
+    "force_disarm": ({"op", "robot", "reason"}, {"operator"}),
+}
+
+
+def parse_request(line: bytes) -> dict[str, Any]:
+    """Decode and validate one request line.
+
+    Raises:
+        ValueError: the line is not one JSON object of the schema; the message names
+            the key and what was expected.
+    """
+    try:
+        msg = loads_line(line, max_depth=MAX_DEPTH)  # the guardian reads its lines the same way
+    except ValueError as exc:
+        raise ValueError(f"request is {exc}") from None
+    if not isinstance(msg, dict):
+        raise ValueError(f"request must be a JSON object, got {type(msg).__name__}")
+    op = msg.get("op")
+    if op not in OPS:
+        raise ValueError(f"unknown op {op!r}; expected one of {', '.join(OPS)}")
+    required, optional = _ALLOWED_KEYS[op]
+    missing = sorted(required - msg.keys())
+    if missing:
+        raise ValueError(f"op {op!r}: missing key(s) {', '.join(missing)}")
+    extra = sorted(msg.keys() - required - optional)
+    if extra:
+        raise ValueError(f"op {op!r}: unexpected key(s) {', '.join(extra)} "
+                         f"(allowed: {', '.join(sorted(required | optional))})")
+    robot = msg.get("robot")
+    if robot is not None and not (isinstance(robot, str) and NAME_RE.fullmatch(robot)):
+        raise ValueError(f"robot must be a robot name ({NAME_RE.pattern}), got {robot!r}")
+    for key, limit in TEXT_LIMITS.items():
+        if key not in msg:
+            continue
+        v = msg[key]
+        if not isinstance(v, str) or not v.strip() or len(v) > limit or not v.isprintable():
+            raise ValueError(f"{key} must be a non-empty printable string of at most {limit} characters, "
+                             f"got {v!r:.80}")
+    return msg
+
+
+def error_response(code: str, message: str, **extra: Any) -> dict[str, Any]:
+    return {"ok": False, "error": {"code": code, "message": message, **extra}}
+
+
+def jsonable(value: Any) -> Any:
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [jsonable(v) for v in value]
+    return str(value)

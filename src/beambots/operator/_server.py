@@ -1,0 +1,465 @@
+"""The operator server: one socket per robot process, started by the first robot enrolled."""
+
+from __future__ import annotations
+
+import atexit
+import errno
+import json
+import logging
+import os
+import select
+import socket
+import stat
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .._wire import peer_credentials
+from ..errors import DisarmFailed, SafetyError
+from ._folder import user_name, check_runtime_dir, runtime_dir, socket_path
+from ._protocol import (
+    BACKLOG,
+    ENV_DISABLE,
+    JOIN_SECONDS,
+    MAX_CONNECTIONS,
+    MAX_PENDING,
+    MAX_REQUEST,
+    REQUEST_SECONDS,
+    SUN_PATH_MAX,
+    error_response,
+    OperatorError,
+    parse_request,
+)
+from ._status import robot_status
+
+log = logging.getLogger("beambots.operator")
+
+
+class _Server:
+    """The process's operator socket: one accept thread, one thread per request.
+
+    Owned by the module (:func:`enroll` starts it, :func:`withdraw` stops it); every
+    thread it starts is joined in :meth:`stop` or, when still running an arm/disarm
+    after :data:`JOIN_SECONDS`, logged and counted in ``abandoned``.
+
+    A disarm must always get through, whatever other clients do (docs/operator.md
+    "Faults"). So the accept thread reads every request line itself, non-blocking, each
+    connection against its own :data:`REQUEST_SECONDS` deadline: an idle or slow
+    client holds no thread and no request slot. Up to :data:`MAX_PENDING` connections
+    may be sending at once; one more evicts the oldest, which is answered
+    ``bad_request``. Only complete requests get a thread: ``status``, ``arm`` and
+    ``force_disarm`` at most :data:`MAX_CONNECTIONS` at a time (more are answered
+    ``busy``); ``disarm`` always.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self.pid = os.getpid()
+        self.path = socket_path(directory, self.pid)
+        if len(os.fsencode(self.path)) > SUN_PATH_MAX:
+            raise OperatorError("path_too_long", f"operator socket path {self.path} is longer than "
+                                f"{SUN_PATH_MAX} bytes; set BEAMBOTS_RUNTIME_DIR to a shorter folder",
+                                path=self.path)
+        self._robots: dict[int, Any] = {}
+        self._robots_lock = threading.Lock()
+        self._conns: dict[threading.Thread, socket.socket] = {}
+        self._conns_lock = threading.Lock()
+        self._pending: dict[socket.socket, _Pending] = {}  # accept thread only
+        self._stopping = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._listener: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self.abandoned = 0
+
+    # -- lifecycle ------------------------------------------------------------
+    def start(self) -> None:
+        """Bind, publish and start accepting (runs on the enrolling robot's thread)."""
+        tmp = self.directory / f"{self.pid}.sock.tmp"
+        for p in (tmp, self.path):
+            self._remove_own_socket(p)
+        lsock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            # Mode of the socket inode before bind (Linux: bind masks it by the umask),
+            # then chmod after: the file is never more open than 0600.
+            os.fchmod(lsock.fileno(), 0o600)
+            lsock.bind(os.fspath(tmp))
+            os.chmod(tmp, 0o600)
+            lsock.listen(BACKLOG)
+            lsock.setblocking(False)  # the accept thread drains the whole backlog per wake-up
+            # Published by rename only once listening, so a client never sees a
+            # socket that refuses connections and takes it for a dead process's.
+            os.rename(tmp, self.path)
+        except BaseException:
+            lsock.close()
+            self._remove_own_socket(tmp)
+            raise
+        self._listener = lsock
+        self._thread = threading.Thread(target=self._accept_loop, name=f"beambots-operator:{self.pid}",
+                                        daemon=True)
+        self._thread.start()
+        log.info("operator socket listening on %s", self.path)
+
+    def stop(self) -> None:
+        """Stop accepting, remove the socket file, join every thread we started."""
+        self._stopping.set()
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+        me = threading.current_thread()
+        if self._thread is not None and self._thread is not me:
+            self._thread.join(JOIN_SECONDS)
+        try:
+            self._remove_own_socket(self.path)
+        except OperatorError as exc:  # replaced behind our back: leave it, say so
+            log.error("operator: %s", exc)
+        with self._conns_lock:
+            conns = dict(self._conns)
+        for t, c in conns.items():
+            try:
+                c.shutdown(socket.SHUT_RDWR)  # wakes a connection still reading its request
+            except OSError:
+                pass
+        deadline = time.monotonic() + JOIN_SECONDS
+        for t in conns:
+            if t is me:
+                continue
+            t.join(max(0.0, deadline - time.monotonic()))
+            if t.is_alive():
+                self.abandoned += 1
+                log.error("operator: connection thread %s still running after %.0f s; abandoned", t.name,
+                          JOIN_SECONDS)
+        if self._listener is not None:
+            self._listener.close()
+        for c in list(self._pending):
+            c.close()
+        self._pending.clear()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def forget_after_fork(self) -> None:
+        """In a forked child: drop the parent's sockets without touching its socket file."""
+        for s in (self._listener, self._wake_r, self._wake_w):
+            if s is not None:
+                s.close()
+
+    def _remove_own_socket(self, p: Path) -> None:
+        try:
+            st = os.lstat(p)
+        except FileNotFoundError:
+            return
+        if stat.S_ISSOCK(st.st_mode) and st.st_uid == os.geteuid():
+            os.unlink(p)
+        else:
+            raise OperatorError("unsafe_runtime_dir", f"{p} exists and is not our socket; refusing to "
+                                "replace it", path=p)
+
+    # -- robots -----------------------------------------------------------------
+    def add(self, robot: Any) -> None:
+        with self._robots_lock:
+            self._robots[id(robot)] = robot
+
+    def remove(self, robot: Any) -> bool:
+        """Forget ``robot``; returns whether no robot is left."""
+        with self._robots_lock:
+            self._robots.pop(id(robot), None)
+            return not self._robots
+
+    def robots(self) -> list[Any]:
+        with self._robots_lock:
+            return list(self._robots.values())
+
+    # -- threads ----------------------------------------------------------------
+    def _accept_loop(self) -> None:
+        """Body of the accept thread: accepts, reads request lines, hands them to threads."""
+        assert self._listener is not None
+        try:
+            while not self._stopping.is_set():
+                now = time.monotonic()
+                for conn, p in list(self._pending.items()):
+                    if now >= p.deadline:
+                        self._drop(conn, error_response("bad_request",
+                                                f"no complete request line within {REQUEST_SECONDS:.0f} s"))
+                wait = min((p.deadline for p in self._pending.values()), default=None)
+                timeout = None if wait is None else max(0.0, wait - now)
+                ready, _, _ = select.select([self._listener, self._wake_r, *self._pending], [], [], timeout)
+                if self._wake_r in ready or self._stopping.is_set():
+                    return
+                for conn in ready:
+                    if conn is self._listener:
+                        if not self._accept():
+                            return
+                    elif conn in self._pending:
+                        try:
+                            self._read_some(conn)
+                        except Exception:
+                            # One client's request must never take the socket down for the rest.
+                            log.error("operator: handling a request failed", exc_info=True)
+                            self._drop(conn, error_response("internal", "the request could not be handled (logged)"))
+        finally:
+            for conn in list(self._pending):
+                conn.close()
+            self._pending.clear()
+
+    def _accept(self) -> bool:
+        """Accept every connection waiting in the backlog; False when accepting broke."""
+        assert self._listener is not None
+        while True:
+            try:
+                conn, _ = self._listener.accept()
+            except OSError as exc:
+                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNABORTED, errno.EINTR):
+                    return True
+                log.error("operator: accept failed; no longer serving %s", self.path, exc_info=True)
+                return False
+            try:
+                _pid, uid, _gid = peer_credentials(conn)
+            except OSError:
+                conn.close()  # gone before we could ask who it was
+                continue
+            # Defense in depth beside the 0700 folder and 0600 socket: only our uid or root.
+            if uid not in (os.geteuid(), 0):
+                log.warning("operator: refused a connection from uid %d", uid)
+                self._drop(conn, error_response("permission_denied", f"uid {uid} may not use the operator socket of "
+                                        f"process {self.pid} (only uid {os.geteuid()} or root)"), pending=False)
+                continue
+            if len(self._pending) >= MAX_PENDING:
+                oldest = min(self._pending, key=lambda c: self._pending[c].deadline)
+                self._drop(oldest, error_response("bad_request", f"dropped: {MAX_PENDING} connections were sending "
+                                          "requests and this one had sent the least recently"))
+            conn.setblocking(False)
+            self._pending[conn] = _Pending(uid, time.monotonic() + REQUEST_SECONDS)
+
+    def _read_some(self, conn: socket.socket) -> None:
+        """Read what ``conn`` sent; dispatch a complete line (accept thread, never blocks)."""
+        p = self._pending[conn]
+        try:
+            chunk = conn.recv(MAX_REQUEST + 1 - len(p.buf))
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            chunk = b""
+            p.buf = b""
+        if chunk:
+            p.buf += chunk
+            if b"\n" not in p.buf:
+                if len(p.buf) > MAX_REQUEST:
+                    self._drop(conn, error_response("bad_request", f"request longer than {MAX_REQUEST} bytes"))
+                return
+        elif not p.buf:
+            del self._pending[conn]  # hung up without a request
+            conn.close()
+            return
+        # A newline, or end of stream after some bytes (EOF ends a request as a newline would).
+        del self._pending[conn]
+        line = p.buf.split(b"\n", 1)[0]
+        try:
+            req = parse_request(line)
+        except ValueError as exc:
+            self._drop(conn, error_response("bad_request", str(exc)), pending=False)
+            return
+        self._start_request(conn, req, p.uid)
+
+    def _start_request(self, conn: socket.socket, req: dict[str, Any], uid: int) -> None:
+        conn.setblocking(True)
+        with self._conns_lock:
+            # Disarm is never refused for lack of room: it is how hardware is made safe.
+            full = req["op"] != "disarm" and len(self._conns) >= MAX_CONNECTIONS
+            if not full:
+                t = threading.Thread(target=self._connection, args=(conn, req, uid), daemon=True,
+                                     name=f"beambots-operator-conn:{self.pid}")
+                self._conns[t] = conn
+        if full:
+            self._drop(conn, error_response("busy", f"operator socket busy: {MAX_CONNECTIONS} requests running"),
+                       pending=False)
+            return
+        try:
+            t.start()
+        except RuntimeError as exc:  # no thread to be had
+            with self._conns_lock:
+                self._conns.pop(t, None)
+            self._drop(conn, error_response("internal", f"cannot run the request now: {exc}"), pending=False)
+
+    def _drop(self, conn: socket.socket, msg: dict[str, Any], *, pending: bool = True) -> None:
+        """Answer ``msg`` without blocking this thread for long, and close."""
+        if pending:
+            self._pending.pop(conn, None)
+        try:
+            conn.setblocking(True)
+            conn.settimeout(0.05)  # an answer to a client that reads nothing is not worth waiting for
+            conn.sendall(json.dumps(msg, separators=(",", ":")).encode() + b"\n")
+        except OSError:
+            pass
+        conn.close()
+
+    def _connection(self, conn: socket.socket, req: dict[str, Any], uid: int) -> None:
+        """Body of a request thread: run one request, send its response."""
+        try:
+            self._reply(conn, self._dispatch(req, uid))
+        except Exception:
+            log.error("operator: request failed", exc_info=True)
+        finally:
+            conn.close()
+            with self._conns_lock:
+                self._conns.pop(threading.current_thread(), None)
+
+    def _reply(self, conn: socket.socket, msg: dict[str, Any] | None) -> None:
+        if msg is None:
+            return
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode() + b"\n"
+        try:
+            conn.settimeout(REQUEST_SECONDS)
+            conn.sendall(data)
+        except OSError as exc:
+            log.info("operator: client left before the response (%s)", exc)
+
+    def _find(self, name: str) -> Any | dict[str, Any]:
+        matches = [r for r in self.robots() if r.name == name]
+        if not matches:
+            running = sorted(r.name for r in self.robots())
+            return error_response("not_running", f"robot {name!r} is not running in process {self.pid} "
+                          f"(running here: {', '.join(running) or 'none'})")
+        if len(matches) > 1:
+            return error_response("ambiguous", f"{len(matches)} robots named {name!r} run in process {self.pid} "
+                          "(on different safety controllers)")
+        return matches[0]
+
+    def _dispatch(self, req: dict[str, Any], uid: int) -> dict[str, Any]:
+        from .. import safety
+
+        op = req["op"]
+        if op == "status":
+            robots = self.robots()
+            if req.get("robot") is not None:
+                found = self._find(req["robot"])
+                if isinstance(found, dict):
+                    return found
+                robots = [found]
+            return {"ok": True, "pid": self.pid, "robots": [robot_status(r) for r in robots]}
+        robot = self._find(req["robot"])
+        if isinstance(robot, dict):
+            return robot
+        try:
+            if op == "arm":
+                safety.arm(robot)
+            elif op == "disarm":
+                safety.disarm(robot)
+            else:
+                operator = req.get("operator") or user_name(uid)
+                log.warning("operator: force_disarm of robot %r requested by %s (uid %d): %s", robot.name,
+                            operator, uid, req["reason"])
+                safety.force_disarm(robot, operator=operator, reason=req["reason"])
+        except DisarmFailed as exc:
+            return error_response(exc.code, str(exc), failures=[{"path": "/".join(p), "kind": k, "detail": d}
+                                                        for p, k, d in exc.failures],
+                          status=robot_status(robot))
+        except SafetyError as exc:
+            return error_response(exc.code, str(exc), status=robot_status(robot))
+        except Exception as exc:
+            log.error("operator: %s of robot %r raised", op, robot.name, exc_info=True)
+            return error_response("internal", f"{op} of robot {robot.name!r} raised {type(exc).__name__}: {exc}",
+                          status=robot_status(robot))
+        return {"ok": True, "pid": self.pid, "status": robot_status(robot)}
+
+
+@dataclass
+class _Pending:
+    """A connection still sending its request line (owned by the accept thread)."""
+
+    uid: int
+    deadline: float
+    buf: bytes = b""
+
+
+_lock = threading.Lock()  # guards _server: enrol/withdraw may race from robots' threads
+_server: _Server | None = None
+
+
+def _after_fork_in_child() -> None:
+    global _server, _lock
+    _lock = threading.Lock()
+    if _server is not None:
+        _server.forget_after_fork()
+        _server = None
+
+
+_hooks_installed = False
+
+
+def _install_hooks() -> None:
+    """The fork and exit hooks, installed with the first server (under ``_lock``):
+    importing this module changes nothing about the process."""
+    global _hooks_installed
+    if not _hooks_installed:
+        os.register_at_fork(after_in_child=_after_fork_in_child)
+        atexit.register(_at_exit)
+        _hooks_installed = True
+
+
+def _at_exit() -> None:
+    # An interpreter that exits with robots still enrolled leaves no socket behind.
+    srv = _server
+    if srv is not None and srv.pid == os.getpid():
+        try:
+            srv._remove_own_socket(srv.path)
+        except OperatorError:
+            pass
+
+
+def enroll(robot: Any) -> Path | None:
+    """Offer ``robot`` on this process's operator socket (started with the first robot).
+
+    Called by the robot runtime when a robot starts, on that thread. Setting the
+    environment variable ``BEAMBOTS_OPERATOR=off`` disables the socket. Idempotent:
+    enrolling a robot twice offers it once.
+
+    Returns:
+        The socket path, or None when disabled.
+
+    Raises:
+        OperatorError: the runtime folder is unsafe (``unsafe_runtime_dir``) or the
+            socket path is too long; the message names the path and the fix.
+    """
+    global _server
+    if os.environ.get(ENV_DISABLE, "").lower() in ("off", "0", "no", "false"):
+        return None
+    with _lock:
+        if _server is None:
+            _install_hooks()
+            srv = _Server(check_runtime_dir(runtime_dir(), create=True))
+            srv.start()
+            _server = srv
+        _server.add(robot)
+        return _server.path
+
+
+def withdraw(robot: Any) -> None:
+    """Take ``robot`` off the operator socket; the last robot out stops the server.
+
+    Called by the robot runtime when a robot stops. Idempotent. Stopping joins the
+    server's threads (a connection still running an arm/disarm gets
+    :data:`JOIN_SECONDS`) and removes the socket file.
+    """
+    global _server
+    # Stopped under the lock: a robot enrolling meanwhile waits, so a new server never
+    # binds the same <pid>.sock while the old one still removes it.
+    with _lock:
+        srv = _server
+        if srv is None or not srv.remove(robot):
+            return
+        _server = None
+        srv.stop()
+
+
+def enrolled() -> list[Any]:
+    """The robots this process offers on its operator socket now."""
+    srv = _server
+    return [] if srv is None else srv.robots()
+
+
+def server_socket() -> Path | None:
+    """This process's operator socket, or None when no robot is enrolled."""
+    srv = _server
+    return None if srv is None else srv.path
