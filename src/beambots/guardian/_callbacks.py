@@ -2,7 +2,7 @@
 
 The guardian is another interpreter: it can run a callback only if it can import it
 by name, and give it only opts that survive JSON. Both are checked when the callback
-is REGISTERED (issue 7: "refuses at registration with a clear error"), not when the
+is REGISTERED (refused at registration with a clear error), not when the
 hardware needs it.
 """
 

@@ -13,7 +13,7 @@ def robot_status(robot: Any) -> dict[str, Any]:
     """Everything ``beambots status`` shows for one running robot, as JSON-ready data.
 
     Runs on the operator server's connection thread; every read is lock-free or short
-    (the controller's reads never wait behind a disarm, DESIGN.md "Runtime semantics").
+    (the controller's reads never wait behind a disarm: docs/safety-runtime.md).
     """
     from .. import safety
 

@@ -15,7 +15,7 @@ Deviations from OTP, each deliberate:
 
 - A child whose ``start`` fails during the supervisor's own ``start()`` is handled like
   any other crash (retried within the budget); OTP aborts ``init`` at once. A crash is an
-  exception out of ``start`` or ``run`` (issue 4), wherever it happens.
+  exception out of ``start`` or ``run``, wherever it happens.
 - Threads cannot be killed: a worker that ignores ``ctx.stopping`` past its
   ``shutdown_timeout`` is abandoned (left running, counted, logged), where OTP would
   ``kill`` it.
@@ -753,7 +753,7 @@ class Supervisor:
         assert ctx is not None
         try:
             worker.start(ctx)
-        except BaseException as exc:  # a crash, whatever its type (issue 4)
+        except BaseException as exc:  # a crash, whatever its type
             self._post(_Exited(inc, START_FAILED, False, exc))
             return
         self._post(_Started(inc))
