@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from beambots.supervision import ChildSpec, StopInfo, Supervisor, WorkerContext
+from beambots.testing import ManualClock as _ManualClock
 
 WAIT = 10.0  # generous bound for a loaded 2-core machine; never reached when correct
 
@@ -20,17 +21,11 @@ class Boom(Exception):
     """The fault a test worker crashes with."""
 
 
-class ManualClock:
-    """Clock for the restart window; only moves when a test advances it."""
+class ManualClock(_ManualClock):
+    """The restart window's clock (beambots.testing's), started where these tests expect."""
 
     def __init__(self, start: float = 1000.0) -> None:
-        self.now = start
-
-    def __call__(self) -> float:
-        return self.now
-
-    def advance(self, seconds: float) -> None:
-        self.now += seconds
+        super().__init__(start)
 
 
 class Journal:

@@ -121,7 +121,7 @@ def test_window_matches_the_otp_reference_model(max_restarts, gaps):
     workers, clock, events, monitor = Workers(), ManualClock(), Journal(), Monitor()
     sup = budget(workers, clock, max_restarts, max_seconds, events, monitor)
     for i, t in enumerate(times):
-        clock.now = t
+        clock.advance(t - clock())
         if expected == i:
             workers.crash("servo")
             assert monitor.wait().reason == MAX_RESTART_INTENSITY
