@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from specdiff_helpers import SPEC, Run
+from .specdiff_helpers import SPEC, Run
 
 from beambots import specdiff
 

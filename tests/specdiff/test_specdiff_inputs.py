@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from specdiff_helpers import SPEC, edit
+from .specdiff_helpers import SPEC, edit
 
 from beambots import specdiff
 

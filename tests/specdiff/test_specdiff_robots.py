@@ -7,7 +7,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from specdiff_helpers import SPEC
+from .specdiff_helpers import SPEC
 
 from beambots.specdiff import load_side
 

@@ -8,7 +8,7 @@ import re
 from beambots.spec import loads_spec
 from beambots.specdiff import diff_specs, render_mermaid
 
-from specdiff_helpers import SPEC, edit
+from .specdiff_helpers import SPEC, edit
 
 PARKED_STATE = '''[states.parked]
 kind = "safe"

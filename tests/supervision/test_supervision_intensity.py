@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sup_helpers import Boom, Journal, ManualClock, Monitor, Workers, stop_all
+from .sup_helpers import Boom, Journal, ManualClock, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     MAX_RESTART_INTENSITY,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 
-from sup_helpers import WAIT, Journal, Monitor, Workers, stop_all
+from .sup_helpers import WAIT, Journal, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     MAX_RESTART_INTENSITY,

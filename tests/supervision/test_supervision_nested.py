@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sup_helpers import Journal, ManualClock, Monitor, Workers, stop_all
+from .sup_helpers import Journal, ManualClock, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     MAX_RESTART_INTENSITY,

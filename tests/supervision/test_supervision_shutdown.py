@@ -6,7 +6,7 @@ import logging
 import threading
 
 import pytest
-from sup_helpers import WAIT, Journal, Monitor, Workers, stop_all
+from .sup_helpers import WAIT, Journal, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     THREAD_PREFIX,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from sup_helpers import Boom, Journal, ManualClock, Monitor, Workers
+from .sup_helpers import Boom, Journal, ManualClock, Monitor, Workers
 
 from beambots.supervision import (
     MAX_RESTART_INTENSITY,

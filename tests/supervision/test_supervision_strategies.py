@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from sup_helpers import Journal, Workers, stop_all
+from .sup_helpers import Journal, Workers, stop_all
 
 from beambots.supervision import ChildExited, ChildRestarted, ChildTerminated, Supervisor
 
