@@ -395,7 +395,7 @@ def test_opts_nested_beyond_the_wire_limit_are_refused_at_registration(start, fi
 def test_idle_and_oversize_clients_on_the_guardian_socket_change_nothing(start, fifo):
     import time
 
-    from beambots._sockets import connect_unix
+    from beambots._wire import connect_unix
 
     robot = start(_robot(fifo.path))
     g = robot._guardian
