@@ -15,7 +15,8 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from .errors import BeambotsError, SpecError
+from .errors import BeambotsError, SpecError, with_code
+from .spec import DEFAULT_DEPTH
 
 def _spec_path(arg: str | None) -> Path:
     """The spec a command works on: ``arg``, else the checkout's ``spec/safety.toml``
@@ -59,6 +60,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if args.target and not Path(args.target).exists() and looks_like_robot(args.target):
         robot_proofs = _need("beambots_proofs.robot", "proofs")
         return robot_proofs.main([args.target, *(["--spec", args.spec] if args.spec else [])])
+    if args.target and not Path(args.target).exists() and not args.target.endswith(".toml") \
+            and looks_like_robot(f"{args.target}:Robot"):
+        # A bare dotted name is far more likely a robot module than a spec file.
+        print(f"beambots: verify {args.target}: no such spec file; to prove a robot definition name its "
+              f"class too: beambots verify {args.target}:RobotClass (module:Class)", file=sys.stderr)
+        return 2
     from .spec import load_spec
 
     proofs = _need("beambots_proofs", "proofs")
@@ -204,7 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "With module:RobotClass, prove that robot's definition together with the spec.")
     v.add_argument("target", nargs="?", help="spec file (default: spec/safety.toml) or module:RobotClass")
     v.add_argument("--spec", help="with module:RobotClass, the safety spec to check it against")
-    v.add_argument("--depth", type=int, default=12, help="bounded model-checking depth (default 12)")
+    v.add_argument("--depth", type=int, default=DEFAULT_DEPTH,
+                   help=f"bounded model-checking depth (default {DEFAULT_DEPTH})")
     v.add_argument("--no-drift", action="store_true", help="skip the generated-code drift check")
     v.add_argument("--equivalents", metavar="PATH",
                    help="the reviewed list of harmless mutants (default: equivalent-mutants.toml beside the spec)")
@@ -255,8 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"beambots: {exc}", file=sys.stderr)
         return 2
     except BeambotsError as exc:
-        code = getattr(exc, "code", None)
-        print(f"beambots: {exc}" + (f" [code: {code}]" if code else ""), file=sys.stderr)
+        print(f"beambots: {with_code(str(exc), getattr(exc, 'code', None))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

@@ -6,22 +6,39 @@ may want to branch on carries a stable ``code`` string.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 
 from ._generated import RejectCode
 
 __all__ = [
+    "with_code",
     "BeambotsError",
     "SafetyError",
     "DisarmFailed",
     "CommandRejected",
     "DefinitionError",
     "SpecError",
-    "ProofFailed",
     "RegistrationError",
+    "StartFailed",
     "DriverError",
     "Failed",
 ]
+
+
+def with_code(message: str, code: object) -> str:
+    """``message`` ending in ``[code: CODE]`` once: a message that already ends by
+    naming its code (``... (already_armed)``, ``...: already_armed``) loses that tail,
+    so scripts find the code in one place and people do not read it twice."""
+    if not code:
+        return message
+    code = str(code)
+    if message.endswith(f"[code: {code}]"):
+        return message
+    for tail in (f" ({code})", f": {code}"):
+        if message.endswith(tail):
+            message = message[: -len(tail)]
+            break
+    return f"{message} [code: {code}]"
 
 
 class BeambotsError(Exception):
@@ -103,18 +120,25 @@ class SpecError(BeambotsError):
         super().__init__(f"{where}: {message}")
 
 
-class ProofFailed(BeambotsError):
-    """A proof obligation does not hold.
+class StartFailed(BeambotsError):
+    """A robot did not start because one of its components' ``start()`` raised.
+
+    As in OTP, a component that fails while its robot is starting is not retried:
+    the start fails at once, every component already started is stopped, and the
+    robot is not registered. The component's exception is chained as ``__cause__``.
 
     Attributes:
-        obligation: name of the obligation.
-        trace: counterexample as a list of alternating states and events.
+        robot: the robot's name.
+        path: the component's path, e.g. ``("controller", "bus")``.
     """
 
-    def __init__(self, obligation: str, trace: Iterable[str], message: str = "") -> None:
-        self.obligation = obligation
-        self.trace = list(trace)
-        super().__init__(f"{obligation} fails: {message} {' '.join(self.trace)}".strip())
+    def __init__(self, robot: str, path: tuple[str, ...], cause: BaseException) -> None:
+        self.robot = robot
+        self.path = tuple(path)
+        detail = str(cause) or "(no message)"
+        super().__init__(f"robot {robot!r} did not start: component {'/'.join(self.path)} failed to start: "
+                         f"{type(cause).__name__}: {detail}")
+        self.__cause__ = cause
 
 
 class RegistrationError(SafetyError):

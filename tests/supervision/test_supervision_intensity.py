@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from sup_helpers import Boom, Journal, ManualClock, Monitor, Workers, stop_all
+from .sup_helpers import Boom, Journal, ManualClock, Monitor, Workers, stop_all
 
 from beambots.supervision import (
     MAX_RESTART_INTENSITY,
@@ -121,7 +121,7 @@ def test_window_matches_the_otp_reference_model(max_restarts, gaps):
     workers, clock, events, monitor = Workers(), ManualClock(), Journal(), Monitor()
     sup = budget(workers, clock, max_restarts, max_seconds, events, monitor)
     for i, t in enumerate(times):
-        clock.now = t
+        clock.advance(t - clock())
         if expected == i:
             workers.crash("servo")
             assert monitor.wait().reason == MAX_RESTART_INTENSITY

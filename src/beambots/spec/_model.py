@@ -16,6 +16,11 @@ ACTIONS = ("run_callbacks", "acknowledge", "cancel_commands")
 #: after the other, in the order the cell lists them).
 ACTION_ORDERS = ("listed",)
 
+#: The bound of the temporal proof obligations (bounded model checking): at least 12
+#: steps, enough for every path the spec can take (docs/proofs.md). One value for
+#: ``beambots verify``, ``beambots spec-diff`` and ``proofs/``.
+DEFAULT_DEPTH = 12
+
 
 @dataclass(frozen=True)
 class StateDef:
@@ -133,10 +138,6 @@ class Spec:
         """Every transition, in state then event file order."""
         return [self.outcomes[(s, e)] for s in self.state_names for e in self.event_names
                 if self.outcomes[(s, e)].is_transition]
-
-    def rejections(self) -> list[Outcome]:
-        return [self.outcomes[(s, e)] for s in self.state_names for e in self.event_names
-                if not self.outcomes[(s, e)].is_transition]
 
     @property
     def cell_codes(self) -> tuple[str, ...]:
