@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 
-.PHONY: venv verify generate test test-fast demo bench spec-diff clean
+.PHONY: venv verify generate test test-fast demo bench spec-diff clean coverage mutate stateful-long
 
 # The environment is (re)built when missing or when pyproject.toml changes.
 $(STAMP): pyproject.toml
@@ -40,5 +40,31 @@ BASE ?= main
 spec-diff: $(STAMP)
 	$(BIN)/beambots spec-diff $(BASE):spec/safety.toml spec/safety.toml
 
+## coverage: `make test` with every process measured (lines + branches), then per-module figures
+# COVERAGE_PROCESS_START makes coverage's .pth start measuring in every Python process
+# the tests spawn (robot processes, guardians); COVERAGE_FILE is absolute because
+# those processes run in other folders. docs/testing.md reads the report.
+COV_ENV := COVERAGE_PROCESS_START=$(CURDIR)/pyproject.toml COVERAGE_FILE=$(CURDIR)/.coverage
+coverage: $(STAMP)
+	rm -f .coverage .coverage.*
+	$(COV_ENV) $(MAKE) --no-print-directory test
+	$(BIN)/python -m coverage combine --quiet
+	$(BIN)/python -m coverage json --quiet -o .coverage.json
+	$(BIN)/python tests/evidence/coverage_goals.py .coverage.json
+
+## mutate [MUTATE=<mutant globs>]: mutation testing of the runtime (mutmut, niced; long)
+MUTATE ?= beambots.safety.* beambots.robot.* beambots.supervision.* beambots.guardian.* beambots.journal.*
+MUTMUT_STAMP := $(VENV)/.installed-mutation
+$(MUTMUT_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[dev,mutation]'
+	@touch $(MUTMUT_STAMP)
+mutate: $(MUTMUT_STAMP)
+	nice -n 19 $(BIN)/mutmut run --max-children 2 $(foreach m,$(MUTATE),'$(m)')
+	$(BIN)/python tests/evidence/mutation_report.py
+
+## stateful-long: the hypothesis stateful test of the controller, randomized and long
+stateful-long: $(STAMP)
+	BEAMBOTS_STATEFUL=long $(BIN)/python -m pytest tests/safety/test_safety_stateful.py -q -p no:cacheprovider
+
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info
+	rm -rf $(VENV) .pytest_cache .hypothesis build *.egg-info mutants .coverage .coverage.*

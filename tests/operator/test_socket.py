@@ -255,8 +255,8 @@ def test_robot_start_and_stop_enrol_and_withdraw(runtime):
     ctl = SafetyController(install_shutdown_hooks=False)
     robot = Wired.start(safety_controller=ctl, name="wired")
     try:
-        if robot not in operator.enrolled():
-            pytest.skip("Robot.start() does not call beambots.operator.enroll yet (robot/_robot.py, the lead's)")
+        # A robot that is not enrolled is unreachable by `beambots status`: a failure, never a skip.
+        assert robot in operator.enrolled(), "Robot.start() did not enrol the robot on the operator socket"
         path = operator.server_socket()
         assert path is not None and path.exists()
     finally:

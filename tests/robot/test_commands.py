@@ -8,7 +8,7 @@ import pytest
 
 from beambots import Command, CommandHandler, Result, Robot, State, safety
 from beambots.commands import Arm, Disarm
-from beambots.errors import CommandRejected
+from beambots.errors import CommandRejected, DisarmFailed
 
 GATE = threading.Event()
 ENTERED = threading.Event()
@@ -132,8 +132,10 @@ def test_disarming_and_error_codes(start):
     t.join(10)
     safety.register(r, ("base", "slow"), lambda opts: (_ for _ in ()).throw(OSError("bus gone")))
     safety.arm(r)
-    with pytest.raises(Exception):
+    with pytest.raises(DisarmFailed) as failed:
         safety.disarm(r)
+    assert failed.value.code == "disarm_failed"
+    assert [(p, k) for p, k, _ in failed.value.failures] == [(("base", "slow"), "exception")]
     assert safety.state(r) == "error" and r.operational_state == "error"
     with pytest.raises(CommandRejected) as ei:
         r.echo()

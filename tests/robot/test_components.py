@@ -11,6 +11,7 @@ from beambots import Actuator, Controller, Joint, Limits, Link, Robot, Sensor, s
 from beambots.errors import RegistrationError
 from beambots.pubsub import HardwareError
 from beambots.robot import RegistrationAudit
+from beambots.supervision import SupervisorStartError
 
 SEEN: dict = {}
 READY = threading.Event()
@@ -94,7 +95,7 @@ def test_registering_without_a_static_disarm_is_a_crash_with_a_clear_error(start
     class R(Robot):
         topology = Link("base", Joint("j", Actuator("servo", NoDisarm)))
 
-    with pytest.raises(Exception) as ei:
+    with pytest.raises(SupervisorStartError, match="could not start child 'topology'") as ei:
         start(R)
     chain, e = [], ei.value
     while e is not None:

@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from beambots import Actuator, Controller, Joint, Link, Robot, Settings, safety
-from beambots.supervision import supervision_threads
+from beambots.supervision import SupervisorStartError, supervision_threads
 
 
 class Switch:
@@ -188,7 +188,7 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
         settings = Settings(topology_max_restarts=budget, topology_max_seconds=60.0)
         topology = Link("base", Joint("j", Actuator("servo", Counting)))
 
-    with pytest.raises(Exception):
+    with pytest.raises(SupervisorStartError, match="could not start child 'topology': reached_max_restart_intensity"):
         # A component that can never start exhausts the tree while the robot starts.
         start(R)
     # the joint, link and topology supervisors each allow `budget` restarts of their
