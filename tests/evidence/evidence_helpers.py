@@ -74,3 +74,26 @@ class Call:
         if self.error is not None:
             raise self.error
         return self.result
+
+
+class Events:
+    """Collects events from any thread (a supervisor's ``on_event``); tests wait on them."""
+
+    def __init__(self) -> None:
+        self.items: list[object] = []
+        self.cond = threading.Condition()
+
+    def append(self, e: object) -> None:
+        with self.cond:
+            self.items.append(e)
+            self.cond.notify_all()
+
+    def wait_for(self, cls: type) -> list[object]:
+        """Wait until an event of type ``cls`` arrived; returns every event so far."""
+        with self.cond:
+            assert self.cond.wait_for(lambda: any(isinstance(e, cls) for e in self.items), WAIT), self.items
+            return list(self.items)
+
+
+def noop(opts: object) -> None:
+    """A disarm callback importable by reference (``evidence_helpers:noop``)."""

@@ -74,3 +74,27 @@ class RawGuardianSession:
 
     def __exit__(self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
+
+
+class RawRunner:
+    """A runner connection of a session: request/response, one request at a time."""
+
+    def __init__(self, sock_path: str, robot: str, session: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.settimeout(WAIT)
+        self.sock.connect(sock_path)
+        self.reader = P.LineReader(self.sock)
+        self.sock.sendall(P.encode({"type": "hello", "v": P.VERSION, "role": "runner", "robot": robot,
+                                    "session": session}))
+        line = self.reader.read_line()
+        assert line is not None, "guardian refused the runner connection"
+        P.decode(line, {"welcome"})
+
+    def disarm(self, request_id: int, timeout: float, entries: list[dict[str, Any]]) -> dict[str, Any]:
+        self.sock.sendall(P.encode({"type": "disarm", "id": request_id, "timeout": timeout, "entries": entries}))
+        line = self.reader.read_line()
+        assert line is not None, "guardian closed the runner connection"
+        return P.decode(line, P.TO_ROBOT["runner"])
+
+    def close(self) -> None:
+        self.sock.close()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from evidence_helpers import PROBE, WAIT, Call, Gated
+from evidence_helpers import PROBE, WAIT, Call, Events, Gated
 from evidence_internals import RawGuardianSession, StandaloneGuardian
 
 from beambots import Command, Robot, safety
@@ -157,22 +157,6 @@ def test_a_router_whose_pre_arm_hook_raises_blocks_arming(ctl):
 
 
 # ----------------------------------------------- 4. stop() raising is a crash
-class Events:
-    def __init__(self) -> None:
-        self.items: list[object] = []
-        self.cond = threading.Condition()
-
-    def append(self, e: object) -> None:
-        with self.cond:
-            self.items.append(e)
-            self.cond.notify_all()
-
-    def wait_for(self, cls: type) -> list[object]:
-        with self.cond:
-            assert self.cond.wait_for(lambda: any(isinstance(e, cls) for e in self.items), WAIT), self.items
-            return list(self.items)
-
-
 class Boom(Exception):
     pass
 
