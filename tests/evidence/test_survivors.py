@@ -7,7 +7,6 @@ real threads; the guardian one speaks the wire protocol to a real guardian proce
 
 from __future__ import annotations
 
-import threading
 
 import pytest
 from evidence_helpers import PROBE, WAIT, Call, Events, Gated
