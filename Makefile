@@ -49,8 +49,8 @@ coverage: $(STAMP)
 	rm -f .coverage .coverage.*
 	$(COV_ENV) $(MAKE) --no-print-directory test
 	$(BIN)/python -m coverage combine --quiet
-	$(BIN)/python -m coverage json --quiet -o .coverage.json
-	$(BIN)/python tests/evidence/coverage_goals.py .coverage.json
+	$(BIN)/python -m coverage json --quiet -o build/coverage.json
+	$(BIN)/python tests/evidence/coverage_goals.py build/coverage.json
 
 ## mutate [MUTATE=<mutant globs>]: mutation testing of the runtime (mutmut, niced; long)
 MUTATE ?= beambots.safety.* beambots.robot.* beambots.supervision.* beambots.guardian.* beambots.journal.*

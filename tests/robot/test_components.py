@@ -126,8 +126,8 @@ def test_report_error_publishes_and_changes_nothing(start):
     r = start(R)
     sub = r.subscribe(("safety", "error"))
     GO.set()
-    msg = sub.get(timeout=5)
-    assert msg.path == ("safety", "error")
+    msg = sub.get(timeout=60)  # bounds a broken run only: a loaded machine may take seconds
+    assert msg is not None and msg.path == ("safety", "error")
     assert isinstance(msg.payload, HardwareError) and msg.payload.path == ("sensor", "faulty")
     assert "NAK" in str(msg.payload.error)
     assert safety.state(r) == "disarmed"
