@@ -67,6 +67,7 @@ class Faulty(Sensor):
 def _clear():
     SEEN.clear()
     READY.clear()
+    GO.clear()  # a second run in one process (mutmut) must not find it already set
 
 
 def test_context_carries_options_path_robot_and_joint(start):
@@ -126,8 +127,8 @@ def test_report_error_publishes_and_changes_nothing(start):
     r = start(R)
     sub = r.subscribe(("safety", "error"))
     GO.set()
-    msg = sub.get(timeout=60)  # bounds a broken run only: a loaded machine may take seconds
-    assert msg is not None and msg.path == ("safety", "error")
+    msg = sub.get(timeout=5)
+    assert msg.path == ("safety", "error")
     assert isinstance(msg.payload, HardwareError) and msg.payload.path == ("sensor", "faulty")
     assert "NAK" in str(msg.payload.error)
     assert safety.state(r) == "disarmed"
