@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-dev
 
-.PHONY: venv verify generate test test-fast demo bench spec-diff clean coverage mutate stateful-long
+.PHONY: venv verify generate test test-fast demo bench spec-diff clean coverage coverage-report mutate stateful-long
 
 # The environment is (re)built when missing or when pyproject.toml changes.
 $(STAMP): pyproject.toml
@@ -48,8 +48,13 @@ COV_ENV := COVERAGE_PROCESS_START=$(CURDIR)/pyproject.toml COVERAGE_FILE=$(CURDI
 coverage: $(STAMP)
 	rm -f .coverage .coverage.*
 	$(COV_ENV) $(MAKE) --no-print-directory test
-	$(BIN)/python -m coverage combine --quiet
-	$(BIN)/python -m coverage json --quiet -o build/coverage.json
+	$(MAKE) --no-print-directory coverage-report
+
+## coverage-report: combine the per-process data of a measured run; figures against the goals
+coverage-report: $(STAMP)
+	COVERAGE_FILE=$(CURDIR)/.coverage $(BIN)/python -m coverage combine --quiet
+	@mkdir -p build
+	COVERAGE_FILE=$(CURDIR)/.coverage $(BIN)/python -m coverage json --quiet -o build/coverage.json
 	$(BIN)/python tests/evidence/coverage_goals.py build/coverage.json
 
 ## mutate [MUTATE=<mutant globs>]: mutation testing of the runtime (mutmut, niced; long)
