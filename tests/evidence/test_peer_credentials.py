@@ -89,6 +89,10 @@ def test_an_unprivileged_guardian_welcomes_its_own_uid_and_refuses_root(guardian
         s.sendall(_hello("root"))
     except (BrokenPipeError, ConnectionResetError):
         pass  # refused at accept(), before anything was read
-    with s, s.makefile("rb") as answer_file:
-        assert answer_file.readline() == b""  # closed without a word
+    with s:
+        try:
+            answer = s.recv(4096)
+        except ConnectionResetError:
+            answer = b""  # closed with our hello unread: the kernel resets the connection
+    assert answer == b"", answer  # closed without a word
     assert any(f"uid 0: only uid {NOBODY} may connect" in r.getMessage() for r in caplog.records), caplog.text
