@@ -47,8 +47,8 @@ else:
     ctl.add_robot("sub", disarm_timeout=60)
 safety.register("sub", ("base", "servo"), lambda opts: note("disarmed"))
 safety.arm("sub")
-print("ready", flush=True)
 try:
+    print("ready", flush=True)  # inside: the test may signal as soon as it reads this
     sys.stdin.readline()  # the test signals us, or closes stdin to let us exit
 except KeyboardInterrupt:
     note(f"KeyboardInterrupt in {safety.state('sub')}")
