@@ -33,6 +33,9 @@ class BrokenController(SafetyController):
         raise RuntimeError("broken shutdown")
 
 
+if mode == "sigint":
+    # Python's own handler, whatever we inherited (a shell's background job ignores SIGINT).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 if mode == "ignored":
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 if mode == "failing":

@@ -29,6 +29,12 @@ def run(tmp_path: Path, mode: str, sig: int | None) -> tuple[int, str, list[str]
             raise AssertionError("child never got ready:\n" + before + proc.stderr.read())
         if sig is not None:
             proc.send_signal(sig)
+            # Closing stdin before the handler ran would race it (the child's readline
+            # could see end of file first): wait for the handler's first log line.
+            for line in proc.stdout:
+                before += line
+                if "disarming every armed robot" in line:
+                    break
         out, err = proc.communicate(timeout=WAIT)  # closes stdin: the child's readline returns
     finally:
         if proc.poll() is None:
