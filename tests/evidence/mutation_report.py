@@ -2,10 +2,12 @@
 
 Reads ``mutmut results --all true`` from the working directory, subtracts the mutants
 listed as equivalent in ``tests/evidence/equivalent_mutants.toml`` (each with its
-reason) and prints, per module: mutants, killed (a test failed, or the mutant hung
-past its timeout), survived (the tests passed: a gap, or an equivalent mutant not yet
-listed), no tests (no test reaches the function), equivalent, and the score
-``killed / (mutants - equivalent)``. Survivors are listed after the table.
+reason) and prints, per module: mutants generated, mutants run, killed (a test
+failed), timeout (the tests ran past mutmut's timeout: a hang the mutant caused, or a
+slow machine), survived (the tests passed: a gap, or an equivalent mutant not yet
+listed), no tests (no selected test reaches the function), equivalent, and two scores
+over the mutants run: ``(killed + timeout) / (run - equivalent)`` (mutmut's convention)
+and the strict ``killed / (run - equivalent)``. Survivors are listed after the table.
 
 Usage: ``python tests/evidence/mutation_report.py [--markdown]``; exits 1 when a module
 of the safety core scores below the goal, 2 when there are no results to read.
@@ -24,7 +26,6 @@ from pathlib import Path
 EQUIVALENT = Path(__file__).with_name("equivalent_mutants.toml")
 GOAL = 0.90
 SAFETY_CORE = ("beambots.safety.",)
-KILLED = {"killed", "timeout"}
 LINE = re.compile(r"^\s*(?P<name>[\w.]+?)\.x(?:ǁ\w+ǁ)?\w*__mutmut_\d+: (?P<status>.+)$")
 
 
@@ -73,14 +74,16 @@ def main(argv: list[str] | None = None) -> int:
     survivors: list[str] = []
     for name, status in sorted(statuses.items()):
         c = per[module_of(name)]
+        c["generated"] += 1
         if status == "not checked":
-            c["not checked"] += 1
             continue
-        c["mutants"] += 1
+        c["run"] += 1
         if name in equivalent:
             c["equivalent"] += 1
-        elif status in KILLED:
+        elif status == "killed":
             c["killed"] += 1
+        elif status == "timeout":
+            c["timeout"] += 1
         elif status == "no tests":
             c["no tests"] += 1
             survivors.append(f"{name} (no tests)")
@@ -88,17 +91,19 @@ def main(argv: list[str] | None = None) -> int:
             c["survived"] += 1
             survivors.append(f"{name} ({status})")
     below = []
-    header = ("module", "mutants", "killed", "survived", "no tests", "equivalent", "score")
+    header = ("module", "generated", "run", "killed", "timeout", "survived", "no tests", "equivalent",
+              "score", "strict")
     rows = []
     for module, c in sorted(per.items()):
-        if not c["mutants"]:
+        if not c["run"]:
             continue  # generated but not run in this pass
-        denom = c["mutants"] - c["equivalent"]
-        score = c["killed"] / denom if denom else 1.0
+        denom = c["run"] - c["equivalent"]
+        score = (c["killed"] + c["timeout"]) / denom if denom else 1.0
+        strict = c["killed"] / denom if denom else 1.0
         if module.startswith(SAFETY_CORE) and score < GOAL:
             below.append(module)
-        rows.append((module, c["mutants"], c["killed"], c["survived"], c["no tests"], c["equivalent"],
-                     f"{100 * score:.1f} %"))
+        rows.append((module, c["generated"], c["run"], c["killed"], c["timeout"], c["survived"], c["no tests"],
+                     c["equivalent"], f"{100 * score:.1f} %", f"{100 * strict:.1f} %"))
     if args.markdown:
         print("| " + " | ".join(header) + " |")
         print("|" + "---|" * len(header))
@@ -106,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
             print("| " + " | ".join(str(x) for x in r) + " |")
     else:
         for r in [header, *rows]:
-            print(f"{r[0]:<40} " + " ".join(f"{str(x):>10}" for x in r[1:]))
-    not_run = sorted(m for m, c in per.items() if not c["mutants"])
+            print(f"{r[0]:<34} " + " ".join(f"{str(x):>9}" for x in r[1:]))
+    not_run = sorted(m for m, c in per.items() if not c["run"])
     if not_run:
         print(f"\nnot measured in this pass: {', '.join(not_run)}")
     if survivors:
