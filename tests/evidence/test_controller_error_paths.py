@@ -16,8 +16,10 @@ import threading
 import pytest
 from evidence_helpers import PROBE, WAIT, Call, Gated
 
-from beambots.errors import DisarmFailed
-from beambots.safety import DisarmReport, Entry, SafetyController, SafetyState, ThreadExecutor
+from beambots import safety
+from beambots.errors import DisarmFailed, RegistrationError, SafetyError
+from beambots.pubsub import HardwareError
+from beambots.safety import Blocker, DisarmReport, Entry, SafetyController, SafetyState, ThreadExecutor
 
 DISARMED, ARMED, DISARMING, ERROR = (SafetyState.DISARMED, SafetyState.ARMED,
                                      SafetyState.DISARMING, SafetyState.ERROR)
@@ -225,3 +227,87 @@ def test_the_executor_keeps_serving_after_a_hung_callback(ctl):
     ctl.force_disarm("r", operator="tester", reason="hung callback released")
     ctl.arm("r")
     assert ctl.disarm("r").ok
+
+
+# ------------------------------------------------------- gates and bad input
+class RaisingGate:
+    def arm_blockers(self) -> list[Blocker]:
+        raise OSError("guardian socket unreadable")
+
+
+class ClosedGate:
+    def __init__(self) -> None:
+        self.closed = True
+
+    def arm_blockers(self) -> list[Blocker]:
+        return [Blocker("guardian_unavailable", "guardian down")] if self.closed else []
+
+
+def test_an_arm_gate_that_raises_refuses_the_arm(ctl):
+    ctl.add_robot("r")
+    ctl.add_arm_gate("r", RaisingGate())
+    (reason,) = ctl.arm_blockers("r")
+    assert "OSError" in reason and "guardian socket unreadable" in reason
+    with pytest.raises(SafetyError) as ei:
+        ctl.arm("r")
+    assert ei.value.code == "prearm_failed"
+    assert ctl.state("r") is DISARMED
+
+
+def test_the_first_gate_blocker_gives_the_code_and_a_removed_gate_no_longer_refuses(ctl):
+    ctl.add_robot("r")
+    gate = ClosedGate()
+    ctl.add_arm_gate("r", gate)
+    ctl.add_arm_gate("r", RaisingGate())
+    with pytest.raises(SafetyError) as ei:
+        ctl.arm("r")
+    assert ei.value.code == "guardian_unavailable"
+    assert ei.value.reason[0] == "guardian down" and len(ei.value.reason) == 2
+    ctl.remove_arm_gate("r", gate)
+    gate.closed = False
+    with pytest.raises(SafetyError) as ei:
+        ctl.arm("r")
+    assert ei.value.code == "prearm_failed"  # the raising gate is still there
+
+
+def test_a_blocker_names_a_code_the_spec_does_not_declare():
+    with pytest.raises(ValueError, match=r"Blocker code 'no_such_code' is not a code of the spec"):
+        Blocker("no_such_code", "x")
+    with pytest.raises(TypeError, match="Blocker reason must be a str, got 42"):
+        Blocker("prearm_failed", 42)  # type: ignore[arg-type]
+
+
+def test_a_registration_validator_must_be_callable_and_none_clears_it(ctl):
+    ctl.add_robot("r")
+    with pytest.raises(TypeError, match="registration_validator must be callable, got 'nope'"):
+        ctl.set_registration_validator("r", "nope")  # type: ignore[arg-type]
+
+    def refuse(path, disarm, opts):
+        raise ValueError("not importable")
+
+    ctl.set_registration_validator("r", refuse)
+    with pytest.raises(RegistrationError, match="not importable"):
+        ctl.register("r", ("servo",), lambda opts: None)
+    ctl.set_registration_validator("r", None)
+    ctl.register("r", ("servo",), lambda opts: None)
+    assert [e.path for e in ctl.registrations("r")] == [("servo",)]
+
+
+class Named:
+    """What ``beambots.safety``'s functions accept: a name and the controller it is on."""
+
+    def __init__(self, name: str, controller: SafetyController) -> None:
+        self.name, self.safety_controller = name, controller
+
+
+def test_safety_report_error_publishes_a_hardware_error_and_changes_nothing(ctl):
+    ctl.add_robot("r")
+    ctl.arm("r")
+    sub = ctl.pubsub("r").subscribe(("safety", "error"))
+    safety.report_error(Named("r", ctl), ("base", "servo"), OSError("overcurrent"))
+    msg = sub.get(timeout=WAIT)
+    assert msg is not None and msg.path == ("safety", "error")
+    assert isinstance(msg.payload, HardwareError) and msg.payload.path == ("base", "servo")
+    assert ctl.state("r") is ARMED
+    with pytest.raises(TypeError, match="report_error path must be a tuple of str"):
+        ctl.report_error("r", "base/servo", "x")  # type: ignore[arg-type]
