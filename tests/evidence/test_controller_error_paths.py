@@ -311,3 +311,18 @@ def test_safety_report_error_publishes_a_hardware_error_and_changes_nothing(ctl)
     assert ctl.state("r") is ARMED
     with pytest.raises(TypeError, match="report_error path must be a tuple of str"):
         ctl.report_error("r", "base/servo", "x")  # type: ignore[arg-type]
+
+
+def test_a_private_executor_warms_with_its_first_robot_and_drains_with_its_last(ctl):
+    ex = ThreadExecutor(warm=4)
+    ctl.add_robot("a", runner=ex)
+    assert ex.idle == 4  # parked workers: the first disarm needs no thread start
+    ctl.add_robot("b", runner=ex)
+    assert ex.idle == 4  # warmed once, not per robot
+    ctl.register("a", ("servo",), lambda opts: None)
+    ctl.arm("a")
+    assert ctl.disarm("a").ok
+    ctl.remove_robot("a")
+    assert ex.idle >= 1  # b still uses it
+    ctl.remove_robot("b")
+    assert ex.idle == 0  # the last robot went: no worker outlives it
