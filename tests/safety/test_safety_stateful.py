@@ -7,7 +7,8 @@ released in any later step, so the outcome of a run that was overtaken (escalate
 force-disarmed, re-armed and disarmed again) is checked too. Every published
 transition must also be an edge of the spec, in order.
 
-Runs derandomized (a fixed example sequence, so CI sees the same run every time);
+Runs derandomized (a fixed example sequence, so CI sees the same run every time),
+plus committed seed sequences (``SEEDS``) replayed through the same rules on every run;
 ``make stateful-long`` (``BEAMBOTS_STATEFUL=long``) runs many more random examples.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 import os
 import threading
 
+import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
@@ -177,6 +179,15 @@ class TableDrivenRequests(RuleBasedStateMachine):
         self.model = DISARMING
         assert self.ctl.state("h") is DISARMING
 
+    @precondition(lambda self: bool(self.held) and self.model is DISARMING)
+    @rule()
+    def overtake_the_held_disarm(self) -> None:
+        """Escalate, acknowledge and re-arm while a disarm's callback still hangs: the
+        sequence after which that run's late outcome must be ignored."""
+        self.escalate()
+        self.force_disarm()
+        self.arm()
+
     @precondition(lambda self: bool(self.held))
     @rule(kind=KIND, which=st.integers(0, 1))
     def release_a_held_disarm(self, kind: str = "ok", which: int = 0) -> None:
@@ -216,8 +227,13 @@ class TableDrivenRequests(RuleBasedStateMachine):
         assert self.last == self.model.value
 
     def teardown(self) -> None:
-        while self.held:
-            self.release_a_held_disarm()
+        try:
+            while self.held:
+                self.release_a_held_disarm()
+        finally:
+            for h in self.held:  # a failed check above must not leave a callback blocked
+                h.gate.set()
+                h.thread.join(WAIT)
         self.published_transitions_are_a_path_of_the_spec()
         assert self.ctl.state("h").value == self.last == self.model.value
         self.ctl.shutdown()
@@ -228,7 +244,34 @@ if os.environ.get("BEAMBOTS_STATEFUL") == "long":
                          suppress_health_check=[HealthCheck.too_slow])
 else:
     # Derandomized: the same examples on every run, no example database needed.
-    _settings = settings(max_examples=150, stateful_step_count=30, deadline=None, derandomize=True,
+    _settings = settings(max_examples=200, stateful_step_count=30, deadline=None, derandomize=True,
                          database=None, suppress_health_check=[HealthCheck.too_slow])
 TableDrivenRequests.TestCase.settings = _settings
 test_requests_follow_the_generated_table = TableDrivenRequests.TestCase
+
+
+# Sequences worth replaying on every run whatever hypothesis draws: each once found
+# a bug or kills a known mutant (docs/testing.md). They go through the same rules and
+# the same table checks as the generated examples.
+SEEDS = {
+    "overtaken_run_is_ignored": [("arm",), ("hold_a_disarm",), ("overtake_the_held_disarm",),
+                                 ("hold_a_disarm",), ("release_a_held_disarm", "ok", 0),
+                                 ("release_a_held_disarm", "ok", 0)],
+    "topology_down_overtakes_then_rearm": [("arm",), ("hold_a_disarm",), ("topology_down", "ok"),
+                                           ("force_disarm",), ("arm",), ("hold_a_disarm",),
+                                           ("release_a_held_disarm", "failed", 0),
+                                           ("release_a_held_disarm", "failed", 0)],
+    "failed_disarm_then_acknowledge": [("arm",), ("disarm", "raises"), ("arm",), ("force_disarm",),
+                                       ("arm",), ("disarm", "failed"), ("escalate",), ("force_disarm",)],
+}
+
+
+@pytest.mark.parametrize("name", sorted(SEEDS))
+def test_seed_sequences_follow_the_generated_table(name: str) -> None:
+    machine = TableDrivenRequests()
+    try:
+        for rule_name, *args in SEEDS[name]:
+            getattr(machine, rule_name)(*args)
+            machine.published_transitions_are_a_path_of_the_spec()
+    finally:
+        machine.teardown()
