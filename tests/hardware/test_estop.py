@@ -101,3 +101,24 @@ def test_unreadable_line_counts_as_open(robot):
 def test_bad_line_is_rejected(robot):
     with pytest.raises(ValueError, match="line 'ri' must be one of cts, dsr, cd, bytes"):
         start_component(robot, EStop(), ("sensor", "estop"), port="loop://", line="ri")
+
+
+def test_the_estop_gate_refuses_arm_while_the_contact_is_open_and_follows_restarts(robot):
+    with SimulatedEStop() as box, patch_modem_lines(box.port) as lines:
+        es = EStop()
+        ctx = start_component(robot, es, ("sensor", "estop"), port=box.port, line="cts")
+        (gate,) = robot.safety_controller.gates
+        lines.set(box.port, cts=True)
+        assert gate.arm_blockers() == []
+        lines.set(box.port, cts=False)
+        (blocker,) = gate.arm_blockers()
+        assert blocker.code == "prearm_failed" and "is open" in blocker.reason and box.port in blocker.reason
+        lines.set(box.port, cts=True)
+        es._ser.close()                          # the sensor crashed: its closed port reads open
+        assert "is open" in gate.arm_blockers()[0].reason
+        again = EStop()                          # restarted: the same gate asks the new instance
+        ctx = start_component(robot, again, ("sensor", "estop"), port=box.port, line="cts")
+        assert robot.safety_controller.gates == [gate] and gate.arm_blockers() == []
+        ctx.stopping.set()
+        again.run(ctx)                           # an orderly stop removes the gate
+        assert robot.safety_controller.gates == []
