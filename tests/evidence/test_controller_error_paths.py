@@ -326,3 +326,11 @@ def test_a_private_executor_warms_with_its_first_robot_and_drains_with_its_last(
     assert ex.idle >= 1  # b still uses it
     ctl.remove_robot("b")
     assert ex.idle == 0  # the last robot went: no worker outlives it
+
+
+def test_controllers_on_the_real_clock_share_one_executor_and_an_injected_clock_gets_its_own():
+    a = SafetyController(install_shutdown_hooks=False)
+    b = SafetyController(install_shutdown_hooks=False)
+    assert a.executor is b.executor  # one warm pool however many controllers a suite builds
+    c = SafetyController(install_shutdown_hooks=False, clock=lambda: 1000.0)
+    assert c.executor is not a.executor and isinstance(c.executor, ThreadExecutor)
