@@ -308,6 +308,7 @@ def test_safety_report_error_publishes_a_hardware_error_and_changes_nothing(ctl)
     msg = sub.get(timeout=WAIT)
     assert msg is not None and msg.path == ("safety", "error")
     assert isinstance(msg.payload, HardwareError) and msg.payload.path == ("base", "servo")
+    assert isinstance(msg.payload.error, OSError) and str(msg.payload.error) == "overcurrent"
     assert ctl.state("r") is ARMED
     with pytest.raises(TypeError, match="report_error path must be a tuple of str"):
         ctl.report_error("r", "base/servo", "x")  # type: ignore[arg-type]
