@@ -129,10 +129,12 @@ class Steady(Actuator):
 def test_exhausting_a_subtree_leaves_siblings_running(start):
     # The elbow's joint supervisor tolerates 1 restart; its second crash takes the
     # elbow subtree down, and the upper link restarts it: the shoulder is untouched.
+    # Two restarts below the topology stay within its shared budget of 3.
     Elbow = _crashing("elbow", crash_runs=2)
 
     class R(Robot):
-        settings = Settings(topology_max_restarts=1, topology_max_seconds=60.0)
+        settings = Settings(supervisor_max_restarts=1, supervisor_max_seconds=60.0,
+                            topology_max_restarts=3, topology_max_seconds=60.0)
         topology = Link("base",
                         Joint("shoulder", Actuator("servo", Steady, name="shoulder"),
                               Link("upper", Joint("elbow", Actuator("servo", Elbow)))))
@@ -144,7 +146,7 @@ def test_exhausting_a_subtree_leaves_siblings_running(start):
     assert SW.starts["shoulder"] == 1  # an elbow fault never restarts the shoulder
 
 
-def test_exhausting_the_topology_budget_force_disarms_into_error(start):
+def test_exhausting_the_topology_budget_force_disarms_into_error(safety_transitions, start):
     go = threading.Event()
     Bad = _crashing("bad", crash_runs=10_000, gate=go)
 
@@ -154,7 +156,7 @@ def test_exhausting_the_topology_budget_force_disarms_into_error(start):
                         Joint("k", Actuator("servo", Steady, name="steady")))
 
     r = start(R)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert sub.get(timeout=5).payload.to_state == "armed"
     go.set()
@@ -191,13 +193,13 @@ def test_budget_settings_change_how_many_crashes_are_tolerated(start, budget):
     with pytest.raises(SupervisorStartError, match="could not start child 'topology': reached_max_restart_intensity"):
         # A component that can never start exhausts the tree while the robot starts.
         start(R)
-    # the joint, link and topology supervisors each allow `budget` restarts of their
-    # child and the root restarts the topology root_max_restarts (3) times, so the
-    # crashes multiply level by level (OTP semantics):
-    assert SW.starts["c"] == (budget + 1) ** 3 * (3 + 1)
+    # every restart below the topology is charged to its budget, so each topology
+    # incarnation ends after `budget + 1` crashes whatever the depth, and the root
+    # restarts the topology root_max_restarts (3) times:
+    assert SW.starts["c"] == (budget + 1) * (3 + 1)
 
 
-def test_callbacks_of_dead_components_still_run(start, controller):
+def test_callbacks_of_dead_components_still_run(safety_transitions, start, controller):
     go = threading.Event()
     Dead = _crashing("dead", crash_runs=10_000, gate=go)
 
@@ -207,7 +209,7 @@ def test_callbacks_of_dead_components_still_run(start, controller):
                         Joint("k", Actuator("servo", Dead)))
 
     r = start(R)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     go.set()
     while True:
@@ -220,12 +222,12 @@ def test_callbacks_of_dead_components_still_run(start, controller):
     assert "dead" in names and "alive" in names
 
 
-def test_stopping_a_robot_is_not_a_topology_failure(start, controller):
+def test_stopping_a_robot_is_not_a_topology_failure(safety_transitions, start, controller):
     class R(Robot):
         topology = Link("base", Joint("j", Actuator("servo", Steady, name="s")))
 
     r = R.start(safety_controller=controller)
-    sub = r.subscribe(("state_machine",))
+    sub = safety_transitions(r)
     safety.arm(r)
     assert sub.get(timeout=5).payload.to_state == "armed"
     r.stop()

@@ -1,6 +1,6 @@
 """The guardian wire protocol: JSON lines over a Unix stream socket, validated strictly.
 
-Never pickle (issue 7): a message is one UTF-8 JSON object on one line, at most
+Never pickle: a message is one UTF-8 JSON object on one line, at most
 :data:`MAX_LINE` bytes. Every message has a ``type``; each type has an exact field
 set (:data:`SCHEMAS`). Anything else (bad UTF-8 or JSON, not an object, unknown
 type, a missing, unknown or mistyped field, an oversize line) raises
@@ -12,10 +12,12 @@ Connections and roles (docs/guardian.md "Protocol"):
 
 * ``control``: one per robot session. Robot to guardian: ``hello``, ``heartbeat``,
   ``state``, ``transition``, ``record``, ``unregister``, ``clean_stop``. Guardian to
-  robot: ``welcome``, ``guardian_disarm`` (the guardian acted on its own).
+  robot: ``welcome``, ``alive`` (the answer to each heartbeat: how the robot knows
+  the guardian is not hung), ``guardian_disarm`` (the guardian acted on its own).
 * ``runner``: request/response, any number per session (one per concurrent
   request). Robot to guardian: ``hello``, ``register``, ``disarm``. Guardian to
-  robot: ``welcome``, ``registered``, ``refused``, ``result``.
+  robot: ``welcome``, ``registered``, ``refused``, ``accepted`` (a disarm request
+  was read and its callbacks are starting), ``result``.
 """
 
 from __future__ import annotations
@@ -28,17 +30,30 @@ import struct
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["ProtocolError", "MAX_LINE", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode", "decode",
-           "LineReader", "peer_credentials", "CALLBACK_REF"]
+from beambots._generated import Event, SafetyState
+from beambots.journal import KINDS as _JOURNAL_KINDS
+from beambots.safety._executor import EXCEPTION, RETURNED_ERROR, TIMEOUT
+
+__all__ = ["ProtocolError", "MAX_LINE", "MAX_SECONDS", "VERSION", "SCHEMAS", "TO_GUARDIAN", "TO_ROBOT", "encode",
+           "decode", "LineReader", "peer_credentials", "CALLBACK_REF", "STATES", "EVENTS", "KINDS", "RECORD_KINDS",
+           "MAX_DEPTH", "json_depth", "encode_unchecked"]
 
 VERSION = 1
 MAX_LINE = 256 * 1024  # bytes, newline excluded: generous for opts, bounded for a forger
 MAX_ENTRIES = 4096
+MAX_DEPTH = 32  # JSON nesting: our messages need 4; opts get the rest
+MAX_SECONDS = 3600.0  # the longest timeout or window the wire carries (checked before sending)
 NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")
 CALLBACK_REF = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*:[A-Za-z_][A-Za-z0-9_]*"
                           r"(\.[A-Za-z_][A-Za-z0-9_]*)*")
-STATES = ("disarmed", "armed", "disarming", "error")
-KINDS = ("returned_error", "exception", "timeout")
+# The vocabulary comes from the generated machine, the journal and the executor, never
+# typed here: a state added to the spec is a state the guardian accepts on the wire.
+STATES = tuple(s.value for s in SafetyState)
+EVENTS = tuple(e.value for e in Event)
+KINDS = (RETURNED_ERROR, EXCEPTION, TIMEOUT)
+#: Journal kinds a robot may send as ``record``: transitions travel as their own
+#: message type, and clean stops and the guardian's own records are the guardian's.
+RECORD_KINDS = tuple(sorted(_JOURNAL_KINDS - {"transition", "clean_stop", "guardian"}))
 
 
 class ProtocolError(ValueError):
@@ -54,8 +69,8 @@ def _int(v: Any) -> str | None:
 
 
 def _pos(v: Any) -> str | None:
-    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0 < v <= 3600
-    return None if ok else "a number of seconds in (0, 3600]"
+    ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and 0 < v <= MAX_SECONDS
+    return None if ok else f"a number of seconds in (0, {MAX_SECONDS:g}]"
 
 
 def _secs(v: Any) -> str | None:
@@ -87,6 +102,10 @@ def _opt_state(v: Any) -> str | None:
     return None if v is None else _state(v)
 
 
+def _opt_event(v: Any) -> str | None:
+    return None if v is None or v in EVENTS else f"null or one of {list(EVENTS)}"
+
+
 def _path(v: Any) -> str | None:
     ok = isinstance(v, list) and 0 < len(v) <= 64 and all(isinstance(p, str) and 0 < len(p) <= 256 for p in v)
     return None if ok else "a component path: a non-empty list of non-empty strings"
@@ -110,10 +129,7 @@ def _token(v: Any) -> str | None:
 
 
 def _record_kind(v: Any) -> str | None:
-    # Transitions travel as their own message type; the rest are journal kinds.
-    ok = v in ("registration", "deregistration", "disarm_run", "hardware_error", "force_disarm")
-    return None if ok else "a journal record kind (registration, deregistration, disarm_run, hardware_error, " \
-                           "force_disarm)"
+    return None if v in RECORD_KINDS else f"a journal record kind ({', '.join(RECORD_KINDS)})"
 
 
 def _list_of(schema: Mapping[str, tuple[Check, bool]], limit: int) -> Check:
@@ -144,7 +160,7 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
               "timeout": (_pos, False), "session": (_token, False)},
     "heartbeat": {"seq": (_int, True)},
     "state": {"state": (_state, True), "cause": (_opt_text, True)},
-    "transition": {"from_state": (_opt_state, True), "to_state": (_state, True), "event": (_opt_text, True),
+    "transition": {"from_state": (_opt_state, True), "to_state": (_state, True), "event": (_opt_event, True),
                    "cause": (_opt_text, True)},
     "record": {"kind": (_record_kind, True), "fields": (_object, True)},
     "unregister": {"path": (_path, True)},
@@ -153,6 +169,8 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
     "disarm": {"id": (_int, True), "timeout": (_pos, True), "entries": (_list_of(_ENTRY, MAX_ENTRIES), True)},
     # guardian -> robot
     "welcome": {"v": (_int, True), "session": (_token, True), "pid": (_int, True)},
+    "alive": {"seq": (_int, True)},
+    "accepted": {"id": (_int, True)},
     "registered": {"id": (_int, True)},
     "refused": {"id": (_int, True), "reason": (_text, True)},
     "result": {"id": (_int, True), "seconds": (_secs, True), "results": (_list_of(_RESULT, MAX_ENTRIES), True)},
@@ -162,7 +180,8 @@ SCHEMAS: dict[str, dict[str, tuple[Check, bool]]] = {
 
 TO_GUARDIAN = {"control": frozenset({"heartbeat", "state", "transition", "record", "unregister", "clean_stop"}),
                "runner": frozenset({"register", "disarm"})}
-TO_ROBOT = {"control": frozenset({"guardian_disarm"}), "runner": frozenset({"registered", "refused", "result"})}
+TO_ROBOT = {"control": frozenset({"guardian_disarm", "alive"}),
+            "runner": frozenset({"accepted", "registered", "refused", "result"})}
 
 
 def _check_fields(msg: Any, schema: Mapping[str, tuple[Check, bool]]) -> str | None:
@@ -199,6 +218,12 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     """
     if len(line) > MAX_LINE:
         raise ProtocolError(f"line of {len(line)} bytes exceeds the {MAX_LINE}-byte limit")
+    # Counting brackets in C first keeps the exact scan off ordinary messages.
+    depth = json_depth(line) if line.count(b"[") + line.count(b"{") > MAX_DEPTH else 0
+    if depth > MAX_DEPTH:
+        # json.loads recurses once per level: a 2 KB line of brackets would raise
+        # RecursionError (not a ValueError) in the reader thread.
+        raise ProtocolError(f"JSON nested {depth} levels deep; the limit is {MAX_DEPTH}")
     try:
         msg = json.loads(line.decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as exc:
@@ -214,6 +239,33 @@ def decode(line: bytes, allowed: frozenset[str] | set[str]) -> dict[str, Any]:
     if why:
         raise ProtocolError(f"{mtype}: {why}")
     return msg
+
+
+def json_depth(data: bytes | str) -> int:
+    """The deepest bracket nesting of a JSON text, counted without parsing it.
+
+    Brackets inside strings do not count (escaped quotes are skipped). Linear time, no
+    recursion: safe on any input, so it can run before the recursive parser.
+    """
+    text = data.decode("utf-8", "replace") if isinstance(data, bytes) else data
+    depth = deepest = 0
+    in_string = escaped = False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth -= 1
+    return deepest
 
 
 def _no_constant(name: str) -> Any:
@@ -234,10 +286,15 @@ def encode(msg: Mapping[str, Any]) -> bytes:
     why = _check_fields(dict(msg), SCHEMAS[mtype])
     if why:
         raise ProtocolError(f"{mtype}: {why}")
-    data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    data = encode_unchecked(msg)
     if len(data) > MAX_LINE:
         raise ProtocolError(f"{mtype}: message of {len(data)} bytes exceeds the {MAX_LINE}-byte limit")
     return data + b"\n"
+
+
+def encode_unchecked(msg: Mapping[str, Any]) -> bytes:
+    """The JSON bytes of ``msg`` (no newline, no schema or size check): for sizing."""
+    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
 
 
 class LineReader:

@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from .._generated import SafetyState
 from ..errors import DefinitionError
 from ._components import check_name
 
@@ -25,6 +26,10 @@ class CommandHandler:
             flagged implicitly (the built-in :class:`Arm` and :class:`Disarm`).
         cancel_on_disarm: when the safety state leaves ``armed`` a running command is
             cancelled (``ctx.cancelled`` is set); set False to opt out.
+        next_states: the operational states ``run`` may move the robot to by returning
+            ``Result(next_state=...)``. Only a declaration, read by the robot-level
+            proofs (``beambots verify module:RobotClass``), which follow these edges
+            besides the command's own ``next_state``.
 
     Handlers are created per execution: ``handler_cls(**params)`` where ``params`` come
     from the parameterised form ``Command(..., handler=(MyHandler, {"speed": 2}))``.
@@ -33,6 +38,7 @@ class CommandHandler:
     arm: ClassVar[bool] = False
     disarm: ClassVar[bool] = False
     cancel_on_disarm: ClassVar[bool] = True
+    next_states: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, **params: Any) -> None:
         self.params = params
@@ -89,7 +95,10 @@ class State:
         check_name(self.name, "state")
 
 
-BUILTIN_STATES = ("disarmed", "idle", "executing", "disarming", "error")
+#: The robot runtime's own operational states (beside the safety states and custom ones).
+IDLE = "idle"
+EXECUTING = "executing"
+BUILTIN_STATES = (*(s.value for s in SafetyState), IDLE, EXECUTING)
 
 
 @dataclass(frozen=True)
@@ -134,7 +143,8 @@ class Command:
             raise DefinitionError(f"{where}: allowed_states must be a list of state names, got {self.allowed_states!r}")
         if not self.allowed_states:
             raise DefinitionError(f"{where}: allowed_states is empty, so the command could never run")
-        if self.timeout is not None and not (isinstance(self.timeout, (int, float)) and self.timeout > 0):
+        if self.timeout is not None and (isinstance(self.timeout, bool) or not isinstance(self.timeout, (int, float))
+                                         or not self.timeout > 0):
             raise DefinitionError(f"{where}: timeout must be a positive number of seconds, got {self.timeout!r}")
         check_name(self.category, "category")
         object.__setattr__(self, "allowed_states", tuple(self.allowed_states))
