@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import socket
 import sys
+import time
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -54,17 +55,26 @@ class RawGuardianSession:
     def heartbeat(self, seq: int) -> None:
         self.send({"type": "heartbeat", "seq": seq})
 
-    def wait_message(self, timeout: float) -> dict[str, Any] | None:
-        """The guardian's next message, or None if none arrived within ``timeout``."""
-        self.sock.settimeout(timeout)
+    def wait_message(self, timeout: float, ignore: frozenset[str] = frozenset({"alive"})) -> dict[str, Any] | None:
+        """The guardian's next message not in ``ignore`` (its liveness beats), or None
+        if none arrived within ``timeout``."""
+        deadline = time.monotonic() + timeout
         try:
-            line = self.reader.read_line()
-        except TimeoutError:
-            return None
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self.sock.settimeout(left)
+                try:
+                    line = self.reader.read_line()
+                except TimeoutError:
+                    return None
+                assert line is not None, "guardian closed the control connection"
+                msg = P.decode(line, P.TO_ROBOT["control"])
+                if msg["type"] not in ignore:
+                    return msg
         finally:
             self.sock.settimeout(WAIT)
-        assert line is not None, "guardian closed the control connection"
-        return P.decode(line, P.TO_ROBOT["control"])
 
     def close(self) -> None:
         self.sock.close()
@@ -92,9 +102,12 @@ class RawRunner:
 
     def disarm(self, request_id: int, timeout: float, entries: list[dict[str, Any]]) -> dict[str, Any]:
         self.sock.sendall(P.encode({"type": "disarm", "id": request_id, "timeout": timeout, "entries": entries}))
-        line = self.reader.read_line()
-        assert line is not None, "guardian closed the runner connection"
-        return P.decode(line, P.TO_ROBOT["runner"])
+        while True:  # an "accepted" acknowledgement may come first
+            line = self.reader.read_line()
+            assert line is not None, "guardian closed the runner connection"
+            msg = P.decode(line, P.TO_ROBOT["runner"])
+            if msg["type"] != "accepted":
+                return msg
 
     def close(self) -> None:
         self.sock.close()

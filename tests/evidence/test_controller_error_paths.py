@@ -49,10 +49,7 @@ def test_shutdown_goes_on_to_the_next_robot_when_one_robots_disarm_raises(ctl, c
 
 
 class HookRaises:
-    """A router whose cancel_commands hook raises (a broken command layer)."""
-
-    has_arm_command = False
-    has_disarm_command = False
+    """Robot hooks whose cancel_commands raises (a broken command layer)."""
 
     def __init__(self) -> None:
         self.cancels = 0
@@ -68,7 +65,7 @@ class HookRaises:
 @pytest.mark.parametrize("request_", ["disarm", "topology_down", "escalate"])
 def test_a_raising_cancel_commands_hook_never_stops_leaving_armed(ctl, caplog, request_):
     router = HookRaises()
-    ctl.add_robot("r", router=router)
+    ctl.add_robot("r", hooks=router)
     ran = threading.Event()
     ctl.register("r", ("servo",), lambda opts: ran.set())
     ctl.arm("r")
@@ -82,36 +79,43 @@ def test_a_raising_cancel_commands_hook_never_stops_leaving_armed(ctl, caplog, r
 
 
 class RaisingJournal:
+    """A recorder that works until ``failing`` is set (a disk that fills up while armed)."""
+
     def __init__(self) -> None:
         self.calls = 0
+        self.failing = False
 
     def record(self, kind: str, robot: str, /, **fields: object) -> None:
-        self.calls += 1
-        raise OSError("disk full")
+        if self.failing:
+            self.calls += 1
+            raise OSError("disk full")
+
+    def record_durably(self, kind: str, robot: str, /, **fields: object) -> None:
+        self.record(kind, robot, **fields)
 
 
 def test_a_journal_that_raises_never_stops_a_disarm(ctl, caplog):
-    ctl.add_robot("r")
-    ctl.arm("r")
     journal = RaisingJournal()
-    # Swap in a journal that fails from now on (a disk that fills up while armed).
-    ctl.remove_robot("r")
-    ctl.add_robot("r", journal=journal, initial_state=ARMED)
+    ctl.add_robot("r", recorder=journal)
     ran = threading.Event()
     ctl.register("r", ("servo",), lambda opts: ran.set())
+    ctl.arm("r")
+    journal.failing = True
     with caplog.at_level(logging.ERROR, logger="beambots.safety"):
         report = ctl.disarm("r")
     assert report is not None and report.ok and ran.is_set()
     assert ctl.state("r") is DISARMED
-    assert journal.calls >= 3  # registration, transition(s), disarm_run: each attempted
+    assert journal.calls >= 2  # the transitions and the disarm run: each attempted
     assert "journal failed to record" in caplog.text
 
 
 def test_a_journal_that_raises_never_stops_topology_down_reaching_error(ctl):
     journal = RaisingJournal()
-    ctl.add_robot("r", journal=journal, initial_state=ARMED)
+    ctl.add_robot("r", recorder=journal)
     ran = threading.Event()
     ctl.register("r", ("servo",), lambda opts: ran.set())
+    ctl.arm("r")
+    journal.failing = True
     report = ctl.topology_down("r", "simulated")
     assert report is not None and ran.is_set()
     assert ctl.state("r") is ERROR
@@ -277,10 +281,8 @@ def test_a_blocker_names_a_code_the_spec_does_not_declare():
         Blocker("prearm_failed", 42)  # type: ignore[arg-type]
 
 
-def test_a_registration_validator_must_be_callable_and_none_clears_it(ctl):
+def test_a_registration_validator_refuses_by_its_reason_and_none_clears_it(ctl):
     ctl.add_robot("r")
-    with pytest.raises(TypeError, match="registration_validator must be callable, got 'nope'"):
-        ctl.set_registration_validator("r", "nope")  # type: ignore[arg-type]
 
     def refuse(path, disarm, opts):
         raise ValueError("not importable")

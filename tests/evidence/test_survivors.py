@@ -135,10 +135,10 @@ def test_a_pre_arm_check_that_raises_blocks_arming(start, routed):
 
 
 class RaisingBlockers:
-    """A router whose pre-arm hook itself raises (the controller's own guard)."""
+    """Robot hooks whose pre-arm hook itself raises (the controller's own guard)."""
 
-    has_arm_command = False
-    has_disarm_command = False
+    def cancel_commands(self) -> None:
+        pass
 
     def prearm_blockers(self) -> list[str]:
         raise OSError("interlock board not answering")
@@ -146,7 +146,7 @@ class RaisingBlockers:
 
 def test_a_router_whose_pre_arm_hook_raises_blocks_arming(ctl):
     """Kills: the controller treating a raising pre-arm hook as "no blockers"."""
-    ctl.add_robot("r", router=RaisingBlockers())
+    ctl.add_robot("r", hooks=RaisingBlockers())
     (blocker,) = ctl.arm_blockers("r")
     assert "OSError" in blocker and "interlock board not answering" in blocker
     with pytest.raises(SafetyError) as ei:
