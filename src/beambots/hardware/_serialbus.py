@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import termios
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -416,7 +417,9 @@ def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
                 ser.write(packet)
             ser.flush()
             r, answered = _read_back(ser, protocol, plan)
-    except (serial.SerialException, OSError) as exc:
+    except (serial.SerialException, OSError, termios.error) as exc:
+        # termios.error is not an OSError: pyserial's flush() (tcdrain) raises it when
+        # the adapter vanishes mid-disarm, which must still be a named failure.
         return Failed(f"{what}: port failed during disarm: {exc}")
     if r.alerts:
         log.warning("%s: torque read back; hardware alerts: %s", what, "; ".join(r.alerts))
