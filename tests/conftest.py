@@ -1,9 +1,15 @@
-"""Every test gets its own private runtime folder.
+"""Suite-wide fixtures and hooks.
 
-Robots open a real operator socket when they start (``beambots status`` finds it there).
-Without this, tests would open theirs in the user's own runtime folder, beside the
-sockets of robots the user is running, and a test run could be seen by (or see) them.
-The folder is short-named under /tmp: a Unix socket path must fit in 108 bytes.
+* Every test gets its own private runtime folder. Robots open a real operator socket
+  when they start (``beambots status`` finds it there). Without this, tests would open
+  theirs in the user's own runtime folder, beside the sockets of robots the user is
+  running, and a test run could be seen by (or see) them. The folder is short-named
+  under /tmp: a Unix socket path must fit in 108 bytes.
+* Under CI (``CI=true``) a skipped test fails the run. A skip in CI hides a
+  regression as surely as a missing test does (an enrolment that is not wired, a
+  privilege check that never ran). Locally skips stay skips; in CI the summary lists
+  every skipped test with its reason. A test really meant not to run in CI must be
+  deselected (``-m "not hardware"``), not skipped.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from pathlib import Path
 import pytest
 
 _LEFT: list[str] = []
+_SKIPPED: list[tuple[str, str]] = []
 
 
 def _in_use(folder: str) -> bool:
@@ -40,6 +47,25 @@ def _private_runtime_dir(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
         shutil.rmtree(folder, ignore_errors=True)
 
 
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").lower() == "true"
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        _SKIPPED.append((report.nodeid, reason))
+
+
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     for folder in _LEFT:
         shutil.rmtree(folder, ignore_errors=True)
+    if _in_ci() and _SKIPPED and exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int) -> None:  # noqa: ANN001 - pytest's type is private
+    if _in_ci() and _SKIPPED:
+        terminalreporter.section("skipped under CI=true (each fails the run)", red=True)
+        for nodeid, reason in _SKIPPED:
+            terminalreporter.line(f"{nodeid}: {reason}")

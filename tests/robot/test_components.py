@@ -13,6 +13,7 @@ from beambots.pubsub import HardwareError
 from beambots.robot import RegistrationAudit
 from beambots.robot._audit import AUDIT_SECONDS
 from beambots.testing import ManualClock
+from beambots.errors import StartFailed
 
 SEEN: dict = {}
 READY = threading.Event()
@@ -68,6 +69,7 @@ class Faulty(Sensor):
 def _clear():
     SEEN.clear()
     READY.clear()
+    GO.clear()  # a second run in one process (mutmut) must not find it already set
 
 
 def test_context_carries_options_path_robot_and_joint(start):
@@ -96,7 +98,7 @@ def test_registering_without_a_static_disarm_is_a_crash_with_a_clear_error(start
     class R(Robot):
         topology = Link("base", Joint("j", Actuator("servo", NoDisarm)))
 
-    with pytest.raises(Exception) as ei:
+    with pytest.raises(StartFailed, match="base/j/servo") as ei:
         start(R)
     chain, e = [], ei.value
     while e is not None:
