@@ -1,4 +1,4 @@
-"""Disarm benchmarks of issue 3; prints figures and ratios in one run.
+"""Disarm executor benchmarks (component figures); prints figures and ratios in one run.
 
     .venv/bin/python bench/bench_disarm.py [--quick]
 

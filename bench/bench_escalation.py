@@ -6,7 +6,7 @@ component raises; we time, on ``time.monotonic``:
 - crash → the first disarm callback starting (``first callback``),
 - crash → the robot reaching ``error`` (the Transition message's own timestamp).
 
-p50 / p99 over 200 trials (issue 4 goal: p99 under 2 ms on an idle machine).
+p50 / p99 over 200 trials (goal: p99 under 2 ms on an idle machine).
 Run: ``.venv/bin/python bench/bench_escalation.py [TRIALS]``.
 """
 

@@ -1,4 +1,4 @@
-"""Guardian benchmarks (issue 7). A script, not a test: prints figures, asserts nothing.
+"""Guardian runner benchmarks (component figures). A script, not a test: prints figures, asserts nothing.
 
 1. Disarm latency of 10 no-op callbacks with four CPU-bound threads in the robot
    process: the in-process ThreadExecutor vs the guardian runner, p50/p95/p99 over

@@ -1,4 +1,4 @@
-"""The reference's four escalation steps, through a running robot."""
+"""The four escalation steps of docs/supervision.md, through a running robot."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-# Generated from spec/safety.toml sha256:6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9 — do not edit
+# Generated from spec/safety.toml sha256:dc0be76490111bcd0b15f6e0deec92e2259a19abed8bb3092ca2a68492da880a — do not edit
 """The `safety` machine as a python-statemachine class: a test oracle only.
 
 Differential tests drive :class:`SafetyOracle` and the table-driven
@@ -18,7 +18,7 @@ from statemachine.exceptions import TransitionNotAllowed
 
 __all__ = ["SPEC_SHA256", "SafetyOracle", "TransitionNotAllowed"]
 
-SPEC_SHA256 = "6fcae7dc394ad71eb4536d919c058c87d8fe37d8fc674140fba4f8eb192f1aa9"
+SPEC_SHA256 = "dc0be76490111bcd0b15f6e0deec92e2259a19abed8bb3092ca2a68492da880a"
 
 
 class SafetyOracle(StateMachine):

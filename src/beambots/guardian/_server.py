@@ -1,6 +1,6 @@
 """The guardian process: runs disarm callbacks off the robot's GIL and watches the robot.
 
-Issue 7. One guardian serves one robot (spawned by it, ``--once``) or many (run on its
+One guardian serves one robot (spawned by it, ``--once``) or many (run on its
 own, ``beambots guardian``, under systemd say). Per robot it keeps a *session*: the
 registered callbacks (imported here, by reference), the robot's safety state as the
 robot reports it (synchronously, before each transition is published), and the time

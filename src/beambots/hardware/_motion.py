@@ -1,4 +1,4 @@
-"""Per-actuator safety: the reference's fourth layer ("Individual process state").
+"""Per-actuator safety: the fourth layer of the safety hierarchy (docs/concepts.md).
 
 Every motion method of our actuators goes through :func:`guard_target` before a
 byte reaches the bus: it refuses unless the robot is armed, and refuses targets

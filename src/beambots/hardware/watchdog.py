@@ -1,4 +1,4 @@
-"""The watchdog heartbeat: the reference's second layer ("Hardware watchdog").
+"""The watchdog heartbeat: the second layer of the safety hierarchy (docs/concepts.md).
 
 An external microcontroller sits between the actuator power supply and the
 actuators. :class:`Heartbeat` sends it a pulse byte every ``period`` seconds while

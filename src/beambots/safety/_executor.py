@@ -1,10 +1,10 @@
 """The in-process disarm executor: runs every callback of a disarm at once.
 
-DESIGN.md "Disarm callbacks": all callbacks start at once (no cap from the core
+docs/safety-runtime.md ("How the executor is fast"): all callbacks start at once (no cap from the core
 count), each with its own timeout; the disarm returns within timeout + a few ms even
 when callbacks hang; every failure names its path and kind.
 
-How "at once" is kept cheap. Starting a fresh thread costs ~100 us on the reference
+How "at once" is kept cheap. Starting a fresh thread costs ~100 us on the project
 machine (``bench/bench_disarm.py``), so 100 fresh threads alone would take ~10 ms
 against a 650 us goal. Instead the executor keeps warm parked workers and a shared
 queue of the run's calls. Whoever dequeues a call first wakes (or, if none is idle,
@@ -17,7 +17,7 @@ block; idle workers beyond ``max_idle`` exit.
 A worker whose callback outlived its run's deadline is abandoned: the run reports
 ``timeout``, the executor counts it and logs CRITICAL, and when (if) the callback
 ever returns the worker exits instead of rejoining the pool, so a thread that hung
-once is never reused (STYLE.md "Concurrency": owned or deliberately abandoned).
+once is never reused (every thread has an owner that joins it or deliberately abandons it).
 """
 
 from __future__ import annotations

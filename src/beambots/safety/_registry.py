@@ -1,8 +1,7 @@
 """Disarm-callback registry, keyed by (robot, component path).
 
-DESIGN.md "Disarm callbacks": a restarted component replaces its entry; a dead one
-KEEPS it, so its callback still runs (one of the three weaknesses of the reference
-we beat on purpose); entries go only when the robot is removed. Input is validated
+docs/concepts.md ("Disarm callbacks"): a restarted component replaces its entry; a dead one
+KEEPS it, so its callback still runs (a crashed component's hardware still needs its disarm); entries go only when the robot is removed. Input is validated
 here, at registration, so a bad callback is found when it is registered and not
 when the hardware needs it.
 """
