@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     specdiff.add_parser(sub)
     _cli_ops.add_commands(sub)  # status, arm, disarm, force-disarm, journal, guardian
+    from . import console, mcp_server
+
+    console.add_parser(sub)  # console: the live web page (extra "console")
+    mcp_server.add_parser(sub)  # mcp: the Model Context Protocol server on stdio (extra "mcp")
     return p
 
 

@@ -15,8 +15,19 @@ types, duplicate keys are errors) and the server does only the four fixed
 operations below, nothing else a request could name::
 
     {"op": "status", "robot": NAME?}
-    {"op": "arm" | "disarm", "robot": NAME}
-    {"op": "force_disarm", "robot": NAME, "reason": TEXT, "operator": NAME?}
+    {"op": "arm" | "disarm", "robot": NAME, "caller": CALLER?}
+    {"op": "force_disarm", "robot": NAME, "reason": TEXT, "operator": NAME?, "caller": CALLER?}
+    {"op": "execute", "robot": NAME, "command": NAME, "goal": OBJECT?, "timeout": SECONDS?,
+     "caller": CALLER?}
+    {"op": "events", "after": SEQ?, "wait": SECONDS?}
+
+``caller`` (``[a-z][a-z0-9_]*``, default ``api``) says which front end asked (``console``,
+``mcp``); it becomes the request's cause, so the transition it makes is journaled with
+it. ``execute`` runs a robot command exactly as ``robot.execute(command, **goal)`` and
+waits up to ``timeout`` seconds (default 10) for its result. ``events`` returns the
+transitions and hardware errors published since sequence number ``after``, waiting up to
+``wait`` seconds (at most :data:`EVENTS_WAIT_MAX`) for the first one: a long poll, so a
+console sees a transition as it happens without asking for status in a loop.
 
 ``arm`` and ``disarm`` go through :func:`beambots.safety.arm` / ``disarm`` — the routed
 API — so the intent of arming lives in one place whoever asks (issue 8). A response
@@ -43,12 +54,14 @@ import stat
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import BeambotsError, DisarmFailed, SafetyError
+from .errors import BeambotsError, CommandRejected, DisarmFailed, SafetyError
+from .pubsub import HardwareError, Message, Transition
 
 __all__ = [
     "OperatorError", "ProcessStatus", "MAX_REQUEST", "OPS", "runtime_dir", "check_runtime_dir",
@@ -58,7 +71,7 @@ __all__ = [
 
 log = logging.getLogger("beambots.operator")
 
-OPS = ("status", "arm", "disarm", "force_disarm")
+OPS = ("status", "arm", "disarm", "force_disarm", "execute", "events")
 MAX_REQUEST = 4096  # bytes, newline included: every legal request fits many times over
 MAX_RESPONSE = 4 * 1024 * 1024  # a status of many robots with long failure details
 MAX_CONNECTIONS = 8  # concurrent connections; more are answered "busy" at once
@@ -66,6 +79,11 @@ REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
 JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
 NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")  # robot names on the wire
 TEXT_LIMITS = {"operator": 128, "reason": 1024}
+CALLER_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")  # becomes the request's cause
+EVENTS_KEPT = 512  # transitions + hardware errors the server remembers for ``events``
+EVENTS_WAIT_MAX = 10.0  # seconds an ``events`` long poll may wait
+EXECUTE_TIMEOUT = 10.0  # default seconds ``execute`` waits for a command's result
+EXECUTE_TIMEOUT_MAX = 60.0
 SOCKET_RE = re.compile(r"([1-9][0-9]{0,9})\.sock")
 _SUN_PATH_MAX = 107  # sizeof(sockaddr_un.sun_path) - 1 on Linux
 _UCRED = struct.Struct("3i")  # struct ucred {pid_t pid; uid_t uid; gid_t gid;} on Linux
@@ -179,9 +197,11 @@ def _no_constant(name: str) -> Any:
 
 _ALLOWED_KEYS = {
     "status": ({"op"}, {"robot"}),
-    "arm": ({"op", "robot"}, set()),
-    "disarm": ({"op", "robot"}, set()),
-    "force_disarm": ({"op", "robot", "reason"}, {"operator"}),
+    "arm": ({"op", "robot"}, {"caller"}),
+    "disarm": ({"op", "robot"}, {"caller"}),
+    "force_disarm": ({"op", "robot", "reason"}, {"operator", "caller"}),
+    "execute": ({"op", "robot", "command"}, {"goal", "timeout", "caller"}),
+    "events": ({"op"}, {"after", "wait"}),
 }
 
 
@@ -216,6 +236,22 @@ def parse_request(line: bytes) -> dict[str, Any]:
     robot = msg.get("robot")
     if robot is not None and not (isinstance(robot, str) and NAME_RE.fullmatch(robot)):
         raise ValueError(f"robot must be a robot name ({NAME_RE.pattern}), got {robot!r}")
+    caller = msg.get("caller")
+    if caller is not None and not (isinstance(caller, str) and CALLER_RE.fullmatch(caller)):
+        raise ValueError(f"caller must match {CALLER_RE.pattern}, got {caller!r:.80}")
+    command = msg.get("command")
+    if command is not None and not (isinstance(command, str) and NAME_RE.fullmatch(command)):
+        raise ValueError(f"command must be a command name ({NAME_RE.pattern}), got {command!r:.80}")
+    goal = msg.get("goal")
+    if goal is not None and not (isinstance(goal, dict) and all(k.isidentifier() for k in goal)):
+        raise ValueError(f"goal must be a JSON object whose keys are identifiers, got {goal!r:.80}")
+    for key, top in (("timeout", EXECUTE_TIMEOUT_MAX), ("wait", EVENTS_WAIT_MAX)):
+        v = msg.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= top):
+            raise ValueError(f"{key} must be a number of seconds from 0 to {top:g}, got {v!r:.80}")
+    after = msg.get("after")
+    if after is not None and (isinstance(after, bool) or not isinstance(after, int) or after < 0):
+        raise ValueError(f"after must be a non-negative event sequence number, got {after!r:.80}")
     for key, limit in TEXT_LIMITS.items():
         if key not in msg:
             continue
@@ -293,6 +329,63 @@ def _guardian_health(robot: Any) -> dict[str, Any] | None:
             "guardian_disarms": getattr(guardian, "guardian_disarms", None)}
 
 
+# ------------------------------------------------------------------------- events
+class _Feed:
+    """The enrolled robots' transitions and hardware errors, numbered, for ``events``.
+
+    Each robot gets one bounded queue subscription per topic (the pubsub drops the
+    oldest message when one is full and counts it); they are drained on the thread of
+    the connection that asks, so the feed owns no thread. A robot's queues are drained
+    once more when it is withdrawn, so its last transitions (the stop's disarm) are kept.
+    """
+
+    _TOPICS = (("state_machine",), ("safety", "error"))
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._subs: dict[int, tuple[str, list[Any]]] = {}
+        self._events: deque[dict[str, Any]] = deque(maxlen=EVENTS_KEPT)
+        self._seq = 0
+
+    def watch(self, robot: Any) -> None:
+        with self._lock:
+            if id(robot) not in self._subs:
+                self._subs[id(robot)] = (robot.name, [robot.subscribe(t, maxsize=EVENTS_KEPT)
+                                                      for t in self._TOPICS])
+
+    def unwatch(self, robot: Any) -> None:
+        with self._lock:
+            self._collect_locked()
+            _, subs = self._subs.pop(id(robot), ("", []))
+        for sub in subs:
+            sub.close()
+
+    def since(self, after: int) -> tuple[list[dict[str, Any]], int, int]:
+        """``(events numbered above after, last number, dropped so far)``; collects first."""
+        with self._lock:
+            self._collect_locked()
+            dropped = sum(sub.overflowed for _, subs in self._subs.values() for sub in subs)
+            return [e for e in self._events if e["seq"] > after], self._seq, dropped
+
+    def _collect_locked(self) -> None:
+        batch: list[tuple[Message, str]] = []
+        for name, subs in self._subs.values():
+            for sub in subs:
+                batch.extend((m, name) for m in sub.drain())
+        for msg, name in sorted(batch, key=lambda mn: mn[0].monotonic):
+            self._seq += 1
+            event: dict[str, Any] = {"seq": self._seq, "wall": msg.wall, "robot": name}
+            p = msg.payload
+            if isinstance(p, Transition):
+                event.update(kind="transition", from_state=str(p.from_state), to_state=str(p.to_state),
+                             cause=p.cause)
+            elif isinstance(p, HardwareError):
+                event.update(kind="hardware_error", path="/".join(p.path), error=str(p.error))
+            else:
+                continue  # only what the two topics carry is offered
+            self._events.append(event)
+
+
 # ------------------------------------------------------------------------- server
 class _Server:
     """The process's operator socket: one accept thread, one thread per connection.
@@ -312,6 +405,7 @@ class _Server:
                                 path=self.path)
         self._robots: dict[int, Any] = {}
         self._robots_lock = threading.Lock()
+        self._feed = _Feed()
         self._conns: dict[threading.Thread, socket.socket] = {}
         self._conns_lock = threading.Lock()
         self._stopping = threading.Event()
@@ -403,9 +497,11 @@ class _Server:
     def add(self, robot: Any) -> None:
         with self._robots_lock:
             self._robots[id(robot)] = robot
+        self._feed.watch(robot)
 
     def remove(self, robot: Any) -> bool:
         """Forget ``robot``; returns whether no robot is left."""
+        self._feed.unwatch(robot)
         with self._robots_lock:
             self._robots.pop(id(robot), None)
             return not self._robots
@@ -517,8 +613,6 @@ class _Server:
         return matches[0]
 
     def _dispatch(self, req: dict[str, Any], uid: int) -> dict[str, Any]:
-        from . import safety
-
         op = req["op"]
         if op == "status":
             robots = self.robots()
@@ -528,19 +622,26 @@ class _Server:
                     return found
                 robots = [found]
             return {"ok": True, "pid": self.pid, "robots": [robot_status(r) for r in robots]}
+        if op == "events":
+            return self._events(req.get("after", 0), req.get("wait", 0.0))
         robot = self._find(req["robot"])
         if isinstance(robot, dict):
             return robot
+        # The front end that asked is the cause the transition is journaled with.
+        cause = req.get("caller", "api")
+        ctl = robot.safety_controller
         try:
+            if op == "execute":
+                return self._execute(robot, req, cause)
             if op == "arm":
-                safety.arm(robot)
+                ctl.arm(robot, cause=cause)
             elif op == "disarm":
-                safety.disarm(robot)
+                ctl.disarm(robot, cause=cause)
             else:
                 operator = req.get("operator") or _user_name(uid)
-                log.warning("operator: force_disarm of robot %r requested by %s (uid %d): %s", robot.name,
-                            operator, uid, req["reason"])
-                safety.force_disarm(robot, operator=operator, reason=req["reason"])
+                log.warning("operator: force_disarm of robot %r requested by %s (uid %d, via %s): %s",
+                            robot.name, operator, uid, cause, req["reason"])
+                ctl.force_disarm(robot, operator=operator, reason=req["reason"], cause=cause)
         except DisarmFailed as exc:
             return _error(exc.code, str(exc), failures=[{"path": "/".join(p), "kind": k, "detail": d}
                                                         for p, k, d in exc.failures],
@@ -552,6 +653,36 @@ class _Server:
             return _error("internal", f"{op} of robot {robot.name!r} raised {type(exc).__name__}: {exc}",
                           status=robot_status(robot))
         return {"ok": True, "pid": self.pid, "status": robot_status(robot)}
+
+    def _events(self, after: int, wait: float) -> dict[str, Any]:
+        deadline = time.monotonic() + wait
+        while True:
+            events, last, dropped = self._feed.since(after)
+            remaining = deadline - time.monotonic()
+            if events or remaining <= 0 or self._stopping.is_set():
+                return {"ok": True, "pid": self.pid, "events": events, "last": last, "dropped": dropped}
+            # Queue subscriptions have no shared wake-up across robots: look again soon.
+            self._stopping.wait(min(remaining, 0.01))
+
+    def _execute(self, robot: Any, req: dict[str, Any], cause: str) -> dict[str, Any]:
+        name = req["command"]
+        log.info("operator: command %r of robot %r requested via %s", name, robot.name, cause)
+        try:
+            handle = robot.execute(name, **(req.get("goal") or {}))
+        except CommandRejected as exc:
+            return _error(exc.code, str(exc), status=robot_status(robot))
+        timeout = req.get("timeout", EXECUTE_TIMEOUT)
+        try:
+            value = handle.result(timeout)
+        except TimeoutError:
+            return _error("timeout", f"command {name!r} of robot {robot.name!r} did not finish within "
+                          f"{timeout:g} s (it is still running)", status=robot_status(robot))
+        except SafetyError:
+            raise  # answered with its code by the caller
+        except Exception as exc:
+            return _error("command_failed", f"command {name!r} of robot {robot.name!r} raised "
+                          f"{type(exc).__name__}: {exc}", status=robot_status(robot))
+        return {"ok": True, "pid": self.pid, "result": _jsonable(value), "status": robot_status(robot)}
 
 
 _lock = threading.Lock()  # guards _server: enrol/withdraw may race from robots' threads

@@ -41,7 +41,9 @@ __all__ = ["SafetyController", "CAUSES", "ROUTING_EVENTS"]
 _log = logging.getLogger("beambots.safety")
 
 CAUSES = frozenset({"api", "command", "callbacks", "topology_failure", "robot_down",
-                    "shutdown", "signal", "guardian", "estop", "unclean_shutdown"})
+                    "shutdown", "signal", "guardian", "estop", "unclean_shutdown",
+                    # the operator front ends (operator socket ``caller``)
+                    "console", "mcp"})
 ROUTING_EVENTS = frozenset({"arm_command_failed", "disarm_command_failed",
                             "command_failed_after_flip"})
 

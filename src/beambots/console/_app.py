@@ -1,0 +1,308 @@
+"""The console's web application (Starlette): the page, its API and its live stream.
+
+Routes (every one but ``/static`` and the token/login pages needs a session; every
+``POST`` also needs the CSRF token and the console's own origin, see ``_security``):
+
+* ``GET /`` — the page (``/?token=…`` opens a session first, then redirects to ``/``);
+* ``GET /events`` — server-sent events: the whole robot list on every change;
+* ``GET /api/state`` — the same list once (what the page loads when the stream is down);
+* ``POST /api/robots/{pid}/{name}/arm|disarm|force-disarm`` — one request, routed through
+  the robot's operator socket exactly as ``beambots arm`` / ``disarm`` / ``force-disarm``;
+* ``POST /api/disarm-all`` — disarm every robot; also accepts a plain HTML form post, so
+  the "Disarm all" button works without the page's script or live connection;
+* ``GET /api/robots/{pid}/{name}/journal`` — the robot's recent journal records.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import html
+import json
+import logging
+from collections.abc import AsyncIterator, Awaitable, Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse, RedirectResponse, Response, StreamingResponse
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from .._generated.safety_machine import STATE_KIND
+from ..journal import Journal
+from ..operator import TEXT_LIMITS
+from ._hub import Hub, RobotView
+from ._security import SESSION_COOKIE, Security, Session
+
+__all__ = ["create_app", "STATIC"]
+
+log = logging.getLogger("beambots.console")
+
+STATIC = resources.files("beambots.console") / "static"
+KEEPALIVE_SECONDS = 15.0
+JOURNAL_RECORDS = 100
+MAX_BODY = 8192  # bytes; every legal request body is far smaller
+
+# What the page needs to draw a state: its kind (safe, operational, transient, fault)
+# from the spec, so a new state gets a sensible look without touching the page.
+VOCABULARY = {str(state): kind for state, kind in STATE_KIND.items()}
+
+_HEADERS = {
+    # The page arms robots: it must never be framed by another site (clickjacking).
+    "Content-Security-Policy": "default-src 'self'; frame-ancestors 'none'; form-action 'self'; base-uri 'none'",
+    "X-Frame-Options": "DENY",
+    "X-Content-Type-Options": "nosniff",
+    "Referrer-Policy": "same-origin",
+    "Cache-Control": "no-store",
+}
+
+
+def _page(title: str, body: str, status: int = 200) -> HTMLResponse:
+    return HTMLResponse(f"<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(title)}"
+                        "</title><link rel=\"stylesheet\" href=\"/static/console.css\"></head><body class=\"plain\">"
+                        f"<main><h1>{html.escape(title)}</h1>{body}</main></body></html>", status, headers=_HEADERS)
+
+
+def _refuse(status: int, code: str, message: str) -> JSONResponse:
+    return JSONResponse({"ok": False, "error": {"code": code, "message": message}}, status, headers=_HEADERS)
+
+
+def create_app(hub: Hub, security: Security, *, secure_cookie: bool = False) -> Starlette:
+    """The console application over ``hub`` (started with the app) and ``security``.
+
+    Args:
+        hub: the robot model; the app's lifespan starts and stops it.
+        security: sessions and request checks.
+        secure_cookie: mark the session cookie ``Secure`` (served over TLS).
+    """
+
+    def session_of(request: Request) -> Session | None:
+        return security.session(request.cookies.get(SESSION_COOKIE))
+
+    def guarded(handler: Callable[[Request, Session], Awaitable[Response]], *, changes: bool = False):
+        async def endpoint(request: Request) -> Response:
+            if not security.host_ok(request.headers.get("host")):
+                return _refuse(403, "bad_host", f"Host {request.headers.get('host')!r} is not this console")
+            session = session_of(request)
+            if session is None:
+                return _refuse(401, "no_session", "no console session: open the URL printed by `beambots console`")
+            if changes:
+                if not security.origin_ok(request.headers.get("origin"), request.headers.get("referer"),
+                                      request.headers.get("host")):
+                    log.warning("console: refused a %s %s from origin %r", request.method, request.url.path,
+                                request.headers.get("origin"))
+                    return _refuse(403, "bad_origin", "request from another origin refused")
+                sent = request.headers.get("x-csrf-token")
+                if sent is None and _is_form(request):
+                    sent = (await _form(request)).get("csrf")
+                if not security.csrf_ok(session, sent):
+                    return _refuse(403, "bad_csrf", "missing or wrong CSRF token")
+            return await handler(request, session)
+        return endpoint
+
+    async def index(request: Request) -> Response:
+        if not security.host_ok(request.headers.get("host")):
+            return _refuse(403, "bad_host", f"Host {request.headers.get('host')!r} is not this console")
+        token = request.query_params.get("token")
+        if token is not None:
+            if security.password is not None:
+                return _login_page(token)
+            session = security.spend_token(token)
+            if session is None:
+                return _page("Console link already used", "<p>This link was used already or is wrong. Restart "
+                             "<code>beambots console</code> for a new one.</p>", 401)
+            return _with_session(RedirectResponse("/", 303), session)
+        session = session_of(request)
+        if session is None:
+            if security.password is not None:
+                return _login_page(None)
+            return _page("Beambots console", "<p>No session. Open the URL that <code>beambots console</code> "
+                         "printed (it carries a one-time token).</p>", 401)
+        text = (STATIC / "index.html").read_text(encoding="utf-8")
+        return HTMLResponse(text.replace("{{csrf}}", html.escape(session.csrf, quote=True)), headers=_HEADERS)
+
+    async def login(request: Request) -> Response:
+        if not security.host_ok(request.headers.get("host")):
+            return _refuse(403, "bad_host", "wrong Host")
+        if not security.origin_ok(request.headers.get("origin"), request.headers.get("referer"),
+                                      request.headers.get("host")):
+            return _refuse(403, "bad_origin", "request from another origin refused")
+        form = await _form(request)
+        token = form.get("token")
+        session = (security.spend_token(token, form.get("password")) if token
+                   else security.login(form.get("password")))
+        if session is None:
+            return _page("Wrong password", "<p>Wrong password or link. <a href=\"/\">Try again</a>.</p>", 401)
+        return _with_session(RedirectResponse("/", 303), session)
+
+    def _with_session(resp: Response, session: Session) -> Response:
+        resp.set_cookie(SESSION_COOKIE, session.id, httponly=True, samesite="strict", secure=secure_cookie,
+                        path="/")
+        for k, v in _HEADERS.items():
+            resp.headers[k] = v
+        return resp
+
+    def _login_page(token: str | None) -> HTMLResponse:
+        hidden = f'<input type="hidden" name="token" value="{html.escape(token, quote=True)}">' if token else ""
+        return _page("Beambots console: password", f'<form method="post" action="/login">{hidden}'
+                     '<label>Password <input type="password" name="password" required autofocus></label> '
+                     '<button type="submit">Open console</button></form>', 401 if token is None else 200)
+
+    async def state(request: Request, session: Session) -> Response:
+        return JSONResponse(_snapshot(hub), headers=_HEADERS)
+
+    async def events(request: Request, session: Session) -> Response:
+        async def stream() -> AsyncIterator[str]:
+            version = -1
+            while True:
+                if hub.version != version:
+                    version = hub.version
+                    yield f"event: snapshot\ndata: {json.dumps(_snapshot(hub), separators=(',', ':'))}\n\n"
+                    continue
+                new = await hub.wait_changed(version, KEEPALIVE_SECONDS)
+                if new == version:
+                    yield ": keepalive\n\n"
+                if await request.is_disconnected():
+                    return
+        return StreamingResponse(stream(), media_type="text/event-stream",
+                                 headers={**_HEADERS, "X-Accel-Buffering": "no"})
+
+    async def action(request: Request, session: Session) -> Response:
+        view = _robot(hub, request)
+        if view is None:
+            return _refuse(404, "not_running", f"no robot {request.path_params['name']!r} in process "
+                           f"{request.path_params['pid']}")
+        if view.gone:
+            return _refuse(409, "not_running", f"robot {view.name!r} is gone (its process stopped or was killed)")
+        what = request.path_params["action"]
+        if what == "force-disarm":
+            body = await _json(request)
+            problem = _force_disarm_problem(body)
+            if problem:
+                return _refuse(400, "bad_request", problem)
+            msg: dict[str, Any] = {"op": "force_disarm", "operator": body["operator"].strip(),
+                                   "reason": body["reason"].strip()}
+        else:
+            msg = {"op": what}
+        result = await hub.act(view, msg)
+        log.info("console: %s %s → %s", what, view.name, "ok" if result.ok else result.code)
+        return JSONResponse({"ok": result.ok, "result": result.to_json(),
+                             **({} if result.ok else {"error": {"code": result.code, "message": result.message}})},
+                            200 if result.ok else 409, headers=_HEADERS)
+
+    async def disarm_all(request: Request, session: Session) -> Response:
+        results = await hub.disarm_all()
+        log.warning("console: disarm all: %s", ", ".join(f"{r.robot}={'ok' if r.ok else r.code}" for r in results)
+                    or "no robot")
+        if _is_form(request):
+            rows = "".join(f"<li data-robot=\"{html.escape(r.robot, quote=True)}\">{html.escape(r.robot)} (pid "
+                           f"{html.escape(r.key.split(':', 1)[0])}): {'disarmed' if r.ok else html.escape(r.code or '')}"
+                           f"{'' if r.ok else ' — ' + html.escape(r.message or '')}</li>" for r in results)
+            return _page("Disarm all: done", f"<ul>{rows or '<li>no robot running</li>'}</ul>"
+                         "<p><a href=\"/\">Back to the console</a></p>")
+        return JSONResponse({"ok": True, "results": [r.to_json() for r in results]}, headers=_HEADERS)
+
+    async def journal(request: Request, session: Session) -> Response:
+        view = _robot(hub, request)
+        if view is None:
+            return _refuse(404, "not_running", f"no robot {request.path_params['name']!r}")
+        path = view.status.get("journal")
+        if not path:
+            return JSONResponse({"ok": True, "journal": None, "records": []}, headers=_HEADERS)
+        records = await _read_journal(Path(path), view.name)
+        return JSONResponse({"ok": True, "journal": path, "records": records}, headers=_HEADERS)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:
+        await hub.start()
+        try:
+            yield
+        finally:
+            await hub.stop()
+
+    routes = [
+        Route("/", index),
+        Route("/login", login, methods=["POST"]),
+        Route("/events", guarded(events)),
+        Route("/api/state", guarded(state)),
+        Route("/api/disarm-all", guarded(disarm_all, changes=True), methods=["POST"]),
+        Route("/api/robots/{pid:int}/{name}/{action:str}", guarded(action, changes=True), methods=["POST"]),
+        Route("/api/robots/{pid:int}/{name}/journal", guarded(journal)),
+        Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
+    ]
+    return Starlette(routes=routes, lifespan=lifespan)
+
+
+_ACTIONS = ("arm", "disarm", "force-disarm")
+
+
+def _robot(hub: Hub, request: Request) -> RobotView | None:
+    if request.path_params.get("action", "journal") not in (*_ACTIONS, "journal"):
+        return None
+    return hub.find(f"{request.path_params['pid']}:{request.path_params['name']}")
+
+
+def _snapshot(hub: Hub) -> dict[str, Any]:
+    return {**hub.snapshot(), "states": VOCABULARY}
+
+
+def _force_disarm_problem(body: Any) -> str | None:
+    """Why a force-disarm body is refused (None when it is fine): both fields, non-empty."""
+    if not isinstance(body, dict):
+        return "force-disarm needs a JSON object with operator and reason"
+    for key in ("operator", "reason"):
+        v = body.get(key)
+        if not isinstance(v, str) or not v.strip():
+            return f"force-disarm needs a non-empty {key}: who acknowledges, and why the hardware is safe"
+        if len(v.strip()) > TEXT_LIMITS[key] or not v.strip().isprintable():
+            return f"{key} must be printable text of at most {TEXT_LIMITS[key]} characters"
+    return None
+
+
+def _is_form(request: Request) -> bool:
+    return request.headers.get("content-type", "").split(";")[0].strip() == "application/x-www-form-urlencoded"
+
+
+async def _body(request: Request) -> bytes:
+    data = b""
+    async for chunk in request.stream():
+        data += chunk
+        if len(data) > MAX_BODY:
+            raise ValueError(f"request body longer than {MAX_BODY} bytes")
+    return data
+
+
+async def _form(request: Request) -> dict[str, str]:
+    # Parsed by hand (stdlib) and cached on the request: the guard and the handler both read it.
+    cached = request.scope.get("beambots.form")
+    if cached is None:
+        try:
+            raw = (await _body(request)).decode("utf-8", "replace")
+        except ValueError:
+            raw = ""
+        cached = {k: v[0] for k, v in parse_qs(raw, max_num_fields=16).items()}
+        request.scope["beambots.form"] = cached
+    return cached
+
+
+async def _json(request: Request) -> Any:
+    try:
+        return json.loads(await _body(request) or b"null")
+    except ValueError:
+        return None
+
+
+async def _read_journal(path: Path, robot: str) -> list[dict[str, Any]]:
+    import asyncio
+
+    def read() -> list[dict[str, Any]]:
+        if not path.exists():
+            return []
+        with Journal(path) as j:
+            recs = j.records(robot)[-JOURNAL_RECORDS:]
+        return [{"id": r.id, "wall": r.wall, "kind": r.kind, "fields": r.fields} for r in recs]
+
+    return await asyncio.to_thread(read)

@@ -1,0 +1,322 @@
+"""What the console knows about the robots, kept live from their operator sockets.
+
+The hub runs on the web server's event loop. One discovery task lists the robot
+processes in the runtime folder (:func:`beambots.operator.find_sockets`) a few times a
+second; each process found gets a watcher task that long-polls its ``events`` request
+(transitions and hardware errors as they are published) and asks for ``status`` after
+each batch, so a transition reaches the page as soon as it happens, not at the next
+poll. A process that dies (SIGKILL) breaks the long poll at once: its robots are marked
+gone, never left showing their last state as if they were still there.
+
+Socket requests block, so they run on a thread pool the hub owns (started by
+:meth:`Hub.start`, shut down by :meth:`Hub.stop`); the default executor is too small
+to hold a long poll per process beside a disarm of every robot.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .. import operator as op
+
+__all__ = ["Hub", "RobotView", "ActionResult", "CALLER"]
+
+log = logging.getLogger("beambots.console")
+
+CALLER = "console"  # the cause every request of the console is journaled with
+DISCOVER_SECONDS = 0.25  # how often the runtime folder is listed for new processes
+EVENTS_WAIT = 1.0  # long-poll length; a status refresh at least this often
+REQUEST_TIMEOUT = 30.0  # a disarm waits for its callbacks (their timeout is 5 s by default)
+TIMELINE_KEPT = 20
+ERRORS_KEPT = 10
+
+
+@dataclass
+class RobotView:
+    """One robot as the page shows it.
+
+    Attributes:
+        key: ``<pid>:<name>`` (unique: names may repeat across processes).
+        name: the robot's name.
+        pid: its process.
+        socket: the operator socket of that process.
+        status: the last ``status`` answer for it (see :func:`beambots.operator.robot_status`).
+        gone: its process vanished or it stopped; ``status`` is then its last known one.
+        timeline: recent transitions, oldest first.
+        hardware_errors: recent hardware errors, oldest first.
+    """
+
+    key: str
+    name: str
+    pid: int
+    socket: Path
+    status: dict[str, Any] = field(default_factory=dict)
+    gone: bool = False
+    gone_wall: float | None = None
+    timeline: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=TIMELINE_KEPT))
+    hardware_errors: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=ERRORS_KEPT))
+
+    def to_json(self) -> dict[str, Any]:
+        st = self.status
+        return {"key": self.key, "name": self.name, "pid": self.pid, "source": "local", "gone": self.gone,
+                "gone_wall": self.gone_wall, "safety_state": st.get("safety_state"),
+                "operational_state": st.get("operational_state"), "last_causes": st.get("last_causes"),
+                "arm_blockers": st.get("arm_blockers"), "guardian": st.get("guardian"),
+                "last_disarm": st.get("last_disarm"), "registrations": st.get("registrations") or [],
+                "journal": st.get("journal"), "timeline": list(self.timeline),
+                "hardware_errors": list(self.hardware_errors)}
+
+
+@dataclass(frozen=True)
+class ActionResult:
+    """What one request to one robot answered: ``ok``, or the refusal's code and message."""
+
+    robot: str
+    key: str
+    ok: bool
+    code: str | None = None
+    message: str | None = None
+    safety_state: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {"robot": self.robot, "key": self.key, "ok": self.ok, "code": self.code, "message": self.message,
+                "safety_state": self.safety_state}
+
+
+Requester = Callable[[Path, Mapping[str, Any], float], dict[str, Any]]
+
+
+def _request(path: Path, msg: Mapping[str, Any], timeout: float) -> dict[str, Any]:
+    return op.request(path, msg, timeout=timeout)
+
+
+class Hub:
+    """The live model of every local robot, and the requests the page sends them.
+
+    Args:
+        runtime_dir: the operator sockets' folder (default :func:`beambots.operator.runtime_dir`).
+    """
+
+    def __init__(self, runtime_dir: Path | None = None) -> None:
+        self.runtime_dir = runtime_dir if runtime_dir is not None else op.runtime_dir()
+        self.robots: dict[str, RobotView] = {}
+        self.version = 0
+        self.problem: str | None = None  # why the runtime folder cannot be read, shown on the page
+        self._changed = asyncio.Event()
+        self._watchers: dict[int, asyncio.Task[None]] = {}
+        self._pool: ThreadPoolExecutor | None = None
+        self._discovery: asyncio.Task[None] | None = None
+        self._first_scan = asyncio.Event()
+
+    # -- lifecycle (event-loop thread) -------------------------------------------
+    async def start(self) -> None:
+        """Start discovery; returns once the runtime folder was listed once."""
+        self._pool = ThreadPoolExecutor(max_workers=64, thread_name_prefix="beambots-console")
+        self._discovery = asyncio.create_task(self._discover(), name="console-discovery")
+        await self._first_scan.wait()
+
+    async def stop(self) -> None:
+        """Cancel every task and join the pool's threads (a long poll ends within its wait)."""
+        tasks = [t for t in (self._discovery, *self._watchers.values()) if t is not None]
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        if self._pool is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._pool.shutdown)
+
+    # -- reading ------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """Every robot, live ones first then gone ones, each by name."""
+        views = sorted(self.robots.values(), key=lambda v: (v.gone, v.name, v.pid))
+        return {"version": self.version, "problem": self.problem, "robots": [v.to_json() for v in views]}
+
+    async def wait_changed(self, version: int, timeout: float) -> int:
+        """Wait until :attr:`version` differs from ``version`` (or ``timeout`` passes)."""
+        if self.version == version:
+            try:
+                await asyncio.wait_for(self._changed.wait(), timeout)
+            except TimeoutError:
+                pass
+        return self.version
+
+    def find(self, key: str) -> RobotView | None:
+        return self.robots.get(key)
+
+    def live(self) -> list[RobotView]:
+        return [v for v in self.robots.values() if not v.gone]
+
+    # -- requests -------------------------------------------------------------------
+    async def call(self, path: Path, msg: Mapping[str, Any], timeout: float = REQUEST_TIMEOUT) -> dict[str, Any]:
+        """One operator request on the hub's pool; raises :class:`beambots.operator.OperatorError`."""
+        assert self._pool is not None, "Hub.start() first"
+        return await asyncio.get_running_loop().run_in_executor(self._pool, _request, path, msg, timeout)
+
+    async def act(self, view: RobotView, msg: Mapping[str, Any]) -> ActionResult:
+        """Send an arm / disarm / force_disarm for ``view``'s robot, as the console."""
+        try:
+            resp = await self.call(view.socket, {**msg, "robot": view.name, "caller": CALLER})
+        except op.OperatorError as exc:
+            return ActionResult(view.name, view.key, False, exc.code, str(exc))
+        if resp["ok"]:
+            st = resp.get("status") or {}
+            self._apply_status_one(view, st)
+            return ActionResult(view.name, view.key, True, safety_state=st.get("safety_state"))
+        err = resp.get("error") or {}
+        st = err.get("status")
+        if isinstance(st, dict):
+            self._apply_status_one(view, st)
+        return ActionResult(view.name, view.key, False, str(err.get("code", "unknown")), err.get("message"),
+                            safety_state=(st or {}).get("safety_state") if isinstance(st, dict) else None)
+
+    async def disarm_all(self) -> list[ActionResult]:
+        """Disarm every live robot at once; a robot already safe answers with its code."""
+        views = self.live()
+        return list(await asyncio.gather(*(self.act(v, {"op": "disarm"}) for v in views)))
+
+    # -- discovery and watching -------------------------------------------------------
+    async def _discover(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                found = await loop.run_in_executor(self._pool, op.find_sockets, self.runtime_dir)
+                problem = None
+            except op.OperatorError as exc:
+                found = []
+                problem = None if exc.code == "no_runtime_dir" else str(exc)
+            if problem != self.problem:
+                self.problem = problem
+                self._bump()
+            pids = {pid for pid, _ in found}
+            for pid, path in found:
+                if pid not in self._watchers:
+                    self._watchers[pid] = asyncio.create_task(self._watch(pid, path), name=f"console-watch:{pid}")
+            for pid in [p for p, t in self._watchers.items() if t.done() and p not in pids]:
+                del self._watchers[pid]
+            self._first_scan.set()
+            await asyncio.sleep(DISCOVER_SECONDS)
+
+    async def _watch(self, pid: int, path: Path) -> None:
+        after = 0
+        events_supported = True
+        while True:
+            try:
+                if events_supported:
+                    resp = await self.call(path, {"op": "events", "after": after, "wait": EVENTS_WAIT},
+                                           EVENTS_WAIT + REQUEST_TIMEOUT)
+                    if resp["ok"]:
+                        last = int(resp.get("last", 0))
+                        events = resp.get("events") or []
+                        if last < after:  # the process's operator server restarted: numbering restarted
+                            after, events = 0, []
+                        else:
+                            after = last
+                        self._apply_events(pid, events)
+                    elif (resp.get("error") or {}).get("code") == "bad_request":
+                        events_supported = False  # an older robot process: poll its status instead
+                status = await self.call(path, {"op": "status"}, REQUEST_TIMEOUT)
+                if not events_supported:
+                    await asyncio.sleep(EVENTS_WAIT / 4)
+            except op.OperatorError as exc:
+                if _alive(pid) and path.exists():
+                    log.info("console: process %d did not answer (%s); asking again", pid, exc)
+                    await asyncio.sleep(DISCOVER_SECONDS)
+                    continue
+                self._gone(pid, f"process {pid} is gone ({exc.code})")
+                return
+            if status["ok"]:
+                self._apply_status(pid, path, status.get("robots") or [])
+
+    # -- applying answers (event-loop thread) -------------------------------------------
+    def _bump(self) -> None:
+        self.version += 1
+        self._changed.set()
+        self._changed = asyncio.Event()
+
+    def _apply_events(self, pid: int, events: list[dict[str, Any]]) -> None:
+        changed = False
+        for e in events:
+            view = self.robots.get(f"{pid}:{e.get('robot')}")
+            if view is None:
+                view = self._view(pid, None, str(e.get("robot")))
+                if view is None:
+                    continue
+            if e.get("kind") == "transition":
+                view.timeline.append(e)
+                view.status["safety_state"] = e.get("to_state")
+            elif e.get("kind") == "hardware_error":
+                view.hardware_errors.append(e)
+            changed = True
+        if changed:
+            self._bump()
+
+    def _view(self, pid: int, path: Path | None, name: str) -> RobotView | None:
+        key = f"{pid}:{name}"
+        view = self.robots.get(key)
+        if view is None:
+            if path is None:
+                task_path = self._socket_of(pid)
+                if task_path is None:
+                    return None
+                path = task_path
+            view = RobotView(key, name, pid, path)
+            # A robot of the same name that came back in another process replaces
+            # its gone entry: two cards with one name would be ambiguous.
+            for other in [v for v in self.robots.values() if v.name == name and v.gone]:
+                del self.robots[other.key]
+            self.robots[key] = view
+        return view
+
+    def _socket_of(self, pid: int) -> Path | None:
+        p = op.socket_path(self.runtime_dir, pid)
+        return p if p.exists() else None
+
+    def _apply_status(self, pid: int, path: Path, robots: list[dict[str, Any]]) -> None:
+        seen = set()
+        changed = False
+        for st in robots:
+            name = str(st.get("name"))
+            view = self._view(pid, path, name)
+            assert view is not None
+            seen.add(view.key)
+            if view.status != st or view.gone:
+                view.status = dict(st)
+                view.gone = False
+                changed = True
+        for view in [v for v in self.robots.values() if v.pid == pid and v.key not in seen and not v.gone]:
+            view.gone, view.gone_wall = True, time.time()  # stopped: its process no longer offers it
+            changed = True
+        if changed:
+            self._bump()
+
+    def _apply_status_one(self, view: RobotView, st: Mapping[str, Any]) -> None:
+        if st and view.status != st:
+            view.status = dict(st)
+            self._bump()
+
+    def _gone(self, pid: int, why: str) -> None:
+        now = time.time()
+        for view in self.robots.values():
+            if view.pid == pid and not view.gone:
+                view.gone, view.gone_wall = True, now
+                log.warning("console: robot %s: %s", view.name, why)
+        self._bump()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+

@@ -1,0 +1,115 @@
+"""The MCP server: the tools of :mod:`._tools` offered over stdio with the official SDK."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from typing import Any
+
+__all__ = ["build_server", "add_parser", "run"]
+
+log = logging.getLogger("beambots.mcp")
+
+_INSTRUCTIONS = (
+    "Operate beambots robots inside their safety envelope. `status` shows every robot's safety state "
+    "(disarmed, armed, disarming, error) and why. `disarm` is always allowed: it is the safe direction. "
+    "`execute` runs a robot command; the safety system refuses it exactly as it would for the robot's own "
+    "code. Every refusal carries a `code`. A robot in `error` needs a person to check the hardware and "
+    "acknowledge it with `beambots force-disarm`: this server never does that.")
+
+
+def build_server(*, allow_arm: bool = False, tools: Any = None) -> Any:
+    """The :class:`mcp.server.mcpserver.MCPServer` with the beambots tools.
+
+    Args:
+        allow_arm: offer the ``arm`` tool too (off by default: arming moves hardware).
+        tools: the :class:`~._tools.Tools` to use (default: the runtime folder's robots).
+    """
+    import anyio
+    from mcp.server.mcpserver import MCPServer
+    from mcp.types import CallToolResult, TextContent, ToolAnnotations
+
+    from ._tools import Tools
+
+    t = tools if tools is not None else Tools()
+    server = MCPServer("beambots", instructions=_INSTRUCTIONS)
+
+    def result(name: str, args: dict[str, Any], out: dict[str, Any]) -> CallToolResult:
+        # Logged on stderr (stdout is the protocol); the robot journals the transitions
+        # these calls make, with the cause "mcp".
+        log.warning("mcp: %s %s -> %s", name, json.dumps(args, separators=(",", ":")),
+                    "ok" if out.get("ok") else out.get("code"))
+        return CallToolResult(content=[TextContent(type="text", text=json.dumps(out, indent=1))],
+                              structured_content=out, is_error=not out.get("ok"))
+
+    # The socket requests block (a disarm waits for its callbacks): run them off the loop.
+    async def call(name: str, fn: Any, **kwargs: Any) -> CallToolResult:
+        out = await anyio.to_thread.run_sync(lambda: fn(**kwargs))
+        return result(name, {k: v for k, v in kwargs.items() if v is not None}, out)
+
+    read_only = ToolAnnotations(read_only_hint=True, destructive_hint=False, idempotent_hint=True)
+
+    @server.tool(annotations=read_only)
+    async def status(robot: str | None = None) -> CallToolResult:
+        """Safety state, operational state, last causes, arm blockers and guardian health of every
+        running robot, or of `robot` only."""
+        return await call("status", t.status, robot=robot)
+
+    @server.tool(annotations=ToolAnnotations(destructive_hint=False, idempotent_hint=True))
+    async def disarm(robot: str, pid: int | None = None) -> CallToolResult:
+        """Disarm `robot` (always allowed: the safe direction). Every disarm callback runs; if one fails
+        the robot goes to `error` (code `disarm_failed`, with the failures) and needs a person."""
+        return await call("disarm", t.disarm, robot=robot, pid=pid)
+
+    @server.tool()
+    async def execute(robot: str, command: str, goal: dict[str, Any] | None = None, timeout: float = 10.0,
+                      pid: int | None = None) -> CallToolResult:
+        """Run robot command `command` with `goal` (keyword arguments) and wait up to `timeout` seconds
+        for its result. Refused as the API refuses: `not_allowed`, `disarming`, `safety_error`,
+        `unknown_command`, `busy`."""
+        return await call("execute", t.execute, robot=robot, command=command, goal=goal, timeout=timeout,
+                          pid=pid)
+
+    @server.tool(annotations=read_only)
+    async def journal(robot: str | None = None, since: str | None = None, limit: int = 50) -> CallToolResult:
+        """The most recent safety journal records (transitions with their cause, disarm runs,
+        acknowledgements, hardware errors), oldest first. `since`: ISO 8601 time or seconds ago."""
+        return await call("journal", t.journal, robot=robot, since=since, limit=limit)
+
+    if allow_arm:
+        @server.tool(annotations=ToolAnnotations(destructive_hint=True, idempotent_hint=False))
+        async def arm(robot: str, pid: int | None = None) -> CallToolResult:
+            """Arm `robot` through its arm command and pre-arm checks; actuators may then move.
+            Refused with `in_error`, `prearm_failed`, `already_armed`, ... as the API refuses."""
+            return await call("arm", t.arm, robot=robot, pid=pid)
+
+    return server
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Add ``mcp`` to the ``beambots`` sub-commands."""
+    p = sub.add_parser(
+        "mcp", help="serve the Model Context Protocol on stdio (status, disarm, execute, journal)",
+        description="Serve the Model Context Protocol over stdin/stdout so an AI assistant can operate the "
+        "running robots inside the safety envelope: tools status, disarm, execute, journal, and arm only with "
+        "--allow-arm. It never offers force-disarm: acknowledging a fault is a person's act. Every request "
+        "it sends is recorded by the robot with the cause 'mcp'.",
+        epilog="Robots are found through the operator sockets, like `beambots status`. Logs go to stderr.")
+    p.add_argument("--allow-arm", action="store_true", help="also offer the arm tool")
+    p.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], default="WARNING")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Body of ``beambots mcp``: serve until the client closes stdin."""
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        server = build_server(allow_arm=args.allow_arm)
+    except ImportError as exc:
+        print(f"beambots mcp: needs {exc.name!r}; install beambots[mcp]", file=sys.stderr)
+        return 2
+    server.run("stdio")
+    return 0
