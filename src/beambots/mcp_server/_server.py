@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import sys
 from typing import Any
 
-__all__ = ["build_server", "add_parser", "run"]
+import anyio
+from mcp.server.mcpserver import MCPServer
+from mcp.types import CallToolResult, TextContent, ToolAnnotations
+
+from ._tools import Tools
+
+__all__ = ["build_server"]
 
 log = logging.getLogger("beambots.mcp")
 
@@ -20,19 +24,13 @@ _INSTRUCTIONS = (
     "acknowledge it with `beambots force-disarm`: this server never does that.")
 
 
-def build_server(*, allow_arm: bool = False, tools: Any = None) -> Any:
+def build_server(*, allow_arm: bool = False, tools: Tools | None = None) -> MCPServer:
     """The :class:`mcp.server.mcpserver.MCPServer` with the beambots tools.
 
     Args:
         allow_arm: offer the ``arm`` tool too (off by default: arming moves hardware).
         tools: the :class:`~._tools.Tools` to use (default: the runtime folder's robots).
     """
-    import anyio
-    from mcp.server.mcpserver import MCPServer
-    from mcp.types import CallToolResult, TextContent, ToolAnnotations
-
-    from ._tools import Tools
-
     t = tools if tools is not None else Tools()
     server = MCPServer("beambots", instructions=_INSTRUCTIONS)
 
@@ -86,30 +84,3 @@ def build_server(*, allow_arm: bool = False, tools: Any = None) -> Any:
             return await call("arm", t.arm, robot=robot, pid=pid)
 
     return server
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Add ``mcp`` to the ``beambots`` sub-commands."""
-    p = sub.add_parser(
-        "mcp", help="serve the Model Context Protocol on stdio (status, disarm, execute, journal)",
-        description="Serve the Model Context Protocol over stdin/stdout so an AI assistant can operate the "
-        "running robots inside the safety envelope: tools status, disarm, execute, journal, and arm only with "
-        "--allow-arm. It never offers force-disarm: acknowledging a fault is a person's act. Every request "
-        "it sends is recorded by the robot with the cause 'mcp'.",
-        epilog="Robots are found through the operator sockets, like `beambots status`. Logs go to stderr.")
-    p.add_argument("--allow-arm", action="store_true", help="also offer the arm tool")
-    p.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], default="WARNING")
-    p.set_defaults(func=run)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Body of ``beambots mcp``: serve until the client closes stdin."""
-    logging.basicConfig(level=args.log_level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    try:
-        server = build_server(allow_arm=args.allow_arm)
-    except ImportError as exc:
-        print(f"beambots mcp: needs {exc.name!r}; install beambots[mcp]", file=sys.stderr)
-        return 2
-    server.run("stdio")
-    return 0

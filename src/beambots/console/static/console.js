@@ -45,7 +45,8 @@ function text(el, value) { el.textContent = value == null || value === "" ? "\u2
 
 function causes(c) {
   if (!c) return "\u2013";
-  let s = "arm: " + (c.arm || "\u2013") + ", disarm: " + (c.disarm || "\u2013") + ", last: " + (c.state || "\u2013");
+  let s = "arm: " + (c.arm || "\u2013") + ", disarm: " + (c.disarm || "\u2013") +
+    ", last transition: " + (c.state || "\u2013");
   if (c.acknowledged) {
     s += "; acknowledged by " + (c.acknowledged.operator || "?") + " at " + when(c.acknowledged.wall) +
       ": " + (c.acknowledged.reason || "");
@@ -116,12 +117,20 @@ function render(snap) {
       return li;
     }));
     $(".errors-box", el).hidden = r.hardware_errors.length === 0;
+    $(".hint", el).hidden = kind !== "fault";
     const tl = $(".timeline", el);
-    tl.replaceChildren(...r.timeline.slice().reverse().map((t) => {
+    const items = r.timeline.slice().reverse().map((t) => {
       const li = document.createElement("li");
       li.textContent = when(t.wall) + "  " + t.from_state + " \u2192 " + t.to_state + "  (" + (t.cause || "?") + ")";
       return li;
-    }));
+    });
+    if (items.length === 0) {
+      const li = document.createElement("li");
+      li.className = "none";
+      li.textContent = "none since the robot process started";
+      items.push(li);
+    }
+    tl.replaceChildren(...items);
     if (box.children[i] !== el) box.insertBefore(el, box.children[i] || null);
   });
   for (const [key, el] of cards) {
@@ -141,7 +150,7 @@ function outcome(el, what, resp) {
   } else {
     out.dataset.ok = "false";
     const e = resp.error || {};
-    out.textContent = what + " refused [" + e.code + "]: " + (e.message || "");
+    out.textContent = what + " not done [" + e.code + "]: " + (e.message || "");
   }
 }
 

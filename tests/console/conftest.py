@@ -1,0 +1,87 @@
+"""Fixtures: a private runtime folder, real robot processes, the console, and Chromium.
+
+The browser is the system's Chromium (Debian's ``chromium`` package, installed by
+``.ci/run``), driven by Playwright; Playwright's own browser downloads are never used.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+from robots import ConsoleProcess, RobotProcess, environment
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+SHOTS = Path(__file__).resolve().parents[2] / "docs" / "console"
+
+
+@pytest.fixture
+def runtime(tmp_path, monkeypatch) -> Path:
+    d = tmp_path / "run"
+    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
+    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
+    return d
+
+
+@pytest.fixture
+def env(runtime) -> dict[str, str]:
+    return environment(runtime)
+
+
+@pytest.fixture
+def spawn(tmp_path, env):
+    procs: list[RobotProcess] = []
+
+    def _spawn(*names: str, journal: Path | None = None) -> RobotProcess:
+        control = tmp_path / f"control{len(procs)}"
+        control.mkdir()
+        e = dict(env, **({"BB_TEST_JOURNAL": str(journal)} if journal else {}))
+        p = RobotProcess(control, names, e)
+        procs.append(p)
+        return p
+
+    yield _spawn
+    for p in procs:
+        p.stop()
+
+
+@pytest.fixture
+def console(env):
+    c = ConsoleProcess(env)
+    yield c
+    c.stop()
+
+
+@pytest.fixture(scope="session")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def page(browser, console):
+    """A page with a console session (the one-time token spent on opening it)."""
+    context = browser.new_context(viewport={"width": 1280, "height": 760})
+    pg = context.new_page()
+    pg.goto(console.url)
+    pg.wait_for_selector('#live[data-live="live"]')
+    yield pg
+    context.close()
+
+
+@pytest.fixture
+def shot():
+    """``shot(page, name)`` saves docs/console/<name>.png (embedded in docs/console.md)."""
+    SHOTS.mkdir(parents=True, exist_ok=True)
+
+    def _shot(pg, name: str) -> None:
+        pg.screenshot(path=str(SHOTS / f"{name}.png"), full_page=False)
+
+    return _shot

@@ -1,0 +1,198 @@
+"""The console in a real browser (system Chromium via Playwright) against real robot processes."""
+
+from __future__ import annotations
+
+import http.server
+import subprocess
+import threading
+
+import pytest
+from robots import BEAMBOTS, wait_for
+
+from beambots import operator
+
+pytestmark = pytest.mark.slow
+
+
+def robot_status(name: str) -> dict:
+    hits = [r for p in operator.status_all() for r in p.robots if r["name"] == name]
+    assert len(hits) == 1, hits
+    return hits[0]
+
+
+def card(page, name: str):
+    return page.locator(f'[data-robot="{name}"]')
+
+
+def button(page, name: str, label: str):
+    return card(page, name).get_by_role("button", name=label, exact=True)
+
+
+def wait_state(page, name: str, state: str) -> None:
+    page.wait_for_selector(f'[data-robot="{name}"][data-safety-state="{state}"]')
+
+
+def test_arm_and_disarm_by_clicks(page, spawn, shot):
+    r = spawn("arm-1")
+    wait_state(page, "arm-1", "disarmed")
+    # The state is named in text, not only by colour.
+    assert "DISARMED" in card(page, "arm-1").get_by_role("status").first.inner_text()
+    shot(page, "idle")
+
+    button(page, "arm-1", "Arm").click()
+    wait_state(page, "arm-1", "armed")
+    st = robot_status("arm-1")
+    assert st["safety_state"] == "armed"
+    assert st["last_causes"]["arm"] == "console"  # the console is the recorded caller
+    page.wait_for_selector('[data-robot="arm-1"] .outcome[data-ok="true"]')
+    shot(page, "armed")
+
+    button(page, "arm-1", "Disarm").click()
+    wait_state(page, "arm-1", "disarmed")
+    assert robot_status("arm-1")["last_causes"]["disarm"] == "console"
+    assert len(r.disarm_starts("arm-1")) == 1  # the disarm callback ran once
+    # The timeline shows both transitions through disarming, each with its cause.
+    timeline = card(page, "arm-1").locator(".timeline").inner_text()
+    assert "disarmed → armed (console)" in timeline and "armed → disarming (console)" in timeline
+
+
+def test_refusal_is_shown_with_its_code(page, spawn):
+    spawn("twice")
+    wait_state(page, "twice", "disarmed")
+    button(page, "twice", "Disarm").click()
+    page.wait_for_selector('[data-robot="twice"] .outcome[data-ok="false"]')
+    assert "[already_disarmed]" in card(page, "twice").locator(".outcome").inner_text()
+
+
+def test_force_disarm_asks_operator_and_reason_and_refuses_empty(page, spawn, shot):
+    r = spawn("faulty")
+    r.send("fail faulty on")
+    wait_state(page, "faulty", "disarmed")
+    button(page, "faulty", "Arm").click()
+    wait_state(page, "faulty", "armed")
+    r.send("hwerror faulty overcurrent on servo 3")
+    page.wait_for_selector('[data-robot="faulty"] .errors li')
+    assert "overcurrent on servo 3" in card(page, "faulty").locator(".errors").inner_text()
+    button(page, "faulty", "Disarm").click()  # the callback fails: the robot goes to error
+    wait_state(page, "faulty", "error")
+    assert "torque-off not acknowledged" in card(page, "faulty").locator(".last-disarm").inner_text()
+    shot(page, "error")
+
+    button(page, "faulty", "Force disarm").click()
+    dialog = page.get_by_role("dialog")
+    dialog.get_by_role("button", name="Confirm force disarm").click()  # both fields empty
+    assert "required" in dialog.get_by_role("alert").inner_text()
+    dialog.get_by_label("Operator").fill("alice")
+    dialog.get_by_role("button", name="Confirm force disarm").click()  # reason still empty
+    assert "required" in dialog.get_by_role("alert").inner_text()
+    assert robot_status("faulty")["safety_state"] == "error"  # nothing was sent
+
+    dialog.get_by_label("Reason").fill("servo 3 unplugged, power cut")
+    dialog.get_by_role("button", name="Confirm force disarm").click()
+    wait_state(page, "faulty", "disarmed")
+    ack = robot_status("faulty")["last_causes"]["acknowledged"]
+    assert (ack["operator"], ack["reason"]) == ("alice", "servo 3 unplugged, power cut")
+
+
+def test_force_disarm_of_a_robot_not_in_error_is_refused_by_the_safety_system(page, spawn):
+    spawn("fine")
+    wait_state(page, "fine", "disarmed")
+    button(page, "fine", "Force disarm").click()
+    dialog = page.get_by_role("dialog")
+    dialog.get_by_label("Operator").fill("bob")
+    dialog.get_by_label("Reason").fill("checking")
+    dialog.get_by_role("button", name="Confirm force disarm").click()
+    page.wait_for_selector('[data-robot="fine"] .outcome[data-ok="false"]')
+    assert "[not_in_error]" in card(page, "fine").locator(".outcome").inner_text()
+
+
+def test_disarm_all_by_click(page, spawn, shot):
+    a = spawn("left", "right")
+    b = spawn("third")
+    for name in ("left", "right", "third"):
+        wait_state(page, name, "disarmed")
+        button(page, name, "Arm").click()
+        wait_state(page, name, "armed")
+    page.get_by_role("button", name="Disarm all").click()
+    for name in ("left", "right", "third"):
+        wait_state(page, name, "disarmed")
+        assert robot_status(name)["safety_state"] == "disarmed"
+    page.wait_for_selector('[data-robot="third"] .outcome[data-ok="true"]')
+    shot(page, "disarm-all")
+    assert len(a.disarm_starts("left")) == len(a.disarm_starts("right")) == len(b.disarm_starts("third")) == 1
+
+
+def test_disarm_all_works_without_the_live_connection(browser, console, spawn):
+    spawn("offline")
+    context = browser.new_context()
+    pg = context.new_page()
+    pg.route("**/events", lambda route: route.abort())  # the live stream never connects
+    pg.goto(console.url)
+    pg.wait_for_selector('#live[data-live="down"]')
+    operator.request(operator.find_sockets()[0][1], {"op": "arm", "robot": "offline"})
+    pg.get_by_role("button", name="Disarm all").click()  # a plain form post
+    pg.wait_for_selector('li[data-robot="offline"]')
+    assert pg.locator('li[data-robot="offline"]').inner_text().endswith(": disarmed")
+    assert robot_status("offline")["safety_state"] == "disarmed"
+    context.close()
+
+
+def test_live_update_after_a_transition_made_from_the_cli(page, spawn, env):
+    spawn("cli-made")
+    wait_state(page, "cli-made", "disarmed")
+    subprocess.run([str(BEAMBOTS), "arm", "cli-made"], env=env, check=True, capture_output=True)
+    wait_state(page, "cli-made", "armed")  # pushed: nobody reloaded the page
+    subprocess.run([str(BEAMBOTS), "disarm", "cli-made"], env=env, check=True, capture_output=True)
+    wait_state(page, "cli-made", "disarmed")
+
+
+def test_killed_robot_is_shown_gone(page, spawn):
+    r = spawn("doomed")
+    wait_state(page, "doomed", "disarmed")
+    button(page, "doomed", "Arm").click()
+    wait_state(page, "doomed", "armed")
+    r.kill()
+    wait_state(page, "doomed", "gone")
+    el = card(page, "doomed")
+    assert "GONE" in el.get_by_role("status").first.inner_text()
+    assert "last known: armed" in el.get_by_role("status").first.inner_text()
+    assert button(page, "doomed", "Arm").is_disabled()
+
+
+class _Evil(http.server.BaseHTTPRequestHandler):
+    """Another origin's page that posts to the console from the victim's browser."""
+
+    target = ""
+
+    def do_GET(self):
+        body = (f'<form id="f" method="post" action="{self.target}"><input name="csrf" value="guess"></form>'
+                '<script>document.getElementById("f").submit()</script>').encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "text/html")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args):
+        pass
+
+
+def test_cross_origin_post_is_refused(page, spawn, console):
+    spawn("victim")
+    wait_state(page, "victim", "disarmed")
+    pid = operator.find_sockets()[0][0]
+    _Evil.target = f"{console.base}/api/robots/{pid}/victim/arm"
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Evil)
+    t = threading.Thread(target=server.serve_forever, daemon=True)
+    t.start()
+    try:
+        # Same browser context: the session cookie exists, yet the post must change nothing.
+        evil = page.context.new_page()
+        with evil.expect_navigation(url=_Evil.target):
+            evil.goto(f"http://127.0.0.1:{server.server_address[1]}/")
+        assert "bad_origin" in evil.inner_text("body")
+    finally:
+        server.shutdown()
+        server.server_close()
+        t.join()
+    assert robot_status("victim")["safety_state"] == "disarmed"
