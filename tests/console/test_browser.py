@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import http.server
+import os
+import signal
 import subprocess
 import threading
 
@@ -146,7 +148,7 @@ def test_live_update_after_a_transition_made_from_the_cli(page, spawn, env):
     wait_state(page, "cli-made", "disarmed")
 
 
-def test_killed_robot_is_shown_gone(page, spawn):
+def test_killed_robot_is_shown_gone(page, spawn, shot):
     r = spawn("doomed")
     wait_state(page, "doomed", "disarmed")
     button(page, "doomed", "Arm").click()
@@ -157,6 +159,19 @@ def test_killed_robot_is_shown_gone(page, spawn):
     assert "GONE" in el.get_by_role("status").first.inner_text()
     assert "last known: armed" in el.get_by_role("status").first.inner_text()
     assert button(page, "doomed", "Arm").is_disabled()
+    shot(page, "gone")
+
+
+def test_hung_robot_is_shown_not_answering_then_back(page, spawn):
+    r = spawn("frozen")
+    wait_state(page, "frozen", "disarmed")
+    os.kill(r.pid, signal.SIGSTOP)
+    try:
+        wait_state(page, "frozen", "gone")
+        assert "not answering" in card(page, "frozen").get_by_role("status").first.inner_text()
+    finally:
+        os.kill(r.pid, signal.SIGCONT)
+    wait_state(page, "frozen", "disarmed")  # it answers again: shown live again
 
 
 class _Evil(http.server.BaseHTTPRequestHandler):

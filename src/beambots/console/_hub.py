@@ -35,7 +35,9 @@ log = logging.getLogger("beambots.console")
 CALLER = "console"  # the cause every request of the console is journaled with
 DISCOVER_SECONDS = 0.25  # how often the runtime folder is listed for new processes
 EVENTS_WAIT = 1.0  # long-poll length; a status refresh at least this often
-REQUEST_TIMEOUT = 30.0  # a disarm waits for its callbacks (their timeout is 5 s by default)
+READ_TIMEOUT = 5.0  # status and events never wait behind a disarm: a process this slow is not answering
+REQUEST_TIMEOUT = 30.0  # an arm or disarm waits for its callbacks (their timeout is 5 s by default)
+RETRY_SECONDS = 0.2  # pause after a "busy" answer before asking again
 TIMELINE_KEPT = 20
 ERRORS_KEPT = 10
 
@@ -50,7 +52,8 @@ class RobotView:
         pid: its process.
         socket: the operator socket of that process.
         status: the last ``status`` answer for it (see :func:`beambots.operator.robot_status`).
-        gone: its process vanished or it stopped; ``status`` is then its last known one.
+        gone: its process vanished, stopped answering, or stopped offering it; ``status``
+            is then its last known one and ``gone_reason`` says which.
         timeline: recent transitions, oldest first.
         hardware_errors: recent hardware errors, oldest first.
     """
@@ -62,13 +65,14 @@ class RobotView:
     status: dict[str, Any] = field(default_factory=dict)
     gone: bool = False
     gone_wall: float | None = None
+    gone_reason: str | None = None
     timeline: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=TIMELINE_KEPT))
     hardware_errors: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=ERRORS_KEPT))
 
     def to_json(self) -> dict[str, Any]:
         st = self.status
         return {"key": self.key, "name": self.name, "pid": self.pid, "source": "local", "gone": self.gone,
-                "gone_wall": self.gone_wall, "safety_state": st.get("safety_state"),
+                "gone_wall": self.gone_wall, "gone_reason": self.gone_reason, "safety_state": st.get("safety_state"),
                 "operational_state": st.get("operational_state"), "last_causes": st.get("last_causes"),
                 "arm_blockers": st.get("arm_blockers"), "guardian": st.get("guardian"),
                 "last_disarm": st.get("last_disarm"), "registrations": st.get("registrations") or [],
@@ -162,25 +166,57 @@ class Hub:
 
     async def act(self, view: RobotView, msg: Mapping[str, Any]) -> ActionResult:
         """Send an arm / disarm / force_disarm for ``view``'s robot, as the console."""
+        result, st = await self._send(view.socket, view.pid, view.name, msg)
+        if st is not None:
+            self._apply_status_one(view, st)
+        return result
+
+    async def _send(self, path: Path, pid: int, name: str,
+                    msg: Mapping[str, Any]) -> tuple[ActionResult, dict[str, Any] | None]:
+        key = f"{pid}:{name}"
         try:
-            resp = await self.call(view.socket, {**msg, "robot": view.name, "caller": CALLER})
+            resp = await self.call(path, {**msg, "robot": name, "caller": CALLER})
         except op.OperatorError as exc:
-            return ActionResult(view.name, view.key, False, exc.code, str(exc))
+            return ActionResult(name, key, False, exc.code, str(exc)), None
         if resp["ok"]:
             st = resp.get("status") or {}
-            self._apply_status_one(view, st)
-            return ActionResult(view.name, view.key, True, safety_state=st.get("safety_state"))
+            return ActionResult(name, key, True, safety_state=st.get("safety_state")), st
         err = resp.get("error") or {}
-        st = err.get("status")
-        if isinstance(st, dict):
-            self._apply_status_one(view, st)
-        return ActionResult(view.name, view.key, False, str(err.get("code", "unknown")), err.get("message"),
-                            safety_state=(st or {}).get("safety_state") if isinstance(st, dict) else None)
+        st = err.get("status") if isinstance(err.get("status"), dict) else None
+        return ActionResult(name, key, False, str(err.get("code", "unknown")), err.get("message"),
+                            safety_state=None if st is None else st.get("safety_state")), st
 
     async def disarm_all(self) -> list[ActionResult]:
-        """Disarm every live robot at once; a robot already safe answers with its code."""
-        views = self.live()
-        return list(await asyncio.gather(*(self.act(v, {"op": "disarm"}) for v in views)))
+        """Disarm every robot running now, all at once.
+
+        The robots are listed afresh from the runtime folder (not from the page's
+        model), so one started a moment ago is not missed; a robot already safe
+        answers with its code (``already_disarmed``, ``already_in_error``).
+        """
+        loop = asyncio.get_running_loop()
+        try:
+            found = await loop.run_in_executor(self._pool, op.find_sockets, self.runtime_dir)
+        except op.OperatorError as exc:
+            if exc.code == "no_runtime_dir":
+                return []
+            raise
+        answers = await asyncio.gather(*(self.call(path, {"op": "status"}, READ_TIMEOUT) for _, path in found),
+                                       return_exceptions=True)
+        targets: list[tuple[Path, int, str]] = []
+        results: list[ActionResult] = []
+        for (pid, path), ans in zip(found, answers):
+            if isinstance(ans, BaseException) or not ans.get("ok"):
+                why = str(ans) if isinstance(ans, BaseException) else str((ans.get("error") or {}).get("message"))
+                results.append(ActionResult(f"process {pid}", f"{pid}:", False, "unreachable", why))
+                continue
+            targets.extend((path, pid, str(r.get("name"))) for r in ans.get("robots") or [])
+        sent = await asyncio.gather(*(self._send(path, pid, name, {"op": "disarm"}) for path, pid, name in targets))
+        for result, st in sent:
+            view = self.robots.get(result.key)
+            if view is not None and st is not None:
+                self._apply_status_one(view, st)
+            results.append(result)
+        return results
 
     # -- discovery and watching -------------------------------------------------------
     async def _discover(self) -> None:
@@ -197,7 +233,10 @@ class Hub:
                 self._bump()
             pids = {pid for pid, _ in found}
             for pid, path in found:
-                if pid not in self._watchers:
+                # A watcher that gave up on a process still listed (it was not answering)
+                # starts again: a process that recovers is shown again.
+                t = self._watchers.get(pid)
+                if t is None or t.done():
                     self._watchers[pid] = asyncio.create_task(self._watch(pid, path), name=f"console-watch:{pid}")
             for pid in [p for p, t in self._watchers.items() if t.done() and p not in pids]:
                 del self._watchers[pid]
@@ -209,9 +248,10 @@ class Hub:
         events_supported = True
         while True:
             try:
+                busy = False
                 if events_supported:
                     resp = await self.call(path, {"op": "events", "after": after, "wait": EVENTS_WAIT},
-                                           EVENTS_WAIT + REQUEST_TIMEOUT)
+                                           EVENTS_WAIT + READ_TIMEOUT)
                     if resp["ok"]:
                         last = int(resp.get("last", 0))
                         events = resp.get("events") or []
@@ -222,16 +262,23 @@ class Hub:
                         self._apply_events(pid, events)
                     elif (resp.get("error") or {}).get("code") == "bad_request":
                         events_supported = False  # an older robot process: poll its status instead
-                status = await self.call(path, {"op": "status"}, REQUEST_TIMEOUT)
-                if not events_supported:
-                    await asyncio.sleep(EVENTS_WAIT / 4)
+                    else:
+                        busy = True
+                status = await self.call(path, {"op": "status"}, READ_TIMEOUT)
+                busy = busy or not status["ok"]
+                if busy or not events_supported:
+                    await asyncio.sleep(RETRY_SECONDS)
             except op.OperatorError as exc:
-                if _alive(pid) and path.exists():
-                    log.info("console: process %d did not answer (%s); asking again", pid, exc)
-                    await asyncio.sleep(DISCOVER_SECONDS)
-                    continue
-                self._gone(pid, f"process {pid} is gone ({exc.code})")
-                return
+                # A broken long poll is a killed process, or a hiccup: ask once more. A dead
+                # process (even a zombie not reaped yet) has no listener, so that fails too.
+                try:
+                    status = await self.call(path, {"op": "status"}, READ_TIMEOUT)
+                except op.OperatorError as again:
+                    alive = _alive(pid) and path.exists()
+                    self._gone(pid, f"process {pid} is not answering" if alive else f"process {pid} is gone",
+                               f"{exc}; then {again}")
+                    return
+                log.info("console: process %d: %s; it answered again", pid, exc)
             if status["ok"]:
                 self._apply_status(pid, path, status.get("robots") or [])
 
@@ -289,10 +336,11 @@ class Hub:
             seen.add(view.key)
             if view.status != st or view.gone:
                 view.status = dict(st)
-                view.gone = False
+                view.gone, view.gone_reason = False, None
                 changed = True
         for view in [v for v in self.robots.values() if v.pid == pid and v.key not in seen and not v.gone]:
-            view.gone, view.gone_wall = True, time.time()  # stopped: its process no longer offers it
+            # Stopped: its process no longer offers it.
+            view.gone, view.gone_wall, view.gone_reason = True, time.time(), "robot stopped"
             changed = True
         if changed:
             self._bump()
@@ -302,13 +350,16 @@ class Hub:
             view.status = dict(st)
             self._bump()
 
-    def _gone(self, pid: int, why: str) -> None:
+    def _gone(self, pid: int, reason: str, detail: str) -> None:
         now = time.time()
+        changed = False
         for view in self.robots.values():
-            if view.pid == pid and not view.gone:
-                view.gone, view.gone_wall = True, now
-                log.warning("console: robot %s: %s", view.name, why)
-        self._bump()
+            if view.pid == pid and (not view.gone or view.gone_reason != reason):
+                view.gone, view.gone_wall, view.gone_reason = True, now, reason
+                log.warning("console: robot %s: %s (%s)", view.name, reason, detail)
+                changed = True
+        if changed:
+            self._bump()
 
 
 def _alive(pid: int) -> bool:

@@ -100,7 +100,7 @@ function render(snap) {
     text($(".where", el), "pid " + r.pid);
     $(".icon", el).textContent = KIND_ICON[kind] || "?";
     const label = r.gone
-      ? "GONE: process " + r.pid + " is no longer running (last known: " + (r.safety_state || "unknown") + ")"
+      ? "GONE: " + (r.gone_reason || "process " + r.pid + " is gone") + " (last known: " + (r.safety_state || "unknown") + ")"
       : state.toUpperCase();
     $(".state-text", el).textContent = label;
     $(".state", el).setAttribute("aria-label", "Safety state of " + r.name + ": " + label);
@@ -117,7 +117,17 @@ function render(snap) {
       return li;
     }));
     $(".errors-box", el).hidden = r.hardware_errors.length === 0;
-    $(".hint", el).hidden = kind !== "fault";
+    const hint = $(".hint", el);
+    hint.hidden = kind !== "fault" && !(r.gone && r.safety_state && r.safety_state !== "disarmed");
+    hint.textContent = r.gone
+      ? "Last known " + r.safety_state + ": check the robot (a guardian, when it runs one, disarms it)."
+      : "Hardware may not be safe: check the robot, then Force disarm.";
+    if (r.gone && !el.dataset.goneShown) {
+      const out = $(".outcome", el);
+      out.textContent = "";
+      delete out.dataset.ok;
+    }
+    el.dataset.goneShown = r.gone ? "1" : "";
     const tl = $(".timeline", el);
     const items = r.timeline.slice().reverse().map((t) => {
       const li = document.createElement("li");
