@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
 import tempfile
 import time
@@ -29,12 +28,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "console"))
 
-from robots import ConsoleProcess, RobotProcess, environment, wait_for  # noqa: E402
+from robots import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess, RobotProcess, environment, wait_for  # noqa: E402
 
 from beambots import operator  # noqa: E402
-
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 
 def pct(xs: list[float], p: float) -> float:
@@ -61,8 +57,7 @@ def main() -> int:
         seen = 0
         try:
             with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=shutil.which("chromium") or "/usr/bin/chromium",
-                                             args=CHROMIUM_ARGS)
+                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
                 page = browser.new_page()
                 page.goto(console.url)
                 card = '[data-robot="bench"]'

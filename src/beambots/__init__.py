@@ -10,6 +10,8 @@ Layout (data flows top to bottom, DESIGN.md "Layers"):
 - ``beambots.pubsub``: hierarchical topics, non-blocking publish;
 - ``beambots.hardware``: PCA9685 (smbus2), Dynamixel and Feetech (pyserial), heartbeat, e-stop;
 - ``beambots.guardian`` / ``beambots.journal``: disarm from another process, a crash-proof record;
+- ``beambots.console`` / ``beambots.mcp_server``: the live web console and the MCP server,
+  two more callers of the operator socket (extras ``console`` and ``mcp``);
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
 - ``beambots.cli``: the ``beambots`` command.
 

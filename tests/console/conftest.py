@@ -6,46 +6,11 @@ The browser is the system's Chromium (Debian's ``chromium`` package, installed b
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
-from robots import ConsoleProcess, RobotProcess, environment
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+from robots import CHROMIUM, CHROMIUM_ARGS, ConsoleProcess, env, runtime, spawn  # noqa: F401 (fixtures)
 SHOTS = Path(__file__).resolve().parents[2] / "docs" / "console"
-
-
-@pytest.fixture
-def runtime(tmp_path, monkeypatch) -> Path:
-    d = tmp_path / "run"
-    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
-    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
-    return d
-
-
-@pytest.fixture
-def env(runtime) -> dict[str, str]:
-    return environment(runtime)
-
-
-@pytest.fixture
-def spawn(tmp_path, env):
-    procs: list[RobotProcess] = []
-
-    def _spawn(*names: str, journal: Path | None = None) -> RobotProcess:
-        control = tmp_path / f"control{len(procs)}"
-        control.mkdir()
-        e = dict(env, **({"BB_TEST_JOURNAL": str(journal)} if journal else {}))
-        p = RobotProcess(control, names, e)
-        procs.append(p)
-        return p
-
-    yield _spawn
-    for p in procs:
-        p.stop()
 
 
 @pytest.fixture

@@ -4,12 +4,19 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).with_name("robot_proc.py")
+# The system's Chromium (Debian's package, installed by .ci/run); Playwright never downloads one.
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 BEAMBOTS = Path(sys.executable).with_name("beambots")
 
 
@@ -98,3 +105,36 @@ def environment(runtime: Path) -> dict[str, str]:
     env.pop("BEAMBOTS_JOURNAL", None)
     env.pop("BEAMBOTS_CONSOLE_PASSWORD", None)
     return env
+
+
+# Fixtures shared by tests/console and tests/mcp (each conftest imports them).
+@pytest.fixture
+def runtime(tmp_path, monkeypatch) -> Path:
+    """A private runtime folder, also this test process's (for ``beambots.operator``)."""
+    d = tmp_path / "run"
+    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
+    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
+    return d
+
+
+@pytest.fixture
+def env(runtime) -> dict[str, str]:
+    return environment(runtime)
+
+
+@pytest.fixture
+def spawn(tmp_path, env):
+    """``spawn(*names, journal=None)`` starts a robot process; all are stopped after the test."""
+    procs: list[RobotProcess] = []
+
+    def _spawn(*names: str, journal: Path | None = None) -> RobotProcess:
+        control = tmp_path / f"control{len(procs)}"
+        control.mkdir()
+        e = dict(env, **({"BB_TEST_JOURNAL": str(journal)} if journal else {}))
+        p = RobotProcess(control, names, e)
+        procs.append(p)
+        return p
+
+    yield _spawn
+    for p in procs:
+        p.stop()
