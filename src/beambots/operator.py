@@ -312,23 +312,6 @@ def robot_status(robot: Any) -> dict[str, Any]:
     return out
 
 
-def _guardian_health(robot: Any) -> dict[str, Any] | None:
-    guardian = getattr(robot, "_guardian", None)
-    if guardian is None:
-        return None
-    # GuardianClient's documented attributes: ``healthy`` turns False once the guardian
-    # was lost (callbacks then run in-process); its pid comes from SO_PEERCRED.
-    healthy = getattr(guardian, "healthy", None)
-    pid = getattr(guardian, "guardian_pid", None)
-    if not isinstance(healthy, bool):
-        # Say plainly that we cannot tell, rather than report a health we did not read.
-        return {"known": False, "detail": f"{type(guardian).__name__} has no 'healthy' flag to read"}
-    alive = _pid_alive(pid) if isinstance(pid, int) and pid > 0 else None
-    return {"known": True, "healthy": healthy and alive is not False, "connected": healthy, "pid": pid,
-            "process_alive": alive, "window": getattr(guardian, "window", None),
-            "guardian_disarms": getattr(guardian, "guardian_disarms", None)}
-
-
 # ------------------------------------------------------------------------- events
 class _Feed:
     """The enrolled robots' transitions and hardware errors, numbered, for ``events``.
@@ -384,6 +367,23 @@ class _Feed:
             else:
                 continue  # only what the two topics carry is offered
             self._events.append(event)
+
+
+def _guardian_health(robot: Any) -> dict[str, Any] | None:
+    guardian = getattr(robot, "_guardian", None)
+    if guardian is None:
+        return None
+    # GuardianClient's documented attributes: ``healthy`` turns False once the guardian
+    # was lost (callbacks then run in-process); its pid comes from SO_PEERCRED.
+    healthy = getattr(guardian, "healthy", None)
+    pid = getattr(guardian, "guardian_pid", None)
+    if not isinstance(healthy, bool):
+        # Say plainly that we cannot tell, rather than report a health we did not read.
+        return {"known": False, "detail": f"{type(guardian).__name__} has no 'healthy' flag to read"}
+    alive = _pid_alive(pid) if isinstance(pid, int) and pid > 0 else None
+    return {"known": True, "healthy": healthy and alive is not False, "connected": healthy, "pid": pid,
+            "process_alive": alive, "window": getattr(guardian, "window", None),
+            "guardian_disarms": getattr(guardian, "guardian_disarms", None)}
 
 
 # ------------------------------------------------------------------------- server
@@ -671,6 +671,8 @@ class _Server:
             handle = robot.execute(name, **(req.get("goal") or {}))
         except CommandRejected as exc:
             return _error(exc.code, str(exc), status=robot_status(robot))
+        except TypeError as exc:  # a goal key that execute() itself takes ("name")
+            return _error("bad_request", f"command {name!r}: bad goal: {exc}")
         timeout = req.get("timeout", EXECUTE_TIMEOUT)
         try:
             value = handle.result(timeout)

@@ -183,8 +183,8 @@ def create_app(hub: Hub, security: Security, *, secure_cookie: bool = False) -> 
             problem = _force_disarm_problem(body)
             if problem:
                 return _refuse(400, "bad_request", problem)
-            msg: dict[str, Any] = {"op": "force_disarm", "operator": body["operator"].strip(),
-                                   "reason": body["reason"].strip()}
+            msg: dict[str, Any] = {"op": "force_disarm", "operator": _one_line(body["operator"]),
+                                   "reason": _one_line(body["reason"])}
         else:
             msg = {"op": what}
         result = await hub.act(view, msg)
@@ -249,15 +249,20 @@ def _snapshot(hub: Hub) -> dict[str, Any]:
     return {**hub.snapshot(), "states": VOCABULARY}
 
 
+def _one_line(text: str) -> str:
+    # A reason typed over several lines is one reason: the operator socket takes one line.
+    return " ".join(text.split())
+
+
 def _force_disarm_problem(body: Any) -> str | None:
     """Why a force-disarm body is refused (None when it is fine): both fields, non-empty."""
     if not isinstance(body, dict):
         return "force-disarm needs a JSON object with operator and reason"
     for key in ("operator", "reason"):
         v = body.get(key)
-        if not isinstance(v, str) or not v.strip():
+        if not isinstance(v, str) or not _one_line(v):
             return f"force-disarm needs a non-empty {key}: who acknowledges, and why the hardware is safe"
-        if len(v.strip()) > TEXT_LIMITS[key] or not v.strip().isprintable():
+        if len(_one_line(v)) > TEXT_LIMITS[key] or not _one_line(v).isprintable():
             return f"{key} must be printable text of at most {TEXT_LIMITS[key]} characters"
     return None
 
