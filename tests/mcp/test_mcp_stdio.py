@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import sys
 from pathlib import Path
 
@@ -26,7 +27,9 @@ def session(env: dict[str, str], *args: str, calls):
         async with Client(params) as client:
             return await calls(client)
 
-    return asyncio.run(main())
+    # On a thread of its own: another test's browser (Playwright) may hold this thread's loop.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(lambda: asyncio.run(main())).result()
 
 
 def robot_status(name: str) -> dict:
