@@ -108,6 +108,19 @@ def test_force_disarm_of_a_robot_not_in_error_is_refused_by_the_safety_system(pa
     assert "[not_in_error]" in card(page, "fine").locator(".outcome").inner_text()
 
 
+def test_journal_on_demand(page, spawn, tmp_path):
+    spawn("kept", journal=tmp_path / "safety.db")
+    wait_state(page, "kept", "disarmed")
+    button(page, "kept", "Arm").click()
+    wait_state(page, "kept", "armed")
+    button(page, "kept", "Journal").click()
+    dialog = page.get_by_role("dialog", name="Journal of kept")
+    dialog.locator("#journal-records li").first.wait_for()
+    text = dialog.inner_text()
+    assert "safety.db" in text and "transition" in text and '"cause":"console"' in text
+    dialog.get_by_role("button", name="Close").click()
+
+
 def test_disarm_all_by_click(page, spawn, shot):
     a = spawn("left", "right")
     b = spawn("third")

@@ -103,8 +103,20 @@ def test_all_interfaces_needs_a_password_or_tls(env):
     assert "WARNING" in out.stderr and "without a password or TLS" in out.stderr
     c = ConsoleProcess(dict(env, BEAMBOTS_CONSOLE_PASSWORD="s3cret"), "--host", "0.0.0.0")
     try:
-        status, _, page = fetch(c.url.replace(c.base.split("//")[1].split(":")[0], "127.0.0.1", 1))
+        base = "http://127.0.0.1:" + c.base.rsplit(":", 1)[1]
+        status, _, page = fetch(f"{base}/?token={c.token}")
         assert status == 200 and b'type="password"' in page  # the token alone opens nothing
+        form = {"Origin": base, "Content-Type": "application/x-www-form-urlencoded"}
+        status, _, _ = fetch(f"{base}/login", method="POST", headers=form, data=f"token={c.token}&password=no".encode())
+        assert status == 401
+        status, headers, _ = fetch(f"{base}/login", method="POST", headers=form,
+                                   data=f"token={c.token}&password=s3cret".encode())
+        assert status == 303 and "HttpOnly" in headers["set-cookie"]
+        sid = headers["set-cookie"].split(";")[0]
+        assert fetch(f"{base}/api/state", headers={"Cookie": sid})[0] == 200
+        status, _, _ = fetch(f"{base}/login", method="POST", headers=dict(form, Origin="http://evil.example"),
+                             data=b"password=s3cret")
+        assert status == 403  # a login posted by another site's page is refused too
     finally:
         err = c.stop()
     assert "WARNING" in err
