@@ -31,7 +31,7 @@ from starlette.responses import HTMLResponse, JSONResponse, RedirectResponse, Re
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from .._generated.safety_machine import STATE_KIND
+from .._generated.safety_machine import FAULT_STATES, OPERATIONAL_STATES, SAFE_STATES, TRANSIENT_STATES
 from ..journal import Journal
 from ..operator import TEXT_LIMITS
 from ._hub import Hub, RobotView
@@ -48,7 +48,9 @@ MAX_BODY = 8192  # bytes; every legal request body is far smaller
 
 # What the page needs to draw a state: its kind (safe, operational, transient, fault)
 # from the spec, so a new state gets a sensible look without touching the page.
-VOCABULARY = {str(state): kind for state, kind in STATE_KIND.items()}
+VOCABULARY = {str(state): kind for kind, states in (("safe", SAFE_STATES), ("operational", OPERATIONAL_STATES),
+                                                    ("transient", TRANSIENT_STATES), ("fault", FAULT_STATES))
+              for state in sorted(states)}
 
 _HEADERS = {
     # The page arms robots: it must never be framed by another site (clickjacking).
