@@ -64,6 +64,10 @@ def test_status_disarm_execute_arm_journal_against_real_robots(env, spawn, tmp_p
         out["disarm_again"] = await client.call_tool("disarm", {"robot": "mcp-bot"})
         out["journal"] = await client.call_tool("journal", {"robot": "mcp-bot"})
         out["missing"] = await client.call_tool("status", {"robot": "nobody"})
+        out["bad_since"] = await client.call_tool("journal", {"since": "yesterday"})
+        out["bad_limit"] = await client.call_tool("journal", {"limit": 0})
+        out["bad_timeout"] = await client.call_tool("execute", {"robot": "mcp-bot", "command": "wave",
+                                                                "timeout": 1e9})
         return out
 
     out = session(env, "--allow-arm", calls=calls)
@@ -74,7 +78,8 @@ def test_status_disarm_execute_arm_journal_against_real_robots(env, spawn, tmp_p
     # Refused exactly as the API refuses, and the code is in the result.
     for key, code in (("execute_disarmed", "not_allowed"), ("arm_again", "already_armed"),
                       ("unknown", "unknown_command"), ("disarm_again", "already_disarmed"),
-                      ("missing", "not_running")):
+                      ("missing", "not_running"), ("bad_since", "bad_request"), ("bad_limit", "bad_request"),
+                      ("bad_timeout", "bad_request")):
         assert out[key].is_error and out[key].structured_content["code"] == code, (key, out[key])
         assert f'"code": "{code}"' in out[key].content[0].text
     assert not out["arm"].is_error and out["arm"].structured_content["status"]["safety_state"] == "armed"
