@@ -35,10 +35,13 @@ def page(browser, console):
     """A page with a console session (the one-time token spent on opening it)."""
     context = browser.new_context(viewport={"width": 1280, "height": 760})
     pg = context.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda exc: errors.append(str(exc)))
     pg.goto(console.url)
     pg.wait_for_selector('#live[data-live="live"]')
     yield pg
     context.close()
+    assert errors == [], f"the page's script raised: {errors}"
 
 
 @pytest.fixture
