@@ -40,6 +40,7 @@ REQUEST_TIMEOUT = 30.0  # an arm or disarm waits for its callbacks (their timeou
 RETRY_SECONDS = 0.2  # pause after a "busy" answer before asking again
 TIMELINE_KEPT = 20
 ERRORS_KEPT = 10
+GONE_KEPT = 32  # robots shown gone at most; the oldest are dropped
 
 
 @dataclass
@@ -284,6 +285,9 @@ class Hub:
 
     # -- applying answers (event-loop thread) -------------------------------------------
     def _bump(self) -> None:
+        gone = sorted((v for v in self.robots.values() if v.gone), key=lambda v: v.gone_wall or 0.0)
+        for v in gone[:max(0, len(gone) - GONE_KEPT)]:
+            del self.robots[v.key]
         self.version += 1
         self._changed.set()
         self._changed = asyncio.Event()
