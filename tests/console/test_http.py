@@ -90,6 +90,22 @@ def test_state_changes_need_csrf_and_same_origin(console, spawn):
         assert status == 400 and json.loads(out)["error"]["code"] == "bad_request"
 
 
+def test_disarm_all_lists_robots_afresh(console, spawn):
+    from beambots import operator
+
+    sid, csrf = open_session(console)
+    r = spawn("newcomer")
+    operator.request(r.socket, {"op": "arm", "robot": "newcomer"})
+    # Posted at once: whether or not the page's model has seen this robot yet, it is disarmed.
+    status, _, body = fetch(f"{console.base}/api/disarm-all", method="POST",
+                            headers={"Cookie": sid, "Origin": console.base, "X-CSRF-Token": csrf})
+    assert status == 200
+    [res] = json.loads(body)["results"]
+    assert (res["robot"], res["ok"], res["safety_state"]) == ("newcomer", True, "disarmed")
+    [st] = [x for p in operator.status_all() for x in p.robots]
+    assert st["safety_state"] == "disarmed" and st["last_causes"]["disarm"] == "console"
+
+
 def test_page_headers_forbid_framing(console):
     sid, _ = open_session(console)
     _, headers, _ = fetch(console.base + "/", headers={"Cookie": sid})
