@@ -106,6 +106,28 @@ def test_disarm_all_lists_robots_afresh(console, spawn):
     assert st["safety_state"] == "disarmed" and st["last_causes"]["disarm"] == "console"
 
 
+def test_disarm_all_with_a_hung_process_disarms_the_others(console, spawn):
+    import os
+    import signal
+
+    from beambots import operator
+
+    sid, csrf = open_session(console)
+    healthy, hung = spawn("healthy"), spawn("hung")
+    for r, name in ((healthy, "healthy"), (hung, "hung")):
+        operator.request(r.socket, {"op": "arm", "robot": name})
+    os.kill(hung.pid, signal.SIGSTOP)
+    try:
+        status, _, body = fetch(f"{console.base}/api/disarm-all", method="POST",
+                                headers={"Cookie": sid, "Origin": console.base, "X-CSRF-Token": csrf})
+    finally:
+        os.kill(hung.pid, signal.SIGCONT)
+    results = {r["key"]: r for r in json.loads(body)["results"]}
+    assert results[f"{healthy.pid}:healthy"]["ok"] is True
+    assert results[f"{hung.pid}:"]["code"] == "unreachable"  # said, not silently skipped
+    assert healthy.disarm_starts("healthy") and not hung.disarm_starts("hung")
+
+
 def test_page_headers_forbid_framing(console):
     sid, _ = open_session(console)
     _, headers, _ = fetch(console.base + "/", headers={"Cookie": sid})

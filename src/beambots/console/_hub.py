@@ -200,24 +200,26 @@ class Hub:
         except op.OperatorError as exc:
             if exc.code == "no_runtime_dir":
                 return []
-            raise
-        answers = await asyncio.gather(*(self.call(path, {"op": "status"}, READ_TIMEOUT) for _, path in found),
-                                       return_exceptions=True)
-        targets: list[tuple[Path, int, str]] = []
-        results: list[ActionResult] = []
-        for (pid, path), ans in zip(found, answers):
-            if isinstance(ans, BaseException) or not ans.get("ok"):
-                why = str(ans) if isinstance(ans, BaseException) else str((ans.get("error") or {}).get("message"))
-                results.append(ActionResult(f"process {pid}", f"{pid}:", False, "unreachable", why))
-                continue
-            targets.extend((path, pid, str(r.get("name"))) for r in ans.get("robots") or [])
-        sent = await asyncio.gather(*(self._send(path, pid, name, {"op": "disarm"}) for path, pid, name in targets))
+            return [ActionResult("runtime folder", "", False, exc.code, str(exc))]
+        # Each process on its own: one that hangs delays only its own robots' answers.
+        per_process = await asyncio.gather(*(self._disarm_process(pid, path) for pid, path in found))
+        return [r for results in per_process for r in results]
+
+    async def _disarm_process(self, pid: int, path: Path) -> list[ActionResult]:
+        try:
+            ans = await self.call(path, {"op": "status"}, READ_TIMEOUT)
+        except op.OperatorError as exc:
+            return [ActionResult(f"process {pid}", f"{pid}:", False, exc.code, str(exc))]
+        if not ans.get("ok"):
+            err = ans.get("error") or {}
+            return [ActionResult(f"process {pid}", f"{pid}:", False, str(err.get("code")), err.get("message"))]
+        names = [str(r.get("name")) for r in ans.get("robots") or []]
+        sent = await asyncio.gather(*(self._send(path, pid, name, {"op": "disarm"}) for name in names))
         for result, st in sent:
             view = self.robots.get(result.key)
             if view is not None and st is not None:
                 self._apply_status_one(view, st)
-            results.append(result)
-        return results
+        return [result for result, _ in sent]
 
     # -- discovery and watching -------------------------------------------------------
     async def _discover(self) -> None:
