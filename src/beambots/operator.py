@@ -21,7 +21,7 @@ operations below, nothing else a request could name::
      "caller": CALLER?}
     {"op": "events", "after": SEQ?, "wait": SECONDS?}
 
-``caller`` (``[a-z][a-z0-9_]*``, default ``api``) says which front end asked (``console``,
+``caller`` (``[a-z][a-z_]*``, default ``api``) says which front end asked (``console``,
 ``mcp``); it becomes the request's cause, so the transition it makes is journaled with
 it. ``execute`` runs a robot command exactly as ``robot.execute(command, **goal)`` and
 waits up to ``timeout`` seconds (default 10) for its result. ``events`` returns the
@@ -79,7 +79,7 @@ REQUEST_SECONDS = 5.0  # a client must send its whole request line within this
 JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
 NAME_RE = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:-]{0,127}")  # robot names on the wire
 TEXT_LIMITS = {"operator": 128, "reason": 1024}
-CALLER_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")  # becomes the request's cause
+CALLER_RE = re.compile(r"[a-z][a-z_]{0,31}")  # becomes the request's cause (a cause is [a-z][a-z_]*)
 EVENTS_KEPT = 512  # transitions + hardware errors the server remembers for ``events``
 EVENTS_WAIT_MAX = 10.0  # seconds an ``events`` long poll may wait
 EXECUTE_TIMEOUT = 10.0  # default seconds ``execute`` waits for a command's result

@@ -14,6 +14,7 @@ from beambots.operator import parse_request
     (b'{"op":"arm","robot":"r","caller":"Console"}', "caller must match"),
     (b'{"op":"arm","robot":"r","caller":""}', "caller must match"),
     (b'{"op":"disarm","robot":"r","caller":7}', "caller must match"),
+    (b'{"op":"disarm","robot":"r","caller":"web2"}', "caller must match"),  # a cause has no digits
     (b'{"op":"events","after":-1}', "after must be"),
     (b'{"op":"events","after":true}', "after must be"),
     (b'{"op":"events","wait":11}', "wait must be"),
