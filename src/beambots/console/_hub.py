@@ -243,6 +243,11 @@ class Hub:
                     self._watchers[pid] = asyncio.create_task(self._watch(pid, path), name=f"console-watch:{pid}")
             for pid in [p for p, t in self._watchers.items() if t.done() and p not in pids]:
                 del self._watchers[pid]
+            # A process first seen "not answering" (a zombie not reaped yet) that has since
+            # vanished is named for what it is.
+            for pid in {v.pid for v in self.robots.values()} - pids:
+                if not _alive(pid):
+                    self._gone(pid, f"process {pid} is gone", "no longer in the runtime folder")
             self._first_scan.set()
             await asyncio.sleep(DISCOVER_SECONDS)
 
@@ -277,9 +282,13 @@ class Hub:
                 try:
                     status = await self.call(path, {"op": "status"}, READ_TIMEOUT)
                 except op.OperatorError as again:
-                    alive = _alive(pid) and path.exists()
-                    self._gone(pid, f"process {pid} is not answering" if alive else f"process {pid} is gone",
-                               f"{exc}; then {again}")
+                    if not _alive(pid):
+                        reason = f"process {pid} is gone"
+                    elif path.exists():
+                        reason = f"process {pid} is not answering"
+                    else:
+                        reason = f"process {pid} stopped offering its robots"
+                    self._gone(pid, reason, f"{exc}; then {again}")
                     return
                 log.info("console: process %d: %s; it answered again", pid, exc)
             if status["ok"]:
