@@ -58,6 +58,21 @@ def test_arm_and_disarm_by_clicks(page, spawn, shot):
     assert "disarmed → armed (console)" in timeline and "armed → disarming (console)" in timeline
 
 
+def test_accessible_names(page, spawn):
+    spawn("named")
+    wait_state(page, "named", "disarmed")
+    robot = page.get_by_role("article", name="named")  # each robot is labelled by its name
+    for label in ("Arm", "Disarm", "Force disarm", "Journal"):
+        assert robot.get_by_role("button", name=label, exact=True).count() == 1
+    state = robot.get_by_role("status", name="Safety state of named: DISARMED")
+    assert state.count() == 1  # the state in words, for a screen reader too
+    page.set_viewport_size({"width": 600, "height": 300})  # shorter than the robot's card
+    page.evaluate("window.scrollTo(0, document.body.scrollHeight)")
+    page.wait_for_function("window.scrollY > 0")
+    box = page.get_by_role("button", name="Disarm all").bounding_box()
+    assert box is not None and 0 <= box["y"] < 100  # still on screen: the header stays at the top
+
+
 def test_refusal_is_shown_with_its_code(page, spawn):
     spawn("twice")
     wait_state(page, "twice", "disarmed")
