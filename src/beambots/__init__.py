@@ -14,6 +14,7 @@ Layout (data flows top to bottom, DESIGN.md "Layers"):
 - ``beambots.console`` / ``beambots.mcp_server``: the live web console and the MCP server,
   two more callers of the operator socket (extras ``console`` and ``mcp``);
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
+- ``beambots.fleet``: robots on an MQTT broker (VDA 5050): fleet e-stop, network deadman;
 - ``beambots.cli``: the ``beambots`` command.
 
 The names below are the public surface; tests outside this repo call them.

@@ -16,11 +16,13 @@ channel safe at once.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+from .._generated import SafetyState
 from ..errors import BeambotsError
+from ..pubsub import Message, Transition
 
-__all__ = ["MotionRefused", "guard_target", "is_armed", "still_armed"]
+__all__ = ["MotionRefused", "guard_target", "is_armed", "still_armed", "leaves_armed"]
 
 
 class MotionRefused(BeambotsError):
@@ -45,6 +47,13 @@ class MotionRefused(BeambotsError):
         super().__init__(message)
 
 
+@runtime_checkable
+class MotionReporter(Protocol):
+    """``robot.safety`` of a running robot: told of every refused motion."""
+
+    def motion_refused(self, path: tuple[str, ...], code: str, message: str) -> None: ...
+
+
 def is_armed(robot: Any) -> bool:
     """Whether ``robot.safety.is_armed`` (the ComponentContext.safety seam) is True."""
     return robot.safety.is_armed is True
@@ -53,6 +62,16 @@ def is_armed(robot: Any) -> bool:
 def still_armed(ctx: Any) -> bool:
     """Re-check after a write (the *write, then re-check* rule in the module docstring)."""
     return is_armed(ctx.robot)
+
+
+def leaves_armed(message: Any) -> bool:
+    """Whether a ``("state_machine",)`` message is a transition to a state other than armed.
+
+    The boards' transition subscribers make their outputs safe on it, in the robot's
+    own process, without waiting for the disarm callbacks.
+    """
+    payload = message.payload if isinstance(message, Message) else message
+    return isinstance(payload, Transition) and payload.to_state != SafetyState.ARMED
 
 
 def guard_target(ctx: Any, value: object, *, clamp: bool = False) -> float:
@@ -71,6 +90,18 @@ def guard_target(ctx: Any, value: object, *, clamp: bool = False) -> float:
             finite number (``invalid_target``) or is outside the joint's limits
             (``out_of_limits``); the message names the joint, the limit and the value.
     """
+    try:
+        return _check_target(ctx, value, clamp=clamp)
+    except MotionRefused as refused:
+        # The robot runtime logs it at WARNING naming the actuator and journals it
+        # (a test double of robot.safety may not report refusals).
+        reporter = ctx.robot.safety
+        if isinstance(reporter, MotionReporter):
+            reporter.motion_refused(tuple(ctx.path), refused.code, str(refused))
+        raise
+
+
+def _check_target(ctx: Any, value: object, *, clamp: bool) -> float:
     joint = ctx.joint.name if ctx.joint is not None else None
     who = f"joint {joint!r}" if joint else f"actuator {'/'.join(ctx.path)}"
     if not is_armed(ctx.robot):

@@ -29,7 +29,7 @@ import serial
 from ..errors import DriverError, Failed
 from ..robot._components import Actuator, ComponentContext, Controller
 from ._motion import guard_target, still_armed
-from ._options import check_baudrate, check_port, check_seconds, reject_unknown
+from ._options import check_baudrate, check_bool, check_int, check_port, check_seconds, reject_unknown
 
 __all__ = ["Packet", "Status", "CorruptPacket", "NoReply", "StatusError", "Table", "Protocol",
            "PacketReader", "describe_bits", "sync_write_params", "transact", "disarm_bus", "SerialServoBus", "BusServo"]
@@ -220,6 +220,7 @@ def _decode_one(protocol: Protocol, packet: bytes) -> Packet | None:
 
 DEFAULT_REPLY_TIMEOUT = 0.1   # s per id for the read-back; at 57600 baud a reply takes ~2 ms
 DEFAULT_BUDGET = 4.0          # s for the whole read-back: 80% of the default 5 s callback timeout
+_RESYNC = 0x110                # zeros before a disarm: a cut 8-bit length field, plus headers
 _DISARM_KEYS = ("port", "baudrate", "ids", "reply_timeout", "models", "broadcast", "budget", "power_sense")
 
 
@@ -401,11 +402,18 @@ def disarm_bus(protocol: Protocol, opts: Any) -> Failed | None:
         with ser:
             ser.reset_input_buffer()
             tables = plan.tables(protocol)
+            packets = [protocol.sync_write(table.torque, 1, {i: b"\x00" for i in ids}) for table, ids in tables.items()]
             if plan.broadcast:
                 (table,) = tables
-                ser.write(protocol.write(protocol.broadcast_id, table.torque, b"\x00"))
-            for table, ids in tables.items():
-                ser.write(protocol.sync_write(table.torque, 1, {i: b"\x00" for i in ids}))
+                packets.insert(0, protocol.write(protocol.broadcast_id, table.torque, b"\x00"))
+            # A writer that died mid-packet (the robot process killed during a goal
+            # write) leaves every servo's parser waiting for the rest, with a length it
+            # would take from our own bytes. Zeros first: any length read from them is 0
+            # (refused), any length already read (<= 255 from a cut length field, or a
+            # packet no bigger than ours) is filled, and zeros never form a header.
+            ser.write(bytes(_RESYNC + max(len(p) for p in packets)))
+            for packet in packets:
+                ser.write(packet)
             ser.flush()
             r, answered = _read_back(ser, protocol, plan)
     except (serial.SerialException, OSError) as exc:
@@ -490,43 +498,58 @@ class SerialServoBus(Controller):
         self.models = plan.models
         self._lock = threading.Lock()
         self._ctx = ctx
-        self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
-        # Register before talking to the servos: from here on the hardware may be live.
-        ctx.register_disarm(plan.opts())
+        declared = {int(k): m for k, m in (o.get("models") or {}).items()}
         if not o.get("check_ids", True):
-            undeclared = [i for i in self.ids if i not in (o.get("models") or {})]
+            undeclared = [i for i in self.ids if i not in declared]
             if self.protocol.any_model is None and undeclared:
                 # Unchecked and undeclared, the disarm would write a guessed torque register.
                 raise ValueError(f"{where}: check_ids=False needs models={{id: model number}} for ids "
                                  f"{undeclared}: the torque register depends on the model")
-        else:
-            missing = []
-            declared = o.get("models") or {}
-            found: dict[int, int] = {}
-            for i in self.ids:
-                try:
-                    found[i] = int.from_bytes(self.read(i, self.protocol.model_address, 2),
-                                              self.protocol.model_byteorder)  # type: ignore[arg-type]
-                except (NoReply, CorruptPacket):
-                    missing.append(i)
-            if missing:
-                raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer")
-            for i, model in found.items():
-                said = declared.get(i, declared.get(str(i)))
-                if said is not None and said != model:
-                    raise ValueError(f"{where}: id {i} reports model {model}, declared {said}")
-            discovered = {**plan.opts(), "models": {str(i): m for i, m in found.items()}}
-            try:
-                plan = check_disarm_opts(self.protocol, discovered)
-            except ValueError:
-                # An unknown model (or mixed tables with broadcast on): register what the
-                # servos said anyway, so the disarm fails naming it instead of
-                # "confirming" torque off at a guessed register.
-                ctx.register_disarm(discovered)
-                raise
-            self.models = plan.models
-            # The disarm now writes each id's own torque register.
+            self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
             ctx.register_disarm(plan.opts())
+            return
+        self._ser = serial.serial_for_url(self.port, baudrate=self.baudrate, timeout=self.reply_timeout)
+        # Read every model BEFORE the first registration (reading energises nothing), so
+        # no disarm is ever registered at a guessed torque register; register before
+        # anything that could return or raise.
+        missing, found = [], {}
+        for i in self.ids:
+            try:
+                found[i] = int.from_bytes(self.read(i, self.protocol.model_address, 2),
+                                          self.protocol.model_byteorder)  # type: ignore[arg-type]
+            except (NoReply, CorruptPacket, StatusError):
+                missing.append(i)
+        models = {**found, **{i: declared[i] for i in missing if i in declared}}
+        known = {self.protocol.table(m) for m in models.values()} - {None}
+        for i in missing:
+            if i not in models and len(known) == 1:
+                # A silent servo's model is unknown: give it the table every answering
+                # servo uses (a bus is one model family) rather than the factory guess.
+                models[i] = next(m for m in models.values() if self.protocol.table(m) in known)
+        discovered = {**plan.opts(), "models": {str(i): m for i, m in models.items()}}
+        wrong = [f"id {i} reports model {m}, declared {declared[i]}"
+                 for i, m in found.items() if i in declared and declared[i] != m]
+        try:
+            plan = check_disarm_opts(self.protocol, discovered)
+        except ValueError:
+            try:
+                # A bus that mixes tables is refused, but its disarm still turns every
+                # listed id off, each at its own register (no broadcast).
+                check_disarm_opts(self.protocol, {**discovered, "broadcast": False})
+                ctx.register_disarm({**discovered, "broadcast": False})
+            except ValueError:
+                # An unknown model: register what the servos said anyway, so the disarm
+                # fails naming it instead of "confirming" torque off at a guessed register.
+                ctx.register_disarm(discovered)
+            if wrong:
+                raise ValueError(f"{where}: {'; '.join(wrong)}") from None
+            raise
+        ctx.register_disarm(plan.opts())
+        if wrong:
+            raise ValueError(f"{where}: {'; '.join(wrong)}")
+        if missing:
+            raise NoReply(f"{self.protocol.family} bus {self.port}: ids {missing} do not answer")
+        self.models = plan.models
 
     def run(self, ctx: ComponentContext) -> None:
         """Hold the port open until the component stops, then close it (component thread)."""
@@ -617,7 +640,12 @@ class BusServo(Actuator):
     def start(self, ctx: ComponentContext) -> None:
         """Find the bus controller and check this servo belongs to it (component thread)."""
         o = ctx.options
-        reject_unknown(o, self._OPTIONS, f"{type(self).__name__} {'/'.join(ctx.path)}")
+        where = f"{type(self).__name__} {'/'.join(ctx.path)}"
+        reject_unknown(o, self._OPTIONS, where)
+        if not isinstance(o.get("bus"), str):
+            raise ValueError(f"{where}: bus must name a controller of the robot, got {o.get('bus')!r}")
+        if isinstance(o.get("id"), bool) or not isinstance(o.get("id"), int):
+            raise ValueError(f"{where}: id must be the servo's id (an int), got {o.get('id')!r}")
         self._ctx = ctx
         self.bus = ctx.robot.controller(o["bus"])
         if not isinstance(self.bus, self.bus_type):
@@ -629,9 +657,9 @@ class BusServo(Actuator):
             # would have no disarm at all.
             raise ValueError(f"{'/'.join(ctx.path)}: servo id {self.id} is not in bus {o['bus']!r} ids "
                              f"{self.bus.ids}; add it there so the bus disarm covers it")
-        self.ticks_per_rev = int(o.get("ticks_per_rev", 4096))
-        self.center = int(o.get("center", 2048))
-        self.clamp = bool(o.get("clamp", False))
+        self.ticks_per_rev = check_int("ticks_per_rev", o.get("ticks_per_rev", 4096), where, positive=True)
+        self.center = check_int("center", o.get("center", 2048), where)
+        self.clamp = check_bool("clamp", o.get("clamp", False), where)
 
     def ticks(self, position: float) -> int:
         """Encoder ticks for a joint position in radians."""

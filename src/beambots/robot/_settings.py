@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 from ..errors import DefinitionError
+from ..fleet._config import Fleet
 
 
 @dataclass(frozen=True)
@@ -22,11 +23,18 @@ class Settings:
             when this interpreter crashes, hangs or is starved.
         guardian_window: seconds without a heartbeat before the guardian acts.
         journal: path of the safety journal (SQLite); None for none.
+        journal_timeout: seconds a journal write may wait (for another process's
+            write lock, a slow disk) before it counts as failed: an arm whose record
+            is not durable by then is refused (``journal_unavailable``); a record
+            toward safety never waits for it.
         component_shutdown_timeout: seconds a component gets to return on stop.
         root_max_restarts: how often the robot's root restarts a failed topology
             within ``root_max_seconds``; past that the root fails, the robot is
             disarmed into error and forgotten (``robot_down``).
         root_max_seconds: the sliding window for the root's budget.
+        fleet: the robot's fleet (:class:`beambots.fleet.Fleet`): MQTT broker, VDA 5050
+            identity, deadman. None: the robot joins ``BEAMBOTS_FLEET_URL`` if set, else
+            no fleet and no network.
     """
 
     topology_max_restarts: int = 3
@@ -35,9 +43,11 @@ class Settings:
     guardian: bool = False
     guardian_window: float = 0.5
     journal: str | None = None
+    journal_timeout: float = 5.0
     component_shutdown_timeout: float = 2.0
     root_max_restarts: int = 3
     root_max_seconds: float = 5.0
+    fleet: Fleet | None = None
 
     def __post_init__(self) -> None:
         for name in ("topology_max_restarts", "root_max_restarts"):
@@ -45,11 +55,13 @@ class Settings:
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DefinitionError(f"Settings: {name} must be a whole number >= 0, got {v!r}")
         for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
-                     "root_max_seconds"):
+                     "root_max_seconds", "journal_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
         if not isinstance(self.guardian, bool):
             raise DefinitionError(f"Settings: guardian must be True or False, got {self.guardian!r}")
+        if self.fleet is not None and not isinstance(self.fleet, Fleet):
+            raise DefinitionError(f"Settings: fleet must be a beambots.fleet.Fleet or None, got {self.fleet!r}")
         if self.journal is not None and not isinstance(self.journal, str):
             raise DefinitionError(f"Settings: journal must be a path string or None, got {self.journal!r}")
