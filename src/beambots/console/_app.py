@@ -10,7 +10,9 @@ Routes (every one but ``/static`` and the token/login pages needs a session; eve
   the robot's operator socket exactly as ``beambots arm`` / ``disarm`` / ``force-disarm``;
 * ``POST /api/disarm-all`` — disarm every robot; also accepts a plain HTML form post, so
   the "Disarm all" button works without the page's script or live connection;
-* ``GET /api/robots/{pid}/{name}/journal`` — the robot's recent journal records.
+* ``GET /api/robots/{pid}/{name}/journal`` — the robot's recent journal records;
+* ``POST /api/fleet/{manufacturer}/{serial}/arm|disarm|force-disarm`` — with ``--fleet``,
+  the fleet's instant action for that robot.
 """
 
 from __future__ import annotations
@@ -173,24 +175,28 @@ def create_app(hub: Hub, security: Security, *, secure_cookie: bool = False) -> 
                                  headers={**_HEADERS, "X-Accel-Buffering": "no"})
 
     async def action(request: Request, session: Session) -> Response:
-        view = _robot(hub, request)
-        if view is None:
-            return _refuse(404, "not_running", f"no robot {request.path_params['name']!r} in process "
-                           f"{request.path_params['pid']}")
-        if view.gone:
-            return _refuse(409, "not_running", f"robot {view.name!r} is gone (its process stopped or was killed)")
         what = request.path_params["action"]
+        if what not in _ACTIONS:
+            return _refuse(404, "unknown_action", f"no action {what!r}; expected one of {', '.join(_ACTIONS)}")
+        params: dict[str, str] = {}
         if what == "force-disarm":
             body = await _json(request)
             problem = _force_disarm_problem(body)
             if problem:
                 return _refuse(400, "bad_request", problem)
-            msg: dict[str, Any] = {"op": "force_disarm", "operator": _one_line(body["operator"]),
-                                   "reason": _one_line(body["reason"])}
+            params = {"operator": _one_line(body["operator"]), "reason": _one_line(body["reason"])}
+        if "pid" in request.path_params:
+            view = _robot(hub, request)
+            if view is None:
+                return _refuse(404, "not_running", f"no robot {request.path_params['name']!r} in process "
+                               f"{request.path_params['pid']}")
+            if view.gone:
+                return _refuse(409, "not_running", f"robot {view.name!r} is gone ({view.gone_reason})")
+            result = await hub.act(view, {"op": what.replace("-", "_"), **params})
         else:
-            msg = {"op": what}
-        result = await hub.act(view, msg)
-        log.info("console: %s %s → %s", what, view.name, "ok" if result.ok else result.code)
+            result = await hub.fleet_act(request.path_params["manufacturer"], request.path_params["serial"], what,
+                                         **params)
+        log.info("console: %s %s → %s", what, result.key, "ok" if result.ok else result.code)
         return JSONResponse({"ok": result.ok, "result": result.to_json(),
                              **({} if result.ok else {"error": {"code": result.code, "message": result.message}})},
                             200 if result.ok else 409, headers=_HEADERS)
@@ -233,6 +239,7 @@ def create_app(hub: Hub, security: Security, *, secure_cookie: bool = False) -> 
         Route("/api/disarm-all", guarded(disarm_all, changes=True), methods=["POST"]),
         Route("/api/robots/{pid:int}/{name}/{action:str}", guarded(action, changes=True), methods=["POST"]),
         Route("/api/robots/{pid:int}/{name}/journal", guarded(journal)),
+        Route("/api/fleet/{manufacturer}/{serial}/{action:str}", guarded(action, changes=True), methods=["POST"]),
         Mount("/static", StaticFiles(directory=str(STATIC)), name="static"),
     ]
     return Starlette(routes=routes, lifespan=lifespan)
@@ -242,8 +249,6 @@ _ACTIONS = ("arm", "disarm", "force-disarm")
 
 
 def _robot(hub: Hub, request: Request) -> RobotView | None:
-    if request.path_params.get("action", "journal") not in (*_ACTIONS, "journal"):
-        return None
     return hub.find(f"{request.path_params['pid']}:{request.path_params['name']}")
 
 

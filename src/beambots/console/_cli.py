@@ -28,6 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(--tls-cert/--tls-key). Exit status: 0 stopped, 2 bad options.")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8765, help="port (default 8765; 0 picks a free one)")
+    p.add_argument("--fleet", metavar="URL", help="also show the robots of the fleet on this MQTT broker "
+                   "(mqtt[s]://[user:password@]host[:port]); Disarm all then holds the fleet e-stop")
     p.add_argument("--tls-cert", metavar="PEM", help="serve HTTPS with this certificate")
     p.add_argument("--tls-key", metavar="PEM", help="the certificate's private key")
     p.add_argument("--log-level", choices=["DEBUG", "INFO", "WARNING", "ERROR"], default="WARNING")
@@ -102,8 +104,22 @@ def run(args: argparse.Namespace) -> int:
         allowed = {f"{shown}:{port}"}
         if _is_loopback(args.host):
             allowed |= {f"localhost:{port}", f"127.0.0.1:{port}", f"[::1]:{port}"}
+    fleet = None
+    if args.fleet:
+        try:
+            from ._fleet import FleetWatch
+
+            fleet = FleetWatch(args.fleet)
+        except ImportError as exc:
+            sock.close()
+            print(f"beambots console: --fleet needs {exc.name!r}; install beambots[fleet]", file=sys.stderr)
+            return 2
+        except ValueError as exc:
+            sock.close()
+            print(f"beambots console: --fleet {args.fleet}: {exc}", file=sys.stderr)
+            return 2
     security = Security(allowed_hosts=allowed, scheme=scheme, password=password)
-    app = create_app(Hub(), security, secure_cookie=tls)
+    app = create_app(Hub(fleet=fleet), security, secure_cookie=tls)
     config = uvicorn.Config(app, log_level=args.log_level.lower(), lifespan="on", timeout_graceful_shutdown=2,
                             ssl_certfile=args.tls_cert, ssl_keyfile=args.tls_key, access_log=False)
     server = uvicorn.Server(config)

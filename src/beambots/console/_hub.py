@@ -24,11 +24,11 @@ from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from .. import operator as op
 
-__all__ = ["Hub", "RobotView", "ActionResult", "CALLER"]
+__all__ = ["Hub", "RobotView", "ActionResult", "FleetSource", "CALLER"]
 
 log = logging.getLogger("beambots.console")
 
@@ -72,7 +72,8 @@ class RobotView:
 
     def to_json(self) -> dict[str, Any]:
         st = self.status
-        return {"key": self.key, "name": self.name, "pid": self.pid, "source": "local", "gone": self.gone,
+        return {"key": self.key, "name": self.name, "pid": self.pid, "source": "local", "where": f"pid {self.pid}",
+                "url": f"/api/robots/{self.pid}/{self.name}", "gone": self.gone,
                 "gone_wall": self.gone_wall, "gone_reason": self.gone_reason, "safety_state": st.get("safety_state"),
                 "operational_state": st.get("operational_state"), "last_causes": st.get("last_causes"),
                 "arm_blockers": st.get("arm_blockers"), "guardian": st.get("guardian"),
@@ -97,7 +98,22 @@ class ActionResult:
                 "safety_state": self.safety_state}
 
 
-Requester = Callable[[Path, Mapping[str, Any], float], dict[str, Any]]
+class FleetSource(Protocol):
+    """The fleet's robots, as the hub uses them (``_fleet.FleetWatch``).
+
+    ``start`` and the requests block (the broker); the hub runs them on its pool.
+    ``on_change`` is called on the source's own thread after any fleet message.
+    """
+
+    url: str
+
+    def start(self, on_change: Callable[[], None]) -> None: ...
+    def stop(self) -> None: ...
+    def views(self) -> list[dict[str, Any]]: ...
+    @property
+    def estop(self) -> dict[str, Any] | None: ...
+    def act(self, manufacturer: str, serial: str, action: str, **parameters: str) -> ActionResult: ...
+    def disarm_all(self) -> ActionResult: ...
 
 
 def _request(path: Path, msg: Mapping[str, Any], timeout: float) -> dict[str, Any]:
@@ -109,10 +125,14 @@ class Hub:
 
     Args:
         runtime_dir: the operator sockets' folder (default :func:`beambots.operator.runtime_dir`).
+        fleet: the fleet's robots too (``--fleet URL``).
     """
 
-    def __init__(self, runtime_dir: Path | None = None) -> None:
+    def __init__(self, runtime_dir: Path | None = None, *, fleet: FleetSource | None = None) -> None:
         self.runtime_dir = runtime_dir if runtime_dir is not None else op.runtime_dir()
+        self.fleet = fleet
+        self.fleet_problem: str | None = None
+        self._fleet_started = False
         self.robots: dict[str, RobotView] = {}
         self.version = 0
         self.problem: str | None = None  # why the runtime folder cannot be read, shown on the page
@@ -127,6 +147,14 @@ class Hub:
         """Start discovery; returns once the runtime folder was listed once."""
         self._pool = ThreadPoolExecutor(max_workers=64, thread_name_prefix="beambots-console")
         self._discovery = asyncio.create_task(self._discover(), name="console-discovery")
+        if self.fleet is not None:
+            loop = asyncio.get_running_loop()
+            try:
+                await loop.run_in_executor(self._pool, self.fleet.start, lambda: loop.call_soon_threadsafe(self._bump))
+                self._fleet_started = True
+            except Exception as exc:  # the local robots stay served; the page says why the fleet is not
+                self.fleet_problem = f"fleet at {self.fleet.url}: {exc}"
+                log.error("console: %s", self.fleet_problem)
         await self._first_scan.wait()
 
     async def stop(self) -> None:
@@ -135,6 +163,8 @@ class Hub:
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        if self.fleet is not None and self._fleet_started:
+            await asyncio.get_running_loop().run_in_executor(self._pool, self.fleet.stop)
         if self._pool is not None:
             await asyncio.get_running_loop().run_in_executor(None, self._pool.shutdown)
 
@@ -142,7 +172,15 @@ class Hub:
     def snapshot(self) -> dict[str, Any]:
         """Every robot, live ones first then gone ones, each by name."""
         views = sorted(self.robots.values(), key=lambda v: (v.gone, v.name, v.pid))
-        return {"version": self.version, "problem": self.problem, "robots": [v.to_json() for v in views]}
+        robots = [v.to_json() for v in views]
+        fleet: dict[str, Any] | None = None
+        if self.fleet is not None:
+            fleet = {"url": self.fleet.url, "estop": None}
+            if self._fleet_started:
+                robots += self.fleet.views()
+                fleet["estop"] = self.fleet.estop
+        problems = [p for p in (self.problem, self.fleet_problem) if p]
+        return {"version": self.version, "problem": "; ".join(problems) or None, "robots": robots, "fleet": fleet}
 
     async def wait_changed(self, version: int, timeout: float) -> int:
         """Wait until :attr:`version` differs from ``version`` (or ``timeout`` passes)."""
@@ -187,13 +225,29 @@ class Hub:
         return ActionResult(name, key, False, str(err.get("code", "unknown")), err.get("message"),
                             safety_state=None if st is None else st.get("safety_state")), st
 
+    async def fleet_act(self, manufacturer: str, serial: str, action: str, **parameters: str) -> ActionResult:
+        """One instant action on a fleet robot (``not_running`` without ``--fleet``)."""
+        if self.fleet is None or not self._fleet_started:
+            return ActionResult(serial, f"fleet:{manufacturer}/{serial}", False, "not_running",
+                                "this console shows no fleet (start it with --fleet URL)")
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, lambda: self.fleet.act(manufacturer, serial, action,
+                                                                              **parameters))
+
     async def disarm_all(self) -> list[ActionResult]:
-        """Disarm every robot running now, all at once.
+        """Disarm every robot running now, all at once; with a fleet, hold its e-stop too.
 
         The robots are listed afresh from the runtime folder (not from the page's
         model), so one started a moment ago is not missed; a robot already safe
         answers with its code (``already_disarmed``, ``already_in_error``).
         """
+        if self.fleet is not None and self._fleet_started:
+            local, fleet = await asyncio.gather(self._disarm_local(), asyncio.get_running_loop().run_in_executor(
+                self._pool, self.fleet.disarm_all))
+            return [*local, fleet]
+        return await self._disarm_local()
+
+    async def _disarm_local(self) -> list[ActionResult]:
         loop = asyncio.get_running_loop()
         try:
             found = await loop.run_in_executor(self._pool, op.find_sockets, self.runtime_dir)

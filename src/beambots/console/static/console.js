@@ -37,9 +37,7 @@ function post(url, body) {
   }).then((r) => r.json().catch(() => ({ok: false, error: {code: "http_" + r.status, message: r.statusText}})));
 }
 
-function robotUrl(r, action) {
-  return "/api/robots/" + r.pid + "/" + encodeURIComponent(r.name) + "/" + action;
-}
+function robotUrl(r, action) { return r.url + "/" + action; }
 
 function text(el, value) { el.textContent = value == null || value === "" ? "\u2013" : String(value); }
 
@@ -97,7 +95,7 @@ function render(snap) {
     el.dataset.safetyState = state;
     el.dataset.kind = kind;
     text($(".name", el), r.name);
-    text($(".where", el), "pid " + r.pid);
+    text($(".where", el), r.where);
     $(".icon", el).textContent = KIND_ICON[kind] || "?";
     const label = r.gone
       ? "GONE: " + (r.gone_reason || "process " + r.pid + " is gone") + " (last known: " + (r.safety_state || "unknown") + ")"
@@ -110,6 +108,7 @@ function render(snap) {
     text($(".guardian", el), guardian(r.guardian));
     text($(".last-disarm", el), lastDisarm(r.last_disarm));
     el.querySelectorAll(".actions button").forEach((b) => { b.disabled = r.gone; });
+    $(".journal", el).hidden = r.source !== "local";  // a fleet robot's journal is on its own machine
     const errs = $(".errors", el);
     errs.replaceChildren(...r.hardware_errors.slice().reverse().map((e) => {
       const li = document.createElement("li");
@@ -147,9 +146,16 @@ function render(snap) {
     if (!keys.has(key)) { el.remove(); cards.delete(key); }
   }
   $("#empty").hidden = snap.robots.length > 0;
+  const notices = [];
+  if (snap.problem) notices.push(snap.problem);
+  const estop = snap.fleet && snap.fleet.estop;
+  if (estop) {
+    notices.push("Fleet e-stop held (by " + (estop.operator || "?") + ": " + (estop.reason || "no reason") +
+      "): fleet robots refuse to arm until `beambots fleet release`.");
+  }
   const notice = $("#notice");
-  notice.hidden = !snap.problem;
-  notice.textContent = snap.problem || "";
+  notice.hidden = notices.length === 0;
+  notice.textContent = notices.join(" ");
 }
 
 function outcome(el, what, resp) {
