@@ -6,11 +6,10 @@ import pytest
 from robots import ConsoleProcess
 
 from beambots.fleet import FleetClient, LocalBroker
-from beambots.fleet._broker import find_mosquitto
 from beambots.fleet._sim import SimProcess
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(find_mosquitto() is None, reason="mosquitto not installed (.ci/run installs it)")]
+# A real Mosquitto (.ci/run installs it); without one, LocalBroker fails naming it: never skipped.
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
@@ -39,11 +38,6 @@ def sim(broker, env):
     yield _sim
     for s in sims:
         s.stop()
-
-
-def fleet_state(broker, serial: str) -> str:
-    with FleetClient(broker.url) as fc:
-        return fc.wait_for(serial).safety_state
 
 
 def test_fleet_robots_are_shown_and_operated(browser, fleet_console, sim, broker, spawn, shot):
