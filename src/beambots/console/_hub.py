@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -300,7 +299,7 @@ class Hub:
             # A process first seen "not answering" (a zombie not reaped yet) that has since
             # vanished is named for what it is.
             for pid in {v.pid for v in self.robots.values()} - pids:
-                if not _alive(pid):
+                if not op.process_alive(pid):
                     self._gone(pid, f"process {pid} is gone", "no longer in the runtime folder")
             self._first_scan.set()
             await asyncio.sleep(DISCOVER_SECONDS)
@@ -336,7 +335,7 @@ class Hub:
                 try:
                     status = await self.call(path, {"op": "status"}, READ_TIMEOUT)
                 except op.OperatorError as again:
-                    if not _alive(pid):
+                    if not op.process_alive(pid):
                         reason = f"process {pid} is gone"
                     elif path.exists():
                         reason = f"process {pid} is not answering"
@@ -429,14 +428,4 @@ class Hub:
                 changed = True
         if changed:
             self._bump()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 

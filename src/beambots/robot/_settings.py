@@ -17,7 +17,16 @@ class Settings:
         topology_max_restarts: restarts the topology supervisor tolerates within
             ``topology_max_seconds`` before it stops and the robot is force-disarmed
             into ``error`` (reference: "Hardware Error Reporting and Escalation").
-        topology_max_seconds: the sliding window for that budget.
+        topology_max_seconds: the sliding window for that budget. Every restart
+            anywhere below the topology is counted against it too, so a component that
+            keeps crashing reaches ``error`` after at most ``topology_max_restarts + 1``
+            crashes within the window, however deep it sits (docs/supervision.md
+            "Bounded escalation").
+        supervisor_max_restarts: the own budget of each supervisor between the
+            topology and the components (links, joints, the controller and sensor
+            groups): restarts within ``supervisor_max_seconds`` before that subtree
+            fails to its parent (OTP's default, 3 in 5 s).
+        supervisor_max_seconds: the sliding window for that budget.
         disarm_timeout: per-callback disarm timeout in seconds.
         guardian: run disarm callbacks in the guardian process, which also disarms
             when this interpreter crashes, hangs or is starved.
@@ -39,6 +48,8 @@ class Settings:
 
     topology_max_restarts: int = 3
     topology_max_seconds: float = 5.0
+    supervisor_max_restarts: int = 3
+    supervisor_max_seconds: float = 5.0
     disarm_timeout: float = 5.0
     guardian: bool = False
     guardian_window: float = 0.5
@@ -50,12 +61,12 @@ class Settings:
     fleet: Fleet | None = None
 
     def __post_init__(self) -> None:
-        for name in ("topology_max_restarts", "root_max_restarts"):
+        for name in ("topology_max_restarts", "supervisor_max_restarts", "root_max_restarts"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise DefinitionError(f"Settings: {name} must be a whole number >= 0, got {v!r}")
-        for name in ("topology_max_seconds", "disarm_timeout", "guardian_window", "component_shutdown_timeout",
-                     "root_max_seconds", "journal_timeout"):
+        for name in ("topology_max_seconds", "supervisor_max_seconds", "disarm_timeout", "guardian_window",
+                     "component_shutdown_timeout", "root_max_seconds", "journal_timeout"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise DefinitionError(f"Settings: {name} must be a positive number of seconds, got {v!r}")
@@ -63,5 +74,14 @@ class Settings:
             raise DefinitionError(f"Settings: guardian must be True or False, got {self.guardian!r}")
         if self.fleet is not None and not isinstance(self.fleet, Fleet):
             raise DefinitionError(f"Settings: fleet must be a beambots.fleet.Fleet or None, got {self.fleet!r}")
+        if self.guardian:
+            # The guardian's wire carries at most MAX_SECONDS: refuse here, at class
+            # creation, what would otherwise fail only when the robot starts or disarms.
+            from ..guardian._protocol import MAX_SECONDS
+
+            for name in ("disarm_timeout", "guardian_window"):
+                if getattr(self, name) > MAX_SECONDS:
+                    raise DefinitionError(f"Settings: {name}={getattr(self, name)!r} exceeds the {MAX_SECONDS:g} s "
+                                          "the guardian accepts; with guardian=True use at most that")
         if self.journal is not None and not isinstance(self.journal, str):
             raise DefinitionError(f"Settings: journal must be a path string or None, got {self.journal!r}")

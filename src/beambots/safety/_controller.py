@@ -58,7 +58,7 @@ from beambots.errors import DisarmFailed, SafetyError
 from beambots.pubsub import DisarmCompleted, HardwareError, PubSub, Transition
 
 from . import _shutdown
-from ._executor import DisarmReport, Entry, Runner, ThreadExecutor
+from ._executor import DisarmReport, Entry, Runner, ThreadExecutor, describe
 from ._gates import ArmGate, Blocker
 from ._registry import Registry, Validator
 from ._seams import Pooled, Recorder, RobotHooks, Router, StateSync
@@ -471,8 +471,9 @@ class SafetyController:
         if not isinstance(path, tuple) or not all(isinstance(p, str) for p in path):
             raise TypeError(f"robot {rec.name!r}: report_error path must be a tuple of str, "
                             f"got {path!r}")
-        _log.warning("robot %r: hardware error at %s: %s", rec.name, "/".join(path), error)
-        self._tell(rec, "hardware_error", path=path, error=repr(error))
+        text = describe(error, repr)  # the caller's object: its __repr__ may raise
+        _log.warning("robot %r: hardware error at %s: %s", rec.name, "/".join(path), text)
+        self._tell(rec, "hardware_error", path=path, error=text)
         rec.pubsub.publish(("safety", "error"), HardwareError(path, error))
 
     def record(self, robot: Any, kind: str, **fields: Any) -> None:
