@@ -377,17 +377,16 @@ class _Feed:
             for sub in subs:
                 batch.extend((m, name) for m in sub.drain())
         for msg, name in sorted(batch, key=lambda mn: mn[0].monotonic):
-            self._seq += 1
-            event: dict[str, Any] = {"seq": self._seq, "wall": msg.wall, "robot": name}
             p = msg.payload
             if isinstance(p, Transition):
-                event.update(kind="transition", from_state=str(p.from_state), to_state=str(p.to_state),
-                             cause=p.cause)
+                event: dict[str, Any] = {"kind": "transition", "from_state": str(p.from_state),
+                                         "to_state": str(p.to_state), "cause": p.cause}
             elif isinstance(p, HardwareError):
-                event.update(kind="hardware_error", path="/".join(p.path), error=str(p.error))
+                event = {"kind": "hardware_error", "path": "/".join(p.path), "error": str(p.error)}
             else:
-                continue  # only what the two topics carry is offered
-            self._events.append(event)
+                continue  # only transitions and hardware errors are offered (and numbered)
+            self._seq += 1
+            self._events.append({"seq": self._seq, "wall": msg.wall, "robot": name, **event})
 
 
 def _guardian_health(robot: Any) -> dict[str, Any] | None:
