@@ -25,6 +25,8 @@ Runtime services (what a running robot uses):
 Tools (for robot builders, operators and maintainers; no robot needs them):
 
 - ``beambots.cli`` (with ``beambots._cli_ops``): the ``beambots`` command;
+- ``beambots.console`` / ``beambots.mcp_server``: the live web console and the MCP server,
+  two more callers of the operator socket (extras ``console`` and ``mcp``);
 - ``beambots.testing``: simulators and fakes for robot builders' own tests;
 - ``beambots.demo``: ``beambots demo``, the whole system on a simulated arm;
 - ``beambots.spec``: the spec's strict loader and neutral model (read by ``proofs/``

@@ -15,8 +15,19 @@ types, duplicate keys are errors) and the server does only the four fixed
 operations below, nothing else a request could name::
 
     {"op": "status", "robot": NAME?}
-    {"op": "arm" | "disarm", "robot": NAME}
-    {"op": "force_disarm", "robot": NAME, "reason": TEXT, "operator": NAME?}
+    {"op": "arm" | "disarm", "robot": NAME, "caller": CALLER?}
+    {"op": "force_disarm", "robot": NAME, "reason": TEXT, "operator": NAME?, "caller": CALLER?}
+    {"op": "execute", "robot": NAME, "command": NAME, "goal": OBJECT?, "timeout": SECONDS?,
+     "caller": CALLER?}
+    {"op": "events", "after": SEQ?, "wait": SECONDS?}
+
+``caller`` (``[a-z][a-z_]*``, default ``api``) says which front end asked (``console``,
+``mcp``); it becomes the request's cause, so the transition it makes is journaled with
+it. ``execute`` runs a robot command exactly as ``robot.execute(command, **goal)`` and
+waits up to ``timeout`` seconds (default 10) for its result. ``events`` returns the
+transitions and hardware errors published since sequence number ``after``, waiting up to
+``wait`` seconds (at most ``EVENTS_WAIT_MAX``) for the first one: a long poll, so a
+console sees a transition as it happens without asking for status in a loop.
 
 ``arm`` and ``disarm`` go through :func:`beambots.safety.arm` / ``disarm`` — the routed
 API — so the intent of arming lives in one place whoever asks. A response
@@ -42,6 +53,8 @@ from ._folder import check_runtime_dir as check_runtime_dir
 from ._folder import runtime_dir as runtime_dir
 from ._folder import socket_path as socket_path
 from ._protocol import BACKLOG as BACKLOG
+from ._protocol import CALLER_RE as CALLER_RE
+from ._protocol import EVENTS_WAIT_MAX as EVENTS_WAIT_MAX
 from ._protocol import JOIN_SECONDS as JOIN_SECONDS
 from ._protocol import MAX_CONNECTIONS as MAX_CONNECTIONS
 from ._protocol import MAX_DEPTH as MAX_DEPTH

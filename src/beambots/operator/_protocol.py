@@ -10,7 +10,7 @@ from typing import Any
 from .._wire import NAME, loads_line
 from ..errors import BeambotsError
 
-OPS = ("status", "arm", "disarm", "force_disarm")
+OPS = ("status", "arm", "disarm", "force_disarm", "execute", "events")
 MAX_REQUEST = 4096  # bytes, newline included: every legal request fits many times over
 MAX_RESPONSE = 4 * 1024 * 1024  # a status of many robots with long failure details
 MAX_CONNECTIONS = 8  # requests running at once (disarm never counts: it always runs)
@@ -22,6 +22,11 @@ RESPONSE_DEPTH = 16  # of a response: a status needs 5
 JOIN_SECONDS = 10.0  # how long withdraw() waits for a connection still running an arm/disarm
 NAME_RE = NAME  # robot names on the wire: the guardian's rule
 TEXT_LIMITS = {"operator": 128, "reason": 1024}
+CALLER_RE = re.compile(r"[a-z][a-z_]{0,31}")  # becomes the request's cause (a cause is [a-z][a-z_]*)
+EVENTS_KEPT = 512  # transitions + hardware errors the server remembers for ``events``
+EVENTS_WAIT_MAX = 10.0  # seconds an ``events`` long poll may wait
+EXECUTE_TIMEOUT = 10.0  # default seconds ``execute`` waits for a command's result
+EXECUTE_TIMEOUT_MAX = 60.0
 SOCKET_RE = re.compile(r"([1-9][0-9]{0,9})\.sock")
 SUN_PATH_MAX = 107  # sizeof(sockaddr_un.sun_path) - 1 on Linux
 ENV_DISABLE = "BEAMBOTS_OPERATOR"
@@ -44,9 +49,11 @@ class OperatorError(BeambotsError):
 
 _ALLOWED_KEYS = {
     "status": ({"op"}, {"robot"}),
-    "arm": ({"op", "robot"}, set()),
-    "disarm": ({"op", "robot"}, set()),
-    "force_disarm": ({"op", "robot", "reason"}, {"operator"}),
+    "arm": ({"op", "robot"}, {"caller"}),
+    "disarm": ({"op", "robot"}, {"caller"}),
+    "force_disarm": ({"op", "robot", "reason"}, {"operator", "caller"}),
+    "execute": ({"op", "robot", "command"}, {"goal", "timeout", "caller"}),
+    "events": ({"op"}, {"after", "wait"}),
 }
 
 
@@ -77,6 +84,22 @@ def parse_request(line: bytes) -> dict[str, Any]:
     robot = msg.get("robot")
     if robot is not None and not (isinstance(robot, str) and NAME_RE.fullmatch(robot)):
         raise ValueError(f"robot must be a robot name ({NAME_RE.pattern}), got {robot!r}")
+    caller = msg.get("caller")
+    if caller is not None and not (isinstance(caller, str) and CALLER_RE.fullmatch(caller)):
+        raise ValueError(f"caller must match {CALLER_RE.pattern}, got {caller!r:.80}")
+    command = msg.get("command")
+    if command is not None and not (isinstance(command, str) and NAME_RE.fullmatch(command)):
+        raise ValueError(f"command must be a command name ({NAME_RE.pattern}), got {command!r:.80}")
+    goal = msg.get("goal")
+    if goal is not None and not (isinstance(goal, dict) and all(k.isidentifier() for k in goal)):
+        raise ValueError(f"goal must be a JSON object whose keys are identifiers, got {goal!r:.80}")
+    for key, top in (("timeout", EXECUTE_TIMEOUT_MAX), ("wait", EVENTS_WAIT_MAX)):
+        v = msg.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= top):
+            raise ValueError(f"{key} must be a number of seconds from 0 to {top:g}, got {v!r:.80}")
+    after = msg.get("after")
+    if after is not None and (isinstance(after, bool) or not isinstance(after, int) or after < 0):
+        raise ValueError(f"after must be a non-negative event sequence number, got {after!r:.80}")
     for key, limit in TEXT_LIMITS.items():
         if key not in msg:
             continue

@@ -17,11 +17,13 @@ from pathlib import Path
 from typing import Any
 
 from .._wire import peer_credentials
-from ..errors import DisarmFailed, SafetyError
+from ..errors import CommandRejected, DisarmFailed, SafetyError
+from ._feed import Feed
 from ._folder import user_name, check_runtime_dir, runtime_dir, socket_path
 from ._protocol import (
     BACKLOG,
     ENV_DISABLE,
+    EXECUTE_TIMEOUT,
     JOIN_SECONDS,
     MAX_CONNECTIONS,
     MAX_PENDING,
@@ -29,6 +31,7 @@ from ._protocol import (
     REQUEST_SECONDS,
     SUN_PATH_MAX,
     error_response,
+    jsonable,
     OperatorError,
     parse_request,
 )
@@ -64,6 +67,7 @@ class _Server:
                                 path=self.path)
         self._robots: dict[int, Any] = {}
         self._robots_lock = threading.Lock()
+        self._feed = Feed()
         self._conns: dict[threading.Thread, socket.socket] = {}
         self._conns_lock = threading.Lock()
         self._pending: dict[socket.socket, _Pending] = {}  # accept thread only
@@ -160,9 +164,11 @@ class _Server:
     def add(self, robot: Any) -> None:
         with self._robots_lock:
             self._robots[id(robot)] = robot
+        self._feed.watch(robot)
 
     def remove(self, robot: Any) -> bool:
         """Forget ``robot``; returns whether no robot is left."""
+        self._feed.unwatch(robot)
         with self._robots_lock:
             self._robots.pop(id(robot), None)
             return not self._robots
@@ -327,8 +333,6 @@ class _Server:
         return matches[0]
 
     def _dispatch(self, req: dict[str, Any], uid: int) -> dict[str, Any]:
-        from .. import safety
-
         op = req["op"]
         if op == "status":
             robots = self.robots()
@@ -338,30 +342,70 @@ class _Server:
                     return found
                 robots = [found]
             return {"ok": True, "pid": self.pid, "robots": [robot_status(r) for r in robots]}
+        if op == "events":
+            return self._events(req.get("after", 0), req.get("wait", 0.0))
         robot = self._find(req["robot"])
         if isinstance(robot, dict):
             return robot
+        # The front end that asked is the cause the transition is journaled with; the
+        # controller's arm/disarm route through the robot's flagged commands like the API.
+        cause = req.get("caller", "api")
+        ctl = robot.safety_controller
         try:
+            if op == "execute":
+                return self._execute(robot, req, cause)
             if op == "arm":
-                safety.arm(robot)
+                ctl.arm(robot, cause=cause)
             elif op == "disarm":
-                safety.disarm(robot)
+                ctl.disarm(robot, cause=cause)
             else:
                 operator = req.get("operator") or user_name(uid)
-                log.warning("operator: force_disarm of robot %r requested by %s (uid %d): %s", robot.name,
-                            operator, uid, req["reason"])
-                safety.force_disarm(robot, operator=operator, reason=req["reason"])
+                log.warning("operator: force_disarm of robot %r requested by %s (uid %d, via %s): %s",
+                            robot.name, operator, uid, cause, req["reason"])
+                ctl.force_disarm(robot, operator=operator, reason=req["reason"], cause=cause)
         except DisarmFailed as exc:
             return error_response(exc.code, str(exc), failures=[{"path": "/".join(p), "kind": k, "detail": d}
-                                                        for p, k, d in exc.failures],
-                          status=robot_status(robot))
+                                                                for p, k, d in exc.failures],
+                                  status=robot_status(robot))
         except SafetyError as exc:
             return error_response(exc.code, str(exc), status=robot_status(robot))
         except Exception as exc:
             log.error("operator: %s of robot %r raised", op, robot.name, exc_info=True)
             return error_response("internal", f"{op} of robot {robot.name!r} raised {type(exc).__name__}: {exc}",
-                          status=robot_status(robot))
+                                  status=robot_status(robot))
         return {"ok": True, "pid": self.pid, "status": robot_status(robot)}
+
+    def _events(self, after: int, wait: float) -> dict[str, Any]:
+        deadline = time.monotonic() + wait
+        while True:
+            events, last, dropped = self._feed.since(after)
+            remaining = deadline - time.monotonic()
+            if events or remaining <= 0 or self._stopping.is_set():
+                return {"ok": True, "pid": self.pid, "events": events, "last": last, "dropped": dropped}
+            # Queue subscriptions have no shared wake-up across robots: look again soon.
+            self._stopping.wait(min(remaining, 0.01))
+
+    def _execute(self, robot: Any, req: dict[str, Any], cause: str) -> dict[str, Any]:
+        name = req["command"]
+        log.info("operator: command %r of robot %r requested via %s", name, robot.name, cause)
+        try:
+            handle = robot.execute(name, **(req.get("goal") or {}))
+        except CommandRejected as exc:
+            return error_response(exc.code, str(exc), status=robot_status(robot))
+        except TypeError as exc:  # a goal key that execute() itself takes ("name")
+            return error_response("bad_request", f"command {name!r}: bad goal: {exc}")
+        timeout = req.get("timeout", EXECUTE_TIMEOUT)
+        try:
+            value = handle.result(timeout)
+        except TimeoutError:
+            return error_response("timeout", f"command {name!r} of robot {robot.name!r} did not finish within "
+                                  f"{timeout:g} s (it is still running)", status=robot_status(robot))
+        except SafetyError:
+            raise  # answered with its code by the caller
+        except Exception as exc:
+            return error_response("command_failed", f"command {name!r} of robot {robot.name!r} raised "
+                                  f"{type(exc).__name__}: {exc}", status=robot_status(robot))
+        return {"ok": True, "pid": self.pid, "result": jsonable(value), "status": robot_status(robot)}
 
 
 @dataclass
