@@ -197,7 +197,9 @@ def test_a_full_queue_drops_records_counts_them_and_tells_the_listeners(journal_
         holders.append(LockHolder(journal_path))
         for n in range(10):  # the writer is stuck behind the other process's lock
             j.submit("hardware_error", "r", path=["x"], error=str(n))
-        assert j.lost >= 6 and failures and "records waiting" in str(failures[0])
+        # At most QUEUE_LIMIT wait in the queue, and the writer may already hold a batch
+        # of up to QUEUE_LIMIT it took before the lock stopped it: the rest is dropped.
+        assert j.lost >= 10 - 2 * 3 and failures and "records waiting" in str(failures[0])
         assert j.failure is not None
         holders.pop().release()
         assert j.flush(30)

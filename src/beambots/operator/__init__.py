@@ -55,6 +55,8 @@ from ._folder import socket_path as socket_path
 from ._protocol import BACKLOG as BACKLOG
 from ._protocol import CALLER_RE as CALLER_RE
 from ._protocol import EVENTS_WAIT_MAX as EVENTS_WAIT_MAX
+from ._protocol import EXECUTE_TIMEOUT as EXECUTE_TIMEOUT
+from ._protocol import EXECUTE_TIMEOUT_MAX as EXECUTE_TIMEOUT_MAX
 from ._protocol import JOIN_SECONDS as JOIN_SECONDS
 from ._protocol import MAX_CONNECTIONS as MAX_CONNECTIONS
 from ._protocol import MAX_DEPTH as MAX_DEPTH
