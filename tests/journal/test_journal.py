@@ -188,3 +188,26 @@ def test_journal_survives_kill9_during_writes(tmp_path):
         assert r.fields["seq"] == r.id and r.robot == "writer"
         assert r.fields["payload"] == "x" * (r.id % 200)
         assert len(r.fields["results"]) == r.id % 7
+
+
+class _Servo:
+    @staticmethod
+    def disarm(opts):
+        return None
+
+
+def test_a_registration_is_journaled_with_the_callbacks_module(tmp_path):
+    """A reader of the journal must find the code that ran: ``module:qualname``."""
+    from beambots.journal import JournalRecorder
+    from beambots.safety import SafetyController
+
+    ctl = SafetyController(install_shutdown_hooks=False)
+    with Journal(tmp_path / "j.db") as j:
+        ctl.add_robot("r", recorder=JournalRecorder(j))
+        try:
+            ctl.register("r", ("base", "servo"), _Servo.disarm)
+            assert j.flush(30)
+            recs = [r for r in j.records(robot="r") if r.kind == "registration"]
+            assert [r.fields["disarm"] for r in recs] == [f"{__name__}:_Servo.disarm"]
+        finally:
+            ctl.remove_robot("r")

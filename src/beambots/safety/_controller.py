@@ -158,6 +158,16 @@ def _check_timeout(timeout: object) -> float:
     return float(timeout)
 
 
+
+def _callback_name(disarm: object) -> str:
+    """``module:qualname`` of a callback, as the journal records it (a reader must be
+    able to find the code that ran: ``Servo.disarm`` alone names no file)."""
+    qualname = getattr(disarm, "__qualname__", None)
+    if qualname is None:
+        return repr(disarm)
+    module = getattr(disarm, "__module__", None)
+    return f"{module}:{qualname}" if module else qualname
+
 class SafetyController:
     """Owns the safety state of every robot added to it.
 
@@ -448,8 +458,7 @@ class SafetyController:
         """
         rec = self._rec(robot)
         entry, replaced = rec.registry.add(path, disarm, opts)
-        self._tell(rec, "registration", path=entry.path, replaced=replaced,
-                   disarm=getattr(disarm, "__qualname__", repr(disarm)))
+        self._tell(rec, "registration", path=entry.path, replaced=replaced, disarm=_callback_name(disarm))
         _log.debug("robot %r: %s disarm callback for %s", rec.name,
                    "replaced" if replaced else "registered", "/".join(entry.path))
 

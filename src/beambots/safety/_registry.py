@@ -95,9 +95,5 @@ class Registry:
         with self._lock:
             return tuple(self._entries.values())
 
-    def paths(self) -> list[tuple[str, ...]]:
-        with self._lock:
-            return list(self._entries)
-
     def __len__(self) -> int:
         return len(self._entries)
