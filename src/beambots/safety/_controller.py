@@ -935,7 +935,7 @@ class SafetyController:
         elif action is Action.RUN_CALLBACKS:
             rec.causes["disarm"] = cause
             return self._run(rec, rec.registry.snapshot(), timeout)
-        else:  # pragma: no cover - the loader admits only the actions above
+        else:  # pragma: no cover -- the loader admits only the actions above
             raise AssertionError(f"action {action!r} has no runtime meaning")
         return None
 
