@@ -35,6 +35,31 @@ def _in_use(folder: str) -> bool:
     return sock is not None and Path(sock).parent == Path(folder)
 
 
+@pytest.fixture
+def controller():
+    """An isolated safety controller (no process-wide shutdown hooks), shut down after."""
+    from beambots import SafetyController
+
+    ctl = SafetyController(install_shutdown_hooks=False)
+    yield ctl
+    ctl.shutdown()
+
+
+@pytest.fixture
+def start(controller):
+    """``start(RobotClass, **kw)`` on the test's controller; every robot is stopped after."""
+    robots = []
+
+    def _start(cls, **kw):
+        r = cls.start(safety_controller=controller, **kw)
+        robots.append(r)
+        return r
+
+    yield _start
+    for r in reversed(robots):
+        r.stop()
+
+
 @pytest.fixture(autouse=True)
 def _private_runtime_dir(monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
     folder = tempfile.mkdtemp(prefix="bb-rt-")

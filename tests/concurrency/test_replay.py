@@ -29,28 +29,6 @@ JOIN = frozenset({"await_stop"})
 
 
 @pytest.fixture
-def controller():
-    ctl = SafetyController(install_shutdown_hooks=False)
-    yield ctl
-    ctl.shutdown()
-
-
-@pytest.fixture
-def start(controller):
-    """Start a robot on the test's controller; every robot is stopped afterwards."""
-    robots = []
-
-    def _start(cls):
-        r = cls.start(safety_controller=controller)
-        robots.append(r)
-        return r
-
-    yield _start
-    for r in robots:
-        r.stop()  # idempotent: most schedules stop their robot themselves
-
-
-@pytest.fixture
 def gate():
     """Make a :class:`Gate`; every gate is released afterwards, so no thread is left waiting."""
     gates: list[Gate] = []

@@ -4,29 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from beambots import SafetyController
-
-
-@pytest.fixture
-def controller():
-    ctl = SafetyController(install_shutdown_hooks=False)
-    yield ctl
-    ctl.shutdown()
-
-
-@pytest.fixture
-def start(controller):
-    robots = []
-
-    def _start(cls, **kw):
-        r = cls.start(safety_controller=controller, **kw)
-        robots.append(r)
-        return r
-
-    yield _start
-    for r in reversed(robots):
-        r.stop()
-
 
 class SafetyTransitions:
     """A ``("state_machine",)`` subscription that yields only the safety transitions
