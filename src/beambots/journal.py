@@ -405,28 +405,11 @@ class Journal:
                 or naive-local ``datetime``).
             kinds: only these kinds.
         """
-        sql = "SELECT id, wall, robot, kind, data FROM records"
-        where: list[str] = []
-        args: list[Any] = []
-        if robot is not None:
-            where.append("robot = ?")
-            args.append(robot)
-        if since is not None:
-            where.append("wall >= ?")
-            args.append(since.timestamp() if isinstance(since, _dt.datetime) else float(since))
-        if kinds is not None:
-            ks = list(kinds)
-            bad = [k for k in ks if k not in KINDS]
-            if bad:
-                raise ValueError(f"journal: unknown record kinds {bad}; expected some of {sorted(KINDS)}")
-            where.append(f"kind IN ({', '.join('?' for _ in ks)})")
-            args.extend(ks)
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY id"
+        wall = None if since is None else (since.timestamp() if isinstance(since, _dt.datetime) else float(since))
+        sql, args = _records_query(robot, wall, kinds)
         with self._lock:
             rows = self._conn.execute(sql, args).fetchall()
-        return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]
+        return _as_records(rows)
 
     def last_state(self, robot: str) -> tuple[SafetyState | None, str | None, bool]:
         """Where the journal last saw the robot: ``(state, cause, clean)``.
@@ -670,18 +653,36 @@ def read_records(path: str | os.PathLike[str], *, robot: str | None = None,
         if "records" not in tables or version not in (1, SCHEMA_VERSION):
             raise ValueError(f"no beambots records table (schema version {version}, tables "
                              f"{sorted(tables) or 'none'})")
-        sql = "SELECT id, wall, robot, kind, data FROM records"
-        where: list[str] = []
-        args: list[Any] = []
-        if robot is not None:
-            where.append("robot = ?")
-            args.append(robot)
-        if since is not None:
-            where.append("wall >= ?")
-            args.append(float(since))
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        rows = conn.execute(sql + " ORDER BY id", args).fetchall()
+        rows = conn.execute(*_records_query(robot, None if since is None else float(since), None)).fetchall()
     finally:
         conn.close()
+    return _as_records(rows)
+
+
+def _records_query(robot: str | None, since: float | None,
+                   kinds: Iterable[str] | None) -> tuple[str, list[Any]]:
+    """The ``SELECT`` of records (oldest first) with its filters, for an open journal
+    and for a read-only look at a file alike."""
+    sql = "SELECT id, wall, robot, kind, data FROM records"
+    where: list[str] = []
+    args: list[Any] = []
+    if robot is not None:
+        where.append("robot = ?")
+        args.append(robot)
+    if since is not None:
+        where.append("wall >= ?")
+        args.append(since)
+    if kinds is not None:
+        ks = list(kinds)
+        bad = [k for k in ks if k not in KINDS]
+        if bad:
+            raise ValueError(f"journal: unknown record kinds {bad}; expected some of {sorted(KINDS)}")
+        where.append(f"kind IN ({', '.join('?' for _ in ks)})")
+        args.extend(ks)
+    if where:
+        sql += " WHERE " + " AND ".join(where)
+    return sql + " ORDER BY id", args
+
+
+def _as_records(rows: list[tuple[Any, ...]]) -> list[Record]:
     return [Record(i, w, r, k, json.loads(d)) for i, w, r, k, d in rows]
