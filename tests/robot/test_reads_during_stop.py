@@ -19,6 +19,11 @@ class Reads:
     """What the component's thread read after its stopping event was set."""
 
     def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        """Start empty: the test may run more than once in one interpreter (mutmut
+        runs the suite twice in its own process before it mutates anything)."""
         self.values: list[tuple[str, Any]] = []
         self.started = threading.Event()
         self.done = threading.Event()
@@ -52,6 +57,7 @@ class StopReader(Robot):
 
 
 def test_a_component_reads_the_robots_state_from_its_own_thread_while_it_stops(controller) -> None:
+    READS.reset()
     r = StopReader.start(safety_controller=controller)
     try:
         assert READS.started.wait(30)
