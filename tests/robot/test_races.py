@@ -204,24 +204,24 @@ def test_a_command_cancelled_by_a_disarm_after_its_check_never_arms(start):
 
     r = start(R)
     safety.arm(r)
-    ctl = r.safety_controller
-    real_flip_arm = ctl.flip_arm
+    routing = r.safety_controller._routing  # where ctx.safety.arm() flips (safety/_routing.py)
+    real_flip_arm = routing.flip_arm
 
-    def disarm_then_flip(robot, **kw):
+    def disarm_then_flip(robot, cause, still_wanted):
         # The race made deterministic: the disarm lands between the command's own check
         # (already passed) and the controller's commit.
         t = threading.Thread(target=safety.disarm, args=(r,))
         t.start()
         t.join(30)
         assert safety.state(r) == "disarmed"
-        return real_flip_arm(robot, **kw)
+        return real_flip_arm(robot, cause, still_wanted)
 
-    ctl.flip_arm = disarm_then_flip
+    routing.flip_arm = disarm_then_flip
     try:
         handle = r.execute("recover")
         with pytest.raises(SafetyError):
             handle.result(timeout=30)
     finally:
-        del ctl.flip_arm
+        del routing.flip_arm
     assert seen == ["command_cancelled"]
     assert safety.state(r) == "disarmed"

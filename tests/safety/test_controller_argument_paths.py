@@ -33,10 +33,10 @@ def test_a_registration_validator_that_is_not_callable_is_refused(bare):
 def test_hooks_that_do_not_implement_robot_hooks_are_refused_and_the_old_ones_stay(bare):
     bare.add_robot("r")
     with pytest.raises(TypeError, match="hooks must implement RobotHooks, got 'hooks'"):
-        bare.set_router("r", None, hooks="hooks")
-    with pytest.raises(TypeError, match="router must implement Router, got 'router'"):
-        bare.set_router("r", "router")
-    assert bare.router_of("r") is None
+        bare.set_launcher("r", None, hooks="hooks")
+    with pytest.raises(TypeError, match="launcher must implement CommandLauncher, got 'launcher'"):
+        bare.set_launcher("r", "launcher")
+    assert bare.launcher_of("r") is None
 
 
 def test_removing_a_robot_that_is_not_registered_is_not_registered(bare):

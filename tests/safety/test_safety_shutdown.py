@@ -168,7 +168,7 @@ def test_a_stop_from_a_signal_handler_on_the_thread_holding_the_write_lock_does_
         def prearm_blockers(self):
             return []
 
-    ctl.set_router("r", None, Hooks())
+    ctl.set_launcher("r", None, Hooks())
     ctl.register("r", ("base", "brake"), lambda opts: calls.append("callback"))
     ctl.arm("r")
     ctl.topology_down("r", "test")

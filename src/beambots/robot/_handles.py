@@ -22,9 +22,15 @@ class CommandHandle:
         self._done = threading.Event()
         self._value: Any = None
         self._exc: BaseException | None = None
-        # Routing bookkeeping (docs/design.md "The flow of a disarm request"), guarded by `flip_lock`:
-        # the handler flips under it, and a routed caller that gives up marks the
-        # handle abandoned under it, so "failed before the flip" is decided exactly once.
+        # Routing bookkeeping (docs/design.md "The flow of a disarm request"): the
+        # fields of beambots.safety.RoutedHandle, written only by the safety layer's
+        # routing (safety/_routing.py), guarded by `flip_lock`: the handler flips under
+        # it, and a routed caller that gives up marks the handle abandoned under it, so
+        # "failed before the flip" is decided exactly once. They live on the handle,
+        # not on an object of their own, because the handle is the one thing the
+        # routed caller, the fast-path flip on the caller's thread and the command
+        # thread all hold from admission on: a second object would have to be made
+        # and handed through the launch on the disarm path for no gain.
         self.flip_lock = threading.Lock()
         self.flipped = False      # the handler flipped the safety state
         self.abandoned = False    # the routed caller gave up: a later arm must not happen

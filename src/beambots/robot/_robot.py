@@ -1,10 +1,11 @@
 """The ``Robot`` class: definition checked at class creation, runtime at ``start()``.
 
 The runtime is assembled from one part per concern: the component tree and its
-supervisors (``_tree.py``), arm/disarm routed through flagged commands
-(``_routing.py``) and the registration audit (``_audit.py``). This module holds the
-lifecycle (start, stop, journal), command admission and execution, and the
-operational state. Commands run on their own threads, owned and joined by the robot.
+supervisors (``_tree.py``), the robot's side of arm/disarm routed through flagged
+commands (``_routing.py``; the routing policy itself is the safety layer's) and the
+registration audit (``_audit.py``). This module holds the lifecycle (start, stop,
+journal), command admission and execution, and the operational state. Commands run on
+their own threads, owned and joined by the robot.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from ._audit import RegistrationAuditor
 from ._commands import EXECUTING, IDLE, Command, CommandContext, CommandHandler, Result
 from ._definition import RobotDefinition
 from ._handles import CommandHandle
-from ._routing import DISARM_SUPERSEDED, CommandRouting, DirectSafety, RobotSafety
+from ._routing import CommandRouting, RobotSafety
 from ._tree import ComponentTree
 
 log = logging.getLogger("beambots.robot")
@@ -148,7 +149,6 @@ class Robot(ComponentTree, CommandRouting):
         self._stopping = threading.Event()
         self._stopped = False
         self._gone: SafetyState | None = None  # the state robot_down left the robot in (forgotten)
-        self._arm_in_flight = False
         self._root: Supervisor | None = None
         self._topology: tuple[Supervisor, threading.Event] | None = None
         self._booting: list[Supervisor] | None = None  # every supervisor of the tree, while it starts
@@ -171,7 +171,7 @@ class Robot(ComponentTree, CommandRouting):
             # (state_sync), before they are published, so a robot killed right after
             # arm() is already known to the guardian as armed.
             controller.add_robot(
-                name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, router=self, hooks=self,
+                name, pubsub=self.pubsub, disarm_timeout=d.settings.disarm_timeout, launcher=self, hooks=self,
                 runner=None if g is None else g.runner, recorder=made.recorder,
                 state_sync=None if g is None else g.journal_proxy,
                 registration_validator=None if g is None else g.validate_registration,
@@ -210,7 +210,7 @@ class Robot(ComponentTree, CommandRouting):
         except SafetyError as exc:
             # Another request got there first (or escalated meanwhile): the robot is
             # already leaving armed, which is all an emergency disarm asks for.
-            if exc.code not in DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
+            if exc.code not in _safety.DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
                 raise
 
     # ---------------------------------------------------------------- commands
@@ -383,7 +383,8 @@ class Robot(ComponentTree, CommandRouting):
             if isinstance(made, BaseException):
                 raise made
             handler = made if made is not None else cmd.make_handler()
-            value = handler.run(goal, CommandContext(self, cmd, handle.cancelled, DirectSafety(self, handle)))
+            safety = self.safety_controller.command_safety(self.name, handle)
+            value = handler.run(goal, CommandContext(self, cmd, handle.cancelled, safety))
         except BaseException as e:  # the handle carries it to the caller
             exc = e
         d = type(self).definition

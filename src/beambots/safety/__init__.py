@@ -3,8 +3,11 @@
 Layout (docs/design.md "Layers"):
 
 * ``_controller`` — :class:`SafetyController`: owns each robot (lifecycle, lock-free
-  reads, arm gates, registration, the routing decision, stop) and hands every state
-  change to the engine.
+  reads, arm gates, registration, requests, stop) and hands every state change to the
+  engine.
+* ``_routing`` — arm/disarm routed through a robot's flagged commands: the decision
+  and the whole policy (the fast path, failures before/after the flip, the routing
+  events, joining a stop), in front of the engine; ``ctx.safety`` of a command.
 * ``_arming`` — an arm's admission (stopping, the machine, busy, gates, pre-arm
   checks) and its durable journal record, before the engine commits it.
 * ``_engine`` — the step engine: decides with the generated ``step``
@@ -14,8 +17,9 @@ Layout (docs/design.md "Layers"):
   guardian's view, the journal, the log and pub/sub, in a fixed order.
 * ``_record`` — the per-robot record the three share; ``RobotRef`` (a name or an
   object with a ``.name``), what every ``robot`` argument is.
-* ``_seams`` — the protocols it calls out through: :class:`Router`,
-  :class:`RobotHooks`, :class:`Recorder` (journal), :class:`StateSync` (guardian).
+* ``_seams`` — the protocols it calls out through: :class:`CommandLauncher` (the
+  robot runtime's flagged commands and their launch), :class:`RobotHooks`,
+  :class:`Recorder` (journal), :class:`StateSync` (guardian).
 * ``_gates`` — :class:`ArmGate` / :class:`Blocker`: outside parts refusing an arm.
 * ``_registry`` — disarm callbacks keyed by (robot, component path).
 * ``_executor`` — :class:`ThreadExecutor`: every callback of a disarm at once, each
@@ -51,15 +55,19 @@ from ._executor import ThreadExecutor as ThreadExecutor
 from ._gates import ArmGate as ArmGate
 from ._gates import Blocker as Blocker
 from ._record import Named, RobotRef
+from ._routing import DISARM_SUPERSEDED as DISARM_SUPERSEDED
+from ._seams import CommandLauncher as CommandLauncher
+from ._seams import FlaggedCommand as FlaggedCommand
 from ._seams import Recorder as Recorder
 from ._seams import RobotHooks as RobotHooks
-from ._seams import Router as Router
+from ._seams import RoutedHandle as RoutedHandle
 from ._seams import StateSync as StateSync
 
 __all__ = [
     "SafetyState", "SafetyController", "ThreadExecutor", "Runner", "Entry", "CallbackResult",
-    "DisarmReport", "CAUSES", "ROUTING_EVENTS", "RejectCode", "ArmGate", "Blocker", "Router", "RobotHooks",
-    "Recorder", "StateSync", "default_controller",
+    "DisarmReport", "CAUSES", "ROUTING_EVENTS", "RejectCode", "ArmGate", "Blocker", "CommandLauncher",
+    "FlaggedCommand", "RoutedHandle", "RobotHooks", "Recorder", "StateSync", "DISARM_SUPERSEDED",
+    "default_controller",
     "arm", "disarm", "ensure_disarmed", "force_disarm", "state", "is_armed", "in_error", "is_disarming",
     "register", "report_error", "arm_blockers",
 ]

@@ -3,8 +3,11 @@
 The module map (docs/design.md "Layers"):
 
 * here — :class:`SafetyController`: adding and forgetting robots, lock-free reads, arm
-  gates, the registry, the routing decision, stop and shutdown. Every state change is
+  gates, the registry, the requests, stop and shutdown. Every state change is
   delegated to the step engine;
+* :mod:`._routing` — the routing decision and policy of a robot with flagged
+  arm/disarm commands, in front of the engine, and ``ctx.safety`` (the flips those
+  commands make);
 * :mod:`._arming` — an arm's admission (stopping, the machine, busy, gates, pre-arm
   checks) and its durable journal record, committed through the engine;
 * :mod:`._engine` — :class:`~._engine.Engine`: decide with the generated ``step``, run
@@ -13,11 +16,13 @@ The module map (docs/design.md "Layers"):
   implementation fans out to the guardian's view, the journal, the log and pub/sub;
 * :mod:`._record` — :class:`~._record.RobotRecord`, the per-robot record they share.
 
-How requests reach the engine (docs/design.md "The flow of a disarm request"): routing
-is decided in :meth:`SafetyController.arm` / :meth:`~SafetyController.disarm` before the
-machine is stepped; a routed request runs the robot's flagged command, whose handler
-flips the state with :meth:`~SafetyController.flip_arm` /
-:meth:`~SafetyController.flip_disarm`. Nothing below those entry points calls back up
+How requests reach the engine (docs/design.md "The flow of a disarm request"):
+:meth:`SafetyController.arm` / :meth:`~SafetyController.disarm` ask :mod:`._routing`
+whether the robot routes the request, before the machine is stepped. A routed request
+stays in this package: :mod:`._routing` has the robot runtime launch the flagged
+command (:class:`~._seams.CommandLauncher`), and the handler's ``ctx.safety``
+(:class:`~._routing.DirectSafety`) flips through :mod:`._routing` into
+:mod:`._arming` and the direct disarm. Nothing below those entry points calls back up
 into the robot except through the declared seams (:mod:`._seams`).
 
 Concurrency: a robot's state is a plain attribute of its record, so reads take no
@@ -56,13 +61,13 @@ from beambots._wire import NAME
 from beambots.errors import DisarmFailed, SafetyError
 from beambots.pubsub import PubSub
 
-from . import _arming, _shutdown
+from . import _arming, _routing, _shutdown
 from ._engine import Engine
 from ._executor import DisarmReport, Entry, Runner, ThreadExecutor
 from ._gates import ArmGate
 from ._record import Named, RobotRecord, RobotRef
 from ._registry import Validator
-from ._seams import Pooled, Recorder, RobotHooks, Router, StateSync
+from ._seams import CommandLauncher, Pooled, Recorder, RobotHooks, RoutedHandle, StateSync
 
 __all__ = ["SafetyController", "CAUSES", "STATE_INDEX"]
 
@@ -91,12 +96,6 @@ def _shared_executor() -> ThreadExecutor:
         if not _SHARED:
             _SHARED.append(ThreadExecutor())
         return _SHARED[0]
-
-
-def _join_wait(timeout: float) -> float | None:
-    """How long a routed disarm waits for a stop's disarm: the disarm timeout plus a
-    margin, or forever for an infinite timeout."""
-    return timeout + 1.0 if math.isfinite(timeout) else None
 
 
 def _check_cause(cause: object) -> str:
@@ -155,10 +154,11 @@ class SafetyController:
         self._lock = threading.Lock()  # guards add/remove only, never a state change
         self._abandoned: list[tuple[str, tuple[str, ...]]] = []
         self._engine = Engine(self._abandoned)  # every state change goes through it
+        self._routing = _routing.Routing(self, self._engine, _check_cause)  # in front of the engine
 
     # -- robots -------------------------------------------------------------
     def add_robot(self, name: str, *, pubsub: PubSub | None = None, disarm_timeout: float = 5.0,
-                  router: Router | None = None, hooks: RobotHooks | None = None,
+                  launcher: CommandLauncher | None = None, hooks: RobotHooks | None = None,
                   runner: Runner | None = None, recorder: Recorder | None = None,
                   state_sync: StateSync | None = None, initial_state: SafetyState | str | None = None,
                   initial_cause: str | None = None, registration_validator: Validator | None = None,
@@ -168,7 +168,7 @@ class SafetyController:
         Args:
             pubsub: where transitions are published (a fresh :class:`PubSub` if None).
             disarm_timeout: default per-callback timeout (``Settings.disarm_timeout``).
-            router: the robot's flagged arm/disarm commands (:class:`Router`).
+            launcher: the robot's flagged arm/disarm commands (:class:`CommandLauncher`).
             hooks: the robot runtime's ``cancel_commands`` and pre-arm checks.
             runner: executor for this robot (the guardian's, say); default the
                 controller's :attr:`executor`.
@@ -201,14 +201,14 @@ class SafetyController:
         state = self._start_state(name, initial_state)
         if registration_validator is not None and not callable(registration_validator):
             raise TypeError(f"registration_validator must be callable, got {registration_validator!r}")
-        for what, value, proto in (("router", router, Router), ("hooks", hooks, RobotHooks),
+        for what, value, proto in (("launcher", launcher, CommandLauncher), ("hooks", hooks, RobotHooks),
                                    ("recorder", recorder, Recorder), ("state_sync", state_sync, StateSync)):
             if value is not None and not isinstance(value, proto):
                 raise TypeError(f"{what} must implement {proto.__name__}, got {value!r}")
         if initial_cause is not None:
             _check_cause(initial_cause)
         rec = RobotRecord(name, state, pubsub if pubsub is not None else PubSub(clock=self.clock),
-                     timeout, router, hooks, runner if runner is not None else self.executor, recorder,
+                     timeout, launcher, hooks, runner if runner is not None else self.executor, recorder,
                      state_sync, registration_validator, initial_cause, handle, self)
         with self._lock:
             if name in self._records:
@@ -279,24 +279,34 @@ class SafetyController:
     def pubsub(self, robot: RobotRef) -> PubSub:
         return self._rec(robot).pubsub
 
-    def router_of(self, robot: RobotRef) -> Router | None:
-        """The router a robot was added with, or None if no robot of that name is here."""
+    def launcher_of(self, robot: RobotRef) -> CommandLauncher | None:
+        """The launcher a robot was added with, or None if no robot of that name is here."""
         rec = self._records.get(self._name(robot))
-        return None if rec is None else rec.router
+        return None if rec is None else rec.launcher
 
     def owns(self, robot: RobotRef, handle: object) -> bool:
         """Whether the robot of that name is here and was added with ``handle``."""
         rec = self._records.get(self._name(robot))
         return rec is not None and rec.handle is handle
 
-    def set_router(self, robot: RobotRef, router: Router | None, hooks: RobotHooks | None = None) -> None:
-        """Install (or clear with None) the robot runtime's routing and action hooks."""
+    def set_launcher(self, robot: RobotRef, launcher: CommandLauncher | None,
+                     hooks: RobotHooks | None = None) -> None:
+        """Install (or clear with None) the robot runtime's flagged commands and action hooks."""
         rec = self._rec(robot)
-        if router is not None and not isinstance(router, Router):
-            raise TypeError(f"router must implement Router, got {router!r}")
+        if launcher is not None and not isinstance(launcher, CommandLauncher):
+            raise TypeError(f"launcher must implement CommandLauncher, got {launcher!r}")
         if hooks is not None and not isinstance(hooks, RobotHooks):
             raise TypeError(f"hooks must implement RobotHooks, got {hooks!r}")
-        rec.router, rec.hooks = router, hooks
+        rec.launcher, rec.hooks = launcher, hooks
+
+    def command_safety(self, robot: RobotRef, handle: RoutedHandle) -> _routing.DirectSafety:
+        """``ctx.safety`` for a command of the robot runtime that runs with ``handle``:
+        its flips go through the routing policy (:mod:`._routing`) on this controller.
+
+        The robot is named, not looked up: a flip after the robot was forgotten is
+        refused by the flip itself (``not_registered``), as the handler's failure.
+        """
+        return _routing.DirectSafety(self._routing, self, self._name(robot), handle)
 
     def set_registration_validator(self, robot: RobotRef, validator: Validator | None) -> None:
         """Install (or clear with None) the robot's registration validator."""
@@ -470,17 +480,15 @@ class SafetyController:
         """
         rec = self._rec(robot)
         _check_cause(cause)
-        router = rec.router
-        if not direct and router is not None and router.routes_arm:
-            # The checks that need no command refuse at once, before one runs.
-            _arming.check_arm(rec, reserve=False)
-            router.route_arm(timeout, cause)
+        if not direct and _routing.routes(rec, Event.ARM):
+            self._routing.arm(rec, timeout, cause)
             return
         _arming.arm(rec, self._engine, cause)
 
     def flip_arm(self, robot: RobotRef, *, cause: str = "command",
                  still_wanted: Callable[[], bool] | None = None) -> None:
-        """Flip to armed directly, bypassing routing (called from the arm command).
+        """Flip to armed directly, bypassing routing (the same flip as an arm command's
+        ``ctx.safety.arm()``, for callers outside a command).
 
         Args:
             still_wanted: asked under the robot's write lock just before the commit;
@@ -514,22 +522,16 @@ class SafetyController:
         rec = self._rec(robot)
         _check_cause(cause)
         t = self._timeout(rec, timeout)
-        router = rec.router
-        if not direct and router is not None and router.routes_disarm:
-            # The routing decision, in front of the machine. A stop under way disarms
-            # the robot itself and command supervision is going down: the request
-            # joins that disarm instead of failing for want of a command (N3 of
-            # docs/concurrency.md). ``rec`` is held from here, so a stop that forgets
-            # the robot meanwhile still answers with its outcome.
-            if rec.stopping:
-                return self._join_stop(rec, _join_wait(t))
-            report = router.route_disarm(t, cause)
-            return report if report is not None else self._join_stop(rec, _join_wait(t))
+        if not direct and _routing.routes(rec, Event.DISARM):
+            # The routing decision, in front of the machine (a stop under way: the
+            # request joins the stop's disarm, see _routing.Routing.disarm).
+            return self._routing.disarm(rec, t, cause)
         return self._disarm(rec, t, cause)
 
     def flip_disarm(self, robot: RobotRef, timeout: float | None = None, *,
                     cause: str = "command") -> DisarmReport:
-        """Run the disarm directly, bypassing routing (called from the disarm command).
+        """Run the disarm directly, bypassing routing (the same flip as a disarm
+        command's ``ctx.safety.disarm()``; ``Robot.emergency_disarm`` uses it).
 
         Blocks until every callback returned or its timeout passed. Another request
         for the robot meanwhile is answered at once (``already_disarming``).
@@ -558,7 +560,8 @@ class SafetyController:
     def fire_routing(self, robot: RobotRef, event: str, *, cause: str = "command",
                      reason: object = None) -> SafetyState:
         """Fire a routing event (``arm_command_failed``, ``disarm_command_failed``,
-        ``command_failed_after_flip``, ``escalate``); the robot layer keeps the policy.
+        ``command_failed_after_flip``, ``escalate``) from outside the routing policy
+        (:mod:`._routing` fires them for a routed request itself).
 
         Returns:
             The state after the event.

@@ -18,7 +18,7 @@ from ._announce import Announcer, FanOut
 from ._executor import DisarmReport, Runner
 from ._gates import ArmGate
 from ._registry import Registry, Validator
-from ._seams import Launching, Recorder, RobotHooks, Router, StateSync
+from ._seams import CommandLauncher, Launching, Recorder, RobotHooks, StateSync
 
 if TYPE_CHECKING:
     from ._controller import SafetyController
@@ -40,13 +40,13 @@ RobotRef: TypeAlias = "str | Named"
 class RobotRecord:
     """Per-robot record. ``state`` is read without a lock (a plain attribute)."""
 
-    __slots__ = ("name", "state", "lock", "owner", "driver", "registry", "pubsub", "timeout", "router",
+    __slots__ = ("name", "state", "lock", "owner", "driver", "registry", "pubsub", "timeout", "launcher",
                  "hooks", "runner", "recorder", "sync", "causes", "acknowledged", "run_id", "run_done",
                  "last_report", "leaving", "gates", "stopping", "stop_done", "stop_report", "arming",
                  "handle", "controller", "launch", "announcer")
 
     def __init__(self, name: str, state: SafetyState, pubsub: PubSub, timeout: float,
-                 router: Router | None, hooks: RobotHooks | None, runner: Runner,
+                 launcher: CommandLauncher | None, hooks: RobotHooks | None, runner: Runner,
                  recorder: Recorder | None, sync: StateSync | None, validator: Validator | None,
                  cause: str | None, handle: object, controller: SafetyController) -> None:
         self.name = name
@@ -58,7 +58,7 @@ class RobotRecord:
         self.registry = Registry(name, validator)
         self.pubsub = pubsub
         self.timeout = timeout
-        self.router = router
+        self.launcher = launcher
         self.hooks = hooks
         self.runner = runner
         # Decided once: an isinstance against a runtime-checkable protocol costs

@@ -4,9 +4,10 @@ The controller executes one step of the generated machine at a time and calls ou
 only through these protocols (and :class:`~beambots.safety.ArmGate`, the
 :class:`~beambots.safety.Runner` that runs callbacks):
 
-* :class:`Router`: the robot runtime's flagged arm/disarm commands. Whether a request
-  is routed is decided in :meth:`SafetyController.arm` / ``disarm`` before the machine
-  is stepped; the command's handler then flips the state directly.
+* :class:`CommandLauncher`: the robot runtime's flagged arm/disarm commands, its
+  pre-arm checks, and launching a command (a :class:`RoutedHandle`). Whether a request
+  is routed, and everything routing decides, is :mod:`._routing`'s, in front of the
+  engine; the command's handler then flips through it (``ctx.safety``).
 * :class:`RobotHooks`: the two actions that need the robot runtime
   (``cancel_commands``) and its pre-arm checks.
 * :class:`Recorder`: the journal. Records toward safety are queued (the disarm path
@@ -20,51 +21,110 @@ only through these protocols (and :class:`~beambots.safety.ArmGate`, the
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 if TYPE_CHECKING:
     from ._executor import DisarmReport, Entry
 
-__all__ = ["Launched", "Launching", "Pooled", "Recorder", "RobotHooks", "Router", "StateSync"]
+__all__ = ["CommandLauncher", "FlaggedCommand", "Launched", "Launching", "Pooled", "Recorder", "RobotHooks",
+           "RoutedHandle", "StateSync"]
+
+
+class FlaggedCommand(Protocol):
+    """A robot's flagged arm or disarm command, as routing reads it."""
+
+    @property
+    def name(self) -> str:
+        """The command's name (what :meth:`CommandLauncher.launch_routed` is given)."""
+        ...
+
+    @property
+    def timeout(self) -> float | None:
+        """How long a routed caller waits for the command (None: the caller's wait)."""
+        ...
+
+    @property
+    def flips_first(self) -> bool:
+        """(The disarm command only) its handler's ``run`` begins with the flip and
+        nothing before it: the routed disarm makes that flip on the caller's thread."""
+        ...
+
+
+class RoutedHandle(Protocol):
+    """A launched command as routing sees it: its outcome, and the bookkeeping of its
+    flip (docs/design.md "The flow of a disarm request").
+
+    The bookkeeping fields are written by :mod:`._routing` only, guarded by
+    ``flip_lock``: the handler flips under it, and a routed caller that gives up marks
+    the handle ``abandoned`` under it, so "failed before the flip" is decided once.
+    The handle is born with them at admission, before a fast-path flip on the
+    caller's thread can need them.
+    """
+
+    name: str
+    #: Set when the command is cancelled (a disarm's ``cancel_commands``, a stop).
+    cancelled: threading.Event
+    flip_lock: threading.Lock
+    #: The handler flipped the safety state.
+    flipped: bool
+    #: The routed caller gave up: a later arm must not happen.
+    abandoned: bool
+    #: Another request was already doing what the flip asked for.
+    superseded: BaseException | None
+    #: The flip itself was refused (a gate, a pre-arm check, the machine).
+    refused: BaseException | None
+    #: The routed request's cause (recorded by the flip) and disarm timeout.
+    cause: str
+    timeout: float | None
+    #: The report of the disarm the handler ran (what the routed caller returns).
+    report: DisarmReport | None
+    #: The outcome of the flip made on the caller's thread before the command thread
+    #: started (the fast path): ``(None,)`` or ``(exception,)``, for the handler's first
+    #: ``ctx.safety.disarm()``.
+    preflip: tuple[BaseException | None] | None
+
+    def result(self, timeout: float | None = None) -> Any:
+        """The handler's value; raises what it raised, or ``TimeoutError``."""
+        ...
+
+    def cancel(self) -> bool:
+        """Ask the command to stop (sets ``cancelled``)."""
+        ...
 
 
 @runtime_checkable
-class Router(Protocol):
-    """Routes arm/disarm requests through the robot's flagged commands."""
+class CommandLauncher(Protocol):
+    """The robot runtime's side of routing: which commands are flagged, the pre-arm
+    checks, and launching a command on its thread. The routing policy itself (what
+    runs when, what a failure means, the routing events) is :mod:`._routing`'s."""
 
     @property
-    def routes_arm(self) -> bool:
-        """The robot has a flagged arm command: ``arm`` runs it instead of flipping."""
+    def routed_arm_command(self) -> FlaggedCommand | None:
+        """The flagged arm command: ``arm`` runs it instead of flipping (None: none)."""
         ...
 
     @property
-    def routes_disarm(self) -> bool:
-        """The robot has a flagged disarm command: ``disarm`` runs it instead of flipping."""
+    def routed_disarm_command(self) -> FlaggedCommand | None:
+        """The flagged disarm command: ``disarm`` runs it instead of flipping (None: none)."""
         ...
 
-    def route_arm(self, timeout: float | None, cause: str) -> None:
-        """Run the arm command and wait for it; the handler's flip records ``cause``.
-
-        Runs on the caller's thread, never under a controller lock.
-
-        Raises:
-            SafetyError: with a code from the spec (``arm_command_failed``, ``busy``,
-                the flip's own refusal, ...).
-        """
+    def prearm_blockers(self) -> Sequence[str]:
+        """Every failing pre-arm check's reason (empty: all pass)."""
         ...
 
-    def route_disarm(self, timeout: float, cause: str) -> DisarmReport | None:
-        """Run the disarm command and return the report of the disarm it performed,
-        or None when the robot turned out to be stopping (the controller then joins
-        the stop's own disarm).
+    def launch_routed(self, name: str, goal: dict[str, Any], *, cause: str, timeout: float | None,
+                      first: bool) -> RoutedHandle:
+        """Admit command ``name`` with ``goal`` and start it on its own thread.
 
-        Runs on the caller's thread, never under a controller lock. A handler that
-        flips first is flipped on this thread before its command thread starts
-        (docs/safety-runtime.md "The routed disarm's fast path").
+        Runs on the routed caller's thread, never under a controller lock. With
+        ``first`` (the fast path, docs/safety-runtime.md "The routed disarm's fast
+        path") the handler is made and flipped on this thread, through its
+        ``ctx.safety``, after admission and before its command thread exists.
 
         Raises:
-            DisarmFailed: a callback failed; SafetyError: a code from the spec.
+            CommandRejected: the command was not admitted (its code says why).
         """
         ...
 
