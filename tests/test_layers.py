@@ -149,3 +149,41 @@ def test_the_parser_sees_every_form_of_import(tmp_path):
     (tmp_path / "beambots" / "journal.py").write_text("")
     graph = package_graph(tmp_path / "beambots")
     assert set(graph["robot"]) == {"fleet", "guardian", "operator", "console", "mcp_server", "journal"}
+
+
+def routing_calls_in(root: Path) -> list[str]:
+    """Every place under ``root`` that fires a routing event or flips an arm the way a
+    routed command does: the spec's routing events (by ``Event`` member or by value) and
+    the controller's routing entry points (``fire_routing``, ``escalate``, ``flip_arm``)."""
+    from beambots._generated import ROUTING_EVENTS
+
+    members = {e.name for e in ROUTING_EVENTS}
+    values = {e.value for e in ROUTING_EVENTS}
+    found: list[str] = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+            hit = ((isinstance(node, ast.Attribute) and (node.attr in members
+                                                         or node.attr in {"fire_routing", "escalate", "flip_arm"}))
+                   or (isinstance(node, ast.Constant) and node.value in values))
+            if hit:
+                found.append(f"{path.relative_to(root.parent)}:{node.lineno}")
+    return found
+
+
+def test_the_robot_runtime_leaves_the_routing_policy_to_the_safety_layer():
+    # Routing is decided and classified in safety/_routing.py, in front of the engine;
+    # the robot only launches the flagged command (docs/design.md "The flow of a disarm
+    # request"). A routing event fired from robot/ would be the policy drifting back.
+    assert routing_calls_in(SRC / "robot") == []
+    assert routing_calls_in(SRC / "safety")  # the check sees the policy where it is
+
+
+def test_the_routing_scan_sees_events_and_entry_points(tmp_path):
+    pkg = tmp_path / "robot"
+    pkg.mkdir()
+    (pkg / "_m.py").write_text(
+        "def f(ctl, Event):\n"
+        "    ctl.fire_routing('r', 'disarm_command_failed')\n"
+        "    ctl.fire('r', Event.ARM_COMMAND_FAILED)\n"
+        "    ctl.flip_arm('r')\n")
+    assert routing_calls_in(pkg) == ["robot/_m.py:2", "robot/_m.py:2", "robot/_m.py:3", "robot/_m.py:4"]

@@ -10,10 +10,13 @@ keeps exactly what decides safety under concurrency and nothing else:
   committed BEFORE the callbacks run (lock released meanwhile, the driver thread
   noted), run ids so that only a run's own outcome leaves its disarming period, and
   the ``run_done`` event a shutdown waits on;
-* the robot runtime's command admission (one atomic step under the robot's lock),
-  the flagged arm/disarm commands running on their own thread, cancellation of
-  running commands, and ``robot.stop()``: the robot's stopping flag, the shutdown
-  disarm, forgetting the robot, cancelling and joining command threads;
+* the routing of a request through a flagged command (``safety/_routing.py``: the
+  pre-check, joining a stop, the flip through ``ctx.safety``, mapping the command's
+  result), the robot runtime's command admission (one atomic step under the robot's
+  lock, ``robot/_robot.py``), the flagged arm/disarm commands running on their own
+  thread, cancellation of running commands, and ``robot.stop()``: the robot's
+  stopping flag, the shutdown disarm, forgetting the robot, cancelling and joining
+  command threads;
 * a SIGTERM/SIGINT shutdown that runs ON the thread of another request
   (Python runs signal handlers on the main thread between bytecodes), so it sees
   that thread as the lock owner or disarm driver, and that thread cannot move until
@@ -387,17 +390,17 @@ class Protocol:
             return self._done("topology_down", sh, p, "ok" if not p.fres.startswith("reject:") else p.fres[7:])
         raise AssertionError(p.pc)
 
-    # -- routing: the flagged commands run on their own thread ---------------
+    # -- routing (safety/_routing.py): the flagged commands run on their own thread
     def _routed_arm(self, sh: Shared, p: Proc, procs) -> Steps:
         if p.pc == "start":
             return self._look_up(sh, p, "looks the robot up", p._replace(pc="pre"))
         if p.pc == "pre":
             if self.new and (sh.robot_stopping or sh.ctl_stopping):
-                return self._done("route_arm: robot stopping", sh, p, "stopping")
+                return self._done("Routing.arm: robot stopping", sh, p, "stopping")
             reject = step(sh.state, Event.ARM).reject
             if reject is not None:
-                return self._done(f"route_arm pre-check in {sh.state}", sh, p, reject)
-            return [(f"route_arm pre-check: {sh.state} admits arm", sh, p._replace(pc="exec"))]
+                return self._done(f"Routing.arm pre-check in {sh.state}", sh, p, reject)
+            return [(f"Routing.arm pre-check: {sh.state} admits arm", sh, p._replace(pc="exec"))]
         if p.pc == "exec":
             return self._admit(sh, p, arm=True)
         if p.pc == "cmd":
@@ -431,11 +434,11 @@ class Protocol:
             return self._look_up(sh, p, "looks the robot up", p._replace(pc="pre"))
         if p.pc == "pre":
             if self.new and (sh.robot_stopping or sh.ctl_stopping):
-                return [("route_disarm: robot stopping, joins the stop's disarm", sh, p._replace(pc="join"))]
+                return [("Routing.disarm: robot stopping, joins the stop's disarm", sh, p._replace(pc="join"))]
             reject = step(sh.state, Event.DISARM).reject
             if reject is not None:
-                return self._done(f"route_disarm pre-check in {sh.state}", sh, p, reject)
-            return [(f"route_disarm pre-check: {sh.state} admits disarm", sh, p._replace(pc="exec"))]
+                return self._done(f"Routing.disarm pre-check in {sh.state}", sh, p, reject)
+            return [(f"Routing.disarm pre-check: {sh.state} admits disarm", sh, p._replace(pc="exec"))]
         if p.pc == "join":
             # N3: a routed disarm that meets a stop awaits the stop's own disarm.
             if not sh.stop_done:
