@@ -109,6 +109,36 @@ def test_routing_failures_follow_the_spec(ctl: SafetyController) -> None:
     assert str(err.reason) == "joint stuck" and ctl.state("r") is SafetyState.ERROR
 
 
+def test_a_disarm_command_that_flips_first_is_flipped_by_the_launch_on_the_callers_thread(
+        ctl: SafetyController) -> None:
+    seen: list[tuple[bool, bool]] = []  # (first, flipped when the handler ran)
+
+    class FastPath(Launcher):
+        def launch_routed(self, name, goal, *, cause, timeout, first) -> Handle:
+            if name == "arm":
+                return super().launch_routed(name, goal, cause=cause, timeout=timeout, first=first)
+            handle = Handle(name, cause, timeout)
+            safety = self.ctl.command_safety(self.robot, handle)
+            if first:
+                safety.flip_first()  # what the robot does after admission, before the thread
+            seen.append((first, handle.flipped))
+            safety.disarm()  # the handler's own flip: the outcome of the one already made
+            return handle
+
+    launcher = FastPath(ctl, "r")
+    launcher.routed_disarm_command = Flagged("disarm", flips_first=True)
+    ctl.set_launcher("r", launcher, launcher)
+    ctl.arm("r")
+    report = ctl.disarm("r", timeout=2.0, cause="fleet_estop")
+    assert seen == [(True, True)] and report.ok and report.timeout == 2.0
+    assert ctl.state("r") is SafetyState.DISARMED and ctl.last_causes("r")["disarm"] == "fleet_estop"
+    # Without flips_first the launch is asked for no early flip.
+    launcher.routed_disarm_command = Flagged("disarm")
+    ctl.arm("r")
+    ctl.disarm("r")
+    assert seen[1] == (False, False) and ctl.state("r") is SafetyState.DISARMED
+
+
 def test_a_flagged_command_that_returns_without_flipping_failed_before_its_flip(ctl: SafetyController) -> None:
     class Idle(Launcher):
         def launch_routed(self, name, goal, *, cause, timeout, first) -> Handle:

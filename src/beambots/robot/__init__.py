@@ -3,8 +3,9 @@
 Definition layer (checked when the class is created): ``Robot``, ``Link``, ``Joint``,
 ``Limits``, ``Actuator`` / ``Controller`` / ``Sensor`` (component bases that double as
 definition nodes), ``Command``, ``CommandHandler``, ``Arm`` / ``Disarm``, ``State``,
-``Result``, ``Settings``. Runtime: ``MyRobot.start()`` builds the supervision tree,
-registers with the safety controller and routes arm/disarm through flagged commands.
+``Result``, ``Settings``. Runtime: ``MyRobot.start()`` builds the supervision tree and
+registers with the safety controller, offering it the flagged arm/disarm commands to
+launch (the routing policy is the safety layer's, ``beambots.safety._routing``).
 """
 
 from ._audit import RegistrationAudit as RegistrationAudit
