@@ -20,6 +20,7 @@ from beambots.supervision import (
     ChildInfo,
     ChildRestarted,
     ChildSpec,
+    ChildStarted,
     Supervisor,
     SupervisorStartError,
 )
@@ -130,7 +131,7 @@ def test_a_restart_whose_start_fails_is_retried_and_charged_as_a_start_failure()
         fail_next.append(1)
         workers.crash("servo")
         events.wait_type(ChildRestarted, 2)
-        workers.log.wait_count(("start", "servo"), 2)
+        events.wait_type(ChildStarted, 2)  # published once the slot holds the new incarnation
         restarted = events.of_type(ChildRestarted)
         assert [(r.child, r.reason) for r in restarted[:2]] == [("servo", "exception"), ("servo", START_FAILED)]
         assert sup.which_children()[0].running
