@@ -1,4 +1,4 @@
-"""What the command-style serial drivers share (LX-16A bus servos, Pololu Maestro).
+"""What the command-style serial drivers share (LX-16A, Maestro, RoboClaw, Tic, VESC).
 
 Unlike the register-table servo buses of ``_serialbus``, these devices take one
 command per packet and answer only read commands. The pieces every such driver's
@@ -7,8 +7,12 @@ stateless disarm needs live here once:
 * :func:`open_fresh` opens the port as a disarm must (a fresh handle, the input
   buffer dropped, RS-485 direction control when the opts ask for it), naming the
   port when it cannot;
+* :func:`open_for_disarm` is the disarm's first step: the opts checked, the port
+  opened with :func:`open_fresh`, each failure a ``Failed`` naming the port and
+  saying what was NOT made safe;
 * :func:`read_reply` reads until a caller-supplied matcher recognises the reply,
-  within a deadline;
+  within a deadline; :func:`read_packet` is the same for a framed protocol, whose
+  corrupt packets are named when nothing else arrived;
 * :func:`check_budget` is the registration-time check that the disarm's reads fit
   inside the callback's time budget, refusing with the numbers;
 * :class:`PortController` is the controller base that checks its options, refuses a
@@ -23,17 +27,36 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, Protocol, TypeVar
 
 import serial
 
+from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
-from ._options import RS485, check_bool, reject_unknown
-from ._serialbus import NoReply, check_rs485_definition, direction, open_port
+from ._options import RS485, begin_disarm, check_bool, reject_unknown
+from ._serialbus import CorruptPacket, NoReply, check_rs485_definition, direction, open_port
 
-__all__ = ["PORT_ERRORS", "open_fresh", "read_reply", "check_budget", "PortController"]
+__all__ = ["PORT_ERRORS", "SerialPlan", "open_fresh", "open_for_disarm", "read_reply", "read_packet", "check_budget",
+           "PortController"]
 
 T = TypeVar("T")
+Item = TypeVar("Item")
+
+
+class SerialPlan(Protocol):
+    """What :func:`open_for_disarm` reads of a driver's checked disarm opts."""
+
+    @property
+    def port(self) -> str: ...
+    @property
+    def baudrate(self) -> int: ...
+    @property
+    def reply_timeout(self) -> float: ...
+    @property
+    def rs485(self) -> RS485 | None: ...
+
+
+SP = TypeVar("SP", bound=SerialPlan)
 
 # What a vanished adapter raises: termios.error is not an OSError (pyserial's flush()
 # calls tcdrain), and must still be a named failure.
@@ -56,6 +79,27 @@ def open_fresh(port: str, baudrate: int, timeout: float, rs485: RS485 | None = N
     return ser
 
 
+def _open_plan(plan: SerialPlan, what: str) -> Any:
+    return open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
+
+
+def open_for_disarm(opts: Any, check_opts: Callable[[Any], SP], name: Callable[[SP], str],
+                    undone: str) -> tuple[SP, str, Any] | Failed:
+    """Check a serial disarm's opts and open its port afresh (:func:`open_fresh`).
+
+    Every command-style serial disarm starts so (see
+    :func:`beambots.hardware._options.begin_disarm`). ``name(plan)`` names the port
+    and the ids in every message; ``undone`` says what stays unsafe when the port
+    does not open (``"servos NOT unloaded"``): ``"<name>: cannot open port: <error>;
+    <undone>"``.
+
+    Returns:
+        ``(plan, name, port)``, the caller closing the port; or ``Failed``.
+    """
+    return begin_disarm(opts, check_opts, name, _open_plan, (serial.SerialException, OSError, ValueError),
+                        "port", undone)
+
+
 def read_reply(ser: Any, match: Callable[[bytearray], T | None], timeout: float, *, what: str) -> T:
     """Read until ``match(buffer)`` returns a result; raise NoReply after ``timeout`` s.
 
@@ -74,6 +118,37 @@ def read_reply(ser: Any, match: Callable[[bytearray], T | None], timeout: float,
             raise NoReply(f"{what}: no reply within {timeout:g} s" + (f" (got {bytes(buf).hex(' ')})" if buf else ""))
         ser.timeout = remaining
         buf += ser.read(max(1, ser.in_waiting))
+
+
+def read_packet(ser: Any, parse: Callable[[bytearray], Item | CorruptPacket | None],
+                pick: Callable[[Item], T | None], timeout: float, *, what: str) -> T:
+    """Read packets (``parse`` takes one off the front of the buffer) until ``pick`` accepts one.
+
+    ``pick`` returns None for a packet that is not the reply (another id's, our own
+    request echoed by a one-wire adapter). Corrupt packets are passed over; when the
+    deadline passes and corrupt packets were all that came, the last one is raised
+    instead of NoReply: the device answered, the line garbled it.
+
+    Raises:
+        NoReply: nothing acceptable within ``timeout`` s.
+        CorruptPacket: only corrupt packets within ``timeout`` s.
+    """
+    corrupt: list[CorruptPacket] = []
+
+    def match(buf: bytearray) -> T | None:
+        while (item := parse(buf)) is not None:
+            if isinstance(item, CorruptPacket):
+                corrupt.append(item)
+            elif (result := pick(item)) is not None:
+                return result
+        return None
+
+    try:
+        return read_reply(ser, match, timeout, what=what)
+    except NoReply:
+        if corrupt:
+            raise corrupt[-1] from None
+        raise
 
 
 def check_budget(where: str, reads: int, reply_timeout: float, budget: float, callback_timeout: float) -> None:

@@ -7,18 +7,28 @@ so the words live here once. Every check raises ValueError whose message begins
 with ``where`` (e.g. ``"EStop base/estop"``, ``"dynamixel disarm opts"``) and names
 the offending value and the expected form (STYLE: "Unknown options are rejected
 with the expected form in the message").
+
+:func:`begin_disarm` is the first step of every driver's stateless disarm: the
+opts checked as above, then the device opened afresh, each failure returned as
+the ``Failed`` the executor reports (:func:`open_can_for_disarm` for the CAN
+drivers; the serial drivers' is in ``_cmdserial``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
+
+from ..errors import Failed
 
 __all__ = ["reject_unknown", "check_port", "check_baudrate", "check_seconds", "check_bool", "check_int",
-           "check_positive", "check_id_list", "check_can_interface", "RS485", "check_rs485",
-           "rs485_opts"]
+           "check_positive", "check_id_list", "check_can_interface", "can_bus_kwargs", "RS485", "check_rs485",
+           "rs485_opts", "begin_disarm", "open_can_for_disarm"]
+
+P = TypeVar("P")
+H = TypeVar("H")
 
 
 def reject_unknown(given: Iterable[str], expected: Iterable[str], where: str, *,
@@ -113,6 +123,18 @@ def check_can_interface(opts: Mapping[str, Any], where: str) -> tuple[str, str, 
     return opts["interface"], opts["channel"], bitrate
 
 
+def can_bus_kwargs(interface: str, channel: str, bitrate: int | None) -> dict[str, Any]:
+    """The keyword arguments of ``can.Bus`` (and canopen's ``connect``) for a checked interface.
+
+    ``bitrate`` is passed only when given: an interface that sets its own rate (a
+    socketcan link configured by ``ip link``, ``virtual``) is left to it.
+    """
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+    if bitrate is not None:
+        kwargs["bitrate"] = bitrate
+    return kwargs
+
+
 RS485_MODES = ("auto", "kernel", "software")
 RS485_KEYS = ("rts_level_for_tx", "rts_level_for_rx", "delay_before_tx", "delay_before_rx", "mode")
 MAX_RS485_DELAY = 0.1   # s: Linux clamps its RTS delays to 100 ms; a longer turnaround is a mistake
@@ -204,3 +226,55 @@ def _rs485_fields(value: Mapping[str, Any], where: str) -> dict[str, Any]:
 def rs485_opts(settings: RS485 | None) -> dict[str, Any]:
     """``{"rs485": ...}`` for a plan's JSON opts, or nothing when it is off (the opts stay as before)."""
     return {} if settings is None else {"rs485": settings.opts()}
+
+
+def begin_disarm(opts: Any, check: Callable[[Any], P], name: Callable[[P], str], open_device: Callable[[P, str], H],
+                 errors: tuple[type[BaseException], ...], device: str, undone: str) -> tuple[P, str, H] | Failed:
+    """The preamble every stateless disarm shares: check the opts, then open the device afresh.
+
+    A disarm runs on an executor thread or in the guardian and must return, not raise,
+    when it cannot even start, so both failures come back as the ``Failed`` the robot
+    reports: a bad opt as the check's own message, a device that does not open as
+    ``"<name>: cannot open <device>: <error>; <undone>"`` (``undone`` says what was NOT
+    made safe, e.g. ``"servos NOT unloaded"``).
+
+    Args:
+        opts: the registered disarm opts, unchecked.
+        check: the driver's opts check (raises ValueError naming the bad key).
+        name: the checked plan's name in every message (the port and the ids).
+        open_device: opens the plan's device; gets the plan and its name.
+        errors: what ``open_device`` raises for a device that is not there.
+        device: the device's noun in the message (``"port"``, ``"the interface"``).
+        undone: what stays unsafe when the device does not open.
+
+    Returns:
+        ``(plan, name, handle)``, the caller owning the handle; or ``Failed``.
+    """
+    try:
+        plan = check(opts)
+    except ValueError as exc:
+        return Failed(str(exc))
+    what = name(plan)
+    try:
+        handle = open_device(plan, what)
+    except errors as exc:
+        return Failed(f"{what}: cannot open {device}: {exc}; {undone}")
+    return plan, what, handle
+
+
+def open_can_for_disarm(opts: Any, check: Callable[[Any], P], name: Callable[[P], str], open_bus: Callable[[P], H],
+                        undone: str) -> tuple[P, str, H] | Failed:
+    """Check a CAN disarm's opts and open its interface afresh (:func:`begin_disarm`).
+
+    ``open_bus(plan)`` opens the interface (``can.Bus``, a canopen network); an
+    interface python-can does not know, a missing device or a missing optional
+    dependency give ``"<name>: cannot open the interface: <error>; <undone>"``
+    (``undone``: ``"NO motor disarmed"``).
+
+    Returns:
+        ``(plan, name, bus)``, the caller shutting the bus down; or ``Failed``.
+    """
+    import can  # the optional dependency (beambots[can]): imported by the disarm that needs it
+
+    return begin_disarm(opts, check, name, lambda plan, _what: open_bus(plan),
+                        (can.CanError, OSError, ValueError, ImportError), "the interface", undone)

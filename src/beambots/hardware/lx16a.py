@@ -28,11 +28,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import serial
-
 from ..errors import Failed
 from ..robot._components import Actuator, ComponentContext
-from ._cmdserial import PORT_ERRORS, PortController, open_fresh, read_reply
+from ._cmdserial import PORT_ERRORS, PortController, open_for_disarm, read_packet
 from ._motion import guard_target, still_armed
 from ._options import (
     RS485,
@@ -136,24 +134,14 @@ def read_load_state(ser: Any, servo_id: int, timeout: float) -> int:
     params and is skipped. Raises NoReply, or CorruptPacket when only corrupt
     packets arrived.
     """
-    corrupt: list[CorruptPacket] = []
-
-    def match(buf: bytearray) -> int | None:
-        while (item := parse_packet(buf)) is not None:
-            if isinstance(item, CorruptPacket):
-                corrupt.append(item)
-            elif item.id == servo_id and item.instruction == SERVO_LOAD_OR_UNLOAD_READ and len(item.params) == 1:
-                return item.params[0]
+    def pick(item: Packet) -> int | None:
+        if item.id == servo_id and item.instruction == SERVO_LOAD_OR_UNLOAD_READ and len(item.params) == 1:
+            return item.params[0]
         return None
 
     ser.write(load_read_packet(servo_id))
     ser.flush()
-    try:
-        return read_reply(ser, match, timeout, what=f"lx16a id {servo_id}")
-    except NoReply:
-        if corrupt:
-            raise corrupt[-1] from None
-        raise
+    return read_packet(ser, parse_packet, pick, timeout, what=f"lx16a id {servo_id}")
 
 
 # -- the stateless disarm --------------------------------------------------------------
@@ -209,15 +197,10 @@ def disarm_lx16a(opts: Any) -> Failed | None:
     """
     import time
 
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"lx16a bus {plan.port} (ids {plan.ids})"
-    try:
-        ser = open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        return Failed(f"{what}: cannot open port: {exc}; servos NOT unloaded")
+    opened = open_for_disarm(opts, check_opts, lambda p: f"lx16a bus {p.port} (ids {p.ids})", "servos NOT unloaded")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, ser = opened
     silent, corrupt, loaded, late = [], [], [], []
     answered = 0
     try:

@@ -33,11 +33,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import serial
-
 from ..errors import Failed
 from ..robot._components import Actuator, ComponentContext
-from ._cmdserial import PORT_ERRORS, PortController, open_fresh, read_reply
+from ._cmdserial import PORT_ERRORS, PortController, open_for_disarm, read_reply
 from ._motion import guard_target, still_armed
 from ._options import (
     RS485,
@@ -164,15 +162,11 @@ def check_opts(opts: Any, where: str = "maestro disarm opts") -> Plan:
 
 def disarm_maestro(opts: Any) -> Failed | None:
     """Stop the script and every listed channel's pulses on a fresh port; read each position back."""
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"maestro {plan.port} (channels {plan.channels})"
-    try:
-        ser = open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        return Failed(f"{what}: cannot open port: {exc}; pulses NOT stopped")
+    opened = open_for_disarm(opts, check_opts, lambda p: f"maestro {p.port} (channels {p.channels})",
+                             "pulses NOT stopped")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, ser = opened
     p = plan.proto()
     pulsing, unread, late = [], [], []
     silent: int | None = None

@@ -30,12 +30,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import serial
-
 from .._generated import RejectCode
 from ..errors import DriverError, Failed
 from ..robot._components import Actuator, ComponentContext
-from ._cmdserial import PORT_ERRORS, PortController, open_fresh, read_reply
+from ._cmdserial import PORT_ERRORS, PortController, open_for_disarm, read_reply
 from ._motion import MotionRefused, is_armed, still_armed
 from ._options import (
     RS485,
@@ -164,17 +162,16 @@ def check_opts(opts: Any, where: str = "roboclaw disarm opts") -> Plan:
                 rs485=check_rs485(opts.get("rs485"), where, port=port))
 
 
+def _describe(plan: Plan) -> str:
+    return f"roboclaw {plan.port} (addresses {[hex(a) for a in plan.addresses]})"
+
+
 def disarm_roboclaw(opts: Any) -> Failed | None:
     """Duty 0 on both channels of every address, acknowledged, then PWMs read back until 0."""
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"roboclaw {plan.port} (addresses {[hex(a) for a in plan.addresses]})"
-    try:
-        ser = open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        return Failed(f"{what}: cannot open port: {exc}; motors NOT stopped")
+    opened = open_for_disarm(opts, check_opts, _describe, "motors NOT stopped")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, ser = opened
     unacked: list[str] = []
     silent: list[str] = []
     corrupt: list[str] = []

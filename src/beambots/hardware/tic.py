@@ -27,12 +27,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import serial
-
 from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext
-from ._cmdserial import PORT_ERRORS, PortController, open_fresh, read_reply
+from ._cmdserial import PORT_ERRORS, PortController, open_for_disarm, read_reply
 from ._motion import MotionRefused, is_armed, still_armed
 from ._options import (
     RS485,
@@ -149,17 +147,16 @@ def _name(device: int | None) -> str:
     return "tic" if device is None else f"device {device}"
 
 
+def _describe(plan: Plan) -> str:
+    return f"tic {plan.port}" + ("" if plan.devices is None else f" (devices {plan.devices})")
+
+
 def disarm_tic(opts: Any) -> Failed | None:
     """Enter safe start and de-energize every device; read each one's energized flag back."""
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"tic {plan.port}" + ("" if plan.devices is None else f" (devices {plan.devices})")
-    try:
-        ser = open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        return Failed(f"{what}: cannot open port: {exc}; NOT de-energized")
+    opened = open_for_disarm(opts, check_opts, _describe, "NOT de-energized")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, ser = opened
     energized, unread, late, errors = [], [], [], []
     lost: str | None = None       # the device whose reply went missing
     deadline = time.monotonic() + plan.budget

@@ -29,12 +29,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-import serial
-
 from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext
-from ._cmdserial import PORT_ERRORS, PortController, open_fresh, read_reply
+from ._cmdserial import PORT_ERRORS, PortController, open_for_disarm, read_packet
 from ._motion import MotionRefused, is_armed, still_armed
 from ._options import RS485, check_baudrate, check_port, check_rs485, check_seconds, reject_unknown, rs485_opts
 from ._serialbus import CorruptPacket, NoReply
@@ -124,25 +122,11 @@ def parse_values(payload: bytes) -> Values:
 
 
 def read_values(ser: Any, timeout: float) -> Values:
-    corrupt: list[CorruptPacket] = []
-
-    def match(buf: bytearray) -> Values | None:
-        while (item := unframe(buf)) is not None:
-            if isinstance(item, CorruptPacket):
-                corrupt.append(item)
-            elif item[0] == COMM_GET_VALUES:
-                return parse_values(item)
-        return None
-
     ser.reset_input_buffer()
     ser.write(frame(bytes([COMM_GET_VALUES])))
     ser.flush()
-    try:
-        return read_reply(ser, match, timeout, what="vesc COMM_GET_VALUES")
-    except NoReply:
-        if corrupt:
-            raise corrupt[-1] from None
-        raise
+    return read_packet(ser, unframe, lambda payload: parse_values(payload) if payload[0] == COMM_GET_VALUES else None,
+                       timeout, what="vesc COMM_GET_VALUES")
 
 
 @dataclass(frozen=True)
@@ -171,15 +155,10 @@ def check_opts(opts: Any, where: str = "vesc disarm opts") -> Plan:
 
 def disarm_vesc(opts: Any) -> Failed | None:
     """Current 0 (release) on a fresh port, then COMM_GET_VALUES: duty 0 and no motor current."""
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"vesc {plan.port}"
-    try:
-        ser = open_fresh(plan.port, plan.baudrate, plan.reply_timeout, plan.rs485, what=what)
-    except (serial.SerialException, OSError, ValueError) as exc:
-        return Failed(f"{what}: cannot open port: {exc}; motor NOT released")
+    opened = open_for_disarm(opts, check_opts, lambda p: f"vesc {p.port}", "motor NOT released")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, ser = opened
     problem = ""
     values = None
     try:
