@@ -47,7 +47,7 @@ from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
 from ._motion import MotionRefused, is_armed, still_armed
-from ._options import check_seconds, reject_unknown
+from ._options import can_bus_kwargs, check_seconds, open_can_for_disarm, reject_unknown
 
 __all__ = ["MIT_ENTER", "MIT_EXIT", "ODRIVE_SET_AXIS_STATE", "ODRIVE_HEARTBEAT", "AXIS_STATE_IDLE",
            "AXIS_STATE_CLOSED_LOOP", "DAMIAO_DISABLED", "DAMIAO_ENABLED", "PROTOCOLS", "Motor",
@@ -187,18 +187,13 @@ def disarm_can(opts: Any) -> Failed | None:
     """
     import can
 
-    try:
-        interface, channel, bitrate, motors, rt, sense = check_can_opts(opts, "can disarm opts")
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"CAN {interface}:{channel} ({', '.join(m.name() for m in motors)})"
-    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
-    if bitrate is not None:
-        kwargs["bitrate"] = bitrate
-    try:
-        bus = can.Bus(**kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        return Failed(f"{what}: cannot open the interface: {exc}; NO motor disarmed")
+    opened = open_can_for_disarm(
+        opts, lambda o: check_can_opts(o, "can disarm opts"),
+        lambda p: f"CAN {p[0]}:{p[1]} ({', '.join(m.name() for m in p[3])})",
+        lambda p: can.Bus(**can_bus_kwargs(p[0], p[1], p[2])), "NO motor disarmed")
+    if isinstance(opened, Failed):
+        return opened
+    (_, _, _, motors, rt, sense), what, bus = opened
     verdicts: dict[Motor, tuple[str, str]] = {}
     unsent: list[str] = []
     resends = {m: MIT_RESENDS for m in motors if m.protocol == "mit"}
@@ -292,10 +287,7 @@ class CanBus(Controller):
         self._ctx = ctx
         self._lock = threading.Lock()
         ctx.register_disarm(opts)
-        kwargs: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
-        if bitrate is not None:
-            kwargs["bitrate"] = bitrate
-        self._bus = can.Bus(**kwargs)
+        self._bus = can.Bus(**can_bus_kwargs(self.interface, self.channel, bitrate))
 
     def run(self, ctx: ComponentContext) -> None:
         """Hold the bus until stopping (component thread)."""

@@ -46,7 +46,15 @@ from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
 from ._cmdserial import check_budget
 from ._motion import MotionRefused, is_armed, still_armed
-from ._options import check_bool, check_can_interface, check_id_list, check_seconds, reject_unknown
+from ._options import (
+    can_bus_kwargs,
+    check_bool,
+    check_can_interface,
+    check_id_list,
+    check_seconds,
+    open_can_for_disarm,
+    reject_unknown,
+)
 from ._serialbus import NoReply
 
 __all__ = ["CONTROLWORD", "STATUSWORD", "HEARTBEAT_CONSUMER", "CW_DISABLE_VOLTAGE", "CW_QUICK_STOP", "CW_SHUTDOWN",
@@ -136,13 +144,10 @@ def check_opts(opts: Any, where: str = "cia402 disarm opts") -> Plan:
 def _network(plan: Plan) -> Any:
     import canopen
 
-    kwargs: dict[str, Any] = {"interface": plan.interface, "channel": plan.channel}
-    if plan.bitrate is not None:
-        kwargs["bitrate"] = plan.bitrate
     network = canopen.Network()
     # The notifier thread's recv timeout: disconnect() joins it, so it bounds the disarm's tail.
     network.NOTIFIER_CYCLE = 0.01
-    return network.connect(**kwargs)
+    return network.connect(**can_bus_kwargs(plan.interface, plan.channel, plan.bitrate))
 
 
 def _node(network: Any, node_id: int, sdo_timeout: float) -> Any:
@@ -173,15 +178,11 @@ def disarm_cia402(opts: Any) -> Failed | None:
     import canopen
     from canopen.sdo.exceptions import SdoError
 
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"CANopen {plan.interface}:{plan.channel} (nodes {plan.nodes})"
-    try:
-        network = _network(plan)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        return Failed(f"{what}: cannot open the interface: {exc}; NO drive disabled")
+    opened = open_can_for_disarm(opts, check_opts, lambda p: f"CANopen {p.interface}:{p.channel} (nodes {p.nodes})",
+                                 _network, "NO drive disabled")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, network = opened
     silent: list[int] = []
     refused: list[str] = []
     on: list[str] = []

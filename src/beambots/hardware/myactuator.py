@@ -39,7 +39,15 @@ from ..errors import DriverError, Failed
 from ..robot._components import ComponentContext, Controller
 from ._cmdserial import check_budget
 from ._motion import MotionRefused, is_armed, still_armed
-from ._options import check_bool, check_can_interface, check_id_list, check_seconds, reject_unknown
+from ._options import (
+    can_bus_kwargs,
+    check_bool,
+    check_can_interface,
+    check_id_list,
+    check_seconds,
+    open_can_for_disarm,
+    reject_unknown,
+)
 
 __all__ = ["SHUTDOWN", "STOP", "STATUS_1", "STATUS_2", "TORQUE", "COMM_TIMEOUT", "ERROR_NAMES", "command_id",
            "reply_id", "frame", "RMDBus"]
@@ -116,10 +124,7 @@ def check_opts(opts: Any, where: str = "rmd disarm opts") -> Plan:
 def _open(plan: Plan) -> Any:
     import can
 
-    kwargs: dict[str, Any] = {"interface": plan.interface, "channel": plan.channel}
-    if plan.bitrate is not None:
-        kwargs["bitrate"] = plan.bitrate
-    return can.Bus(**kwargs)
+    return can.Bus(**can_bus_kwargs(plan.interface, plan.channel, plan.bitrate))
 
 
 def _collect(bus: Any, want: dict[int, int], timeout: float) -> dict[int, bytes]:
@@ -145,15 +150,11 @@ def disarm_rmd(opts: Any) -> Failed | None:
     """Shutdown (or stop) every motor, then confirm each by its echo and its status."""
     import can
 
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"RMD {plan.interface}:{plan.channel} (ids {plan.ids})"
-    try:
-        bus = _open(plan)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        return Failed(f"{what}: cannot open the interface: {exc}; NO motor disarmed")
+    opened = open_can_for_disarm(opts, check_opts, lambda p: f"RMD {p.interface}:{p.channel} (ids {p.ids})",
+                                 _open, "NO motor disarmed")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, bus = opened
     cmd = MODES[plan.mode]
     unsent: list[str] = []
     try:
