@@ -1,7 +1,8 @@
 """The preamble every stateless disarm shares (``begin_disarm``, ``open_for_disarm``,
 ``open_can_for_disarm``): through each driver's public ``disarm``, bad opts come back as
 the check's own message and a device that does not open as one ``Failed`` naming the
-port (or interface) and saying what was NOT made safe."""
+port (or interface) and saying what was NOT made safe; the CAN drivers' opts carry the
+interface as ``can_bus_kwargs`` builds it."""
 
 from __future__ import annotations
 
@@ -69,3 +70,12 @@ def test_can_opts_with_an_empty_channel_fail_with_the_checks_message_before_any_
     assert isinstance(result, Failed), result
     assert "channel must be a python-can channel name (e.g. 'socketcan', 'can0'), got ''" in result.reason, result
     assert "cannot open" not in result.reason
+
+
+@pytest.mark.parametrize("check, extra", [(cia402.check_opts, {"nodes": [1]}), (myactuator.check_opts, {"ids": [1]})])
+def test_can_disarm_opts_carry_a_bitrate_only_when_one_was_given_and_read_back_the_same(check, extra):
+    with_rate = check({"interface": "socketcan", "channel": "can0", "bitrate": 1_000_000, **extra}).opts()
+    assert with_rate["interface"] == "socketcan" and with_rate["channel"] == "can0"
+    assert with_rate["bitrate"] == 1_000_000
+    assert check(with_rate).opts() == with_rate   # what is registered is what the disarm reads
+    assert "bitrate" not in check({"interface": "virtual", "channel": "x", **extra}).opts()

@@ -126,8 +126,10 @@ def check_can_interface(opts: Mapping[str, Any], where: str) -> tuple[str, str, 
 def can_bus_kwargs(interface: str, channel: str, bitrate: int | None) -> dict[str, Any]:
     """The keyword arguments of ``can.Bus`` (and canopen's ``connect``) for a checked interface.
 
-    ``bitrate`` is passed only when given: an interface that sets its own rate (a
-    socketcan link configured by ``ip link``, ``virtual``) is left to it.
+    Also the interface's part of a CAN driver's registered disarm opts (the same three
+    keys :func:`check_can_interface` reads back). ``bitrate`` is passed only when given:
+    an interface that sets its own rate (a socketcan link configured by ``ip link``,
+    ``virtual``) is left to it.
     """
     kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
     if bitrate is not None:

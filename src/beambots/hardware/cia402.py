@@ -118,12 +118,9 @@ class Plan:
             self.quick_stop_time if self.quick_stop else 0.0)
 
     def opts(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "nodes": list(self.nodes),
-                               "sdo_timeout": self.sdo_timeout, "quick_stop": self.quick_stop,
-                               "quick_stop_time": self.quick_stop_time, "budget": self.budget}
-        if self.bitrate is not None:
-            out["bitrate"] = self.bitrate
-        return out
+        return {**can_bus_kwargs(self.interface, self.channel, self.bitrate), "nodes": list(self.nodes),
+                "sdo_timeout": self.sdo_timeout, "quick_stop": self.quick_stop,
+                "quick_stop_time": self.quick_stop_time, "budget": self.budget}
 
 
 def check_opts(opts: Any, where: str = "cia402 disarm opts") -> Plan:

@@ -100,11 +100,8 @@ class Plan:
     reply_timeout: float
 
     def opts(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "ids": list(self.ids),
-                               "mode": self.mode, "reply_timeout": self.reply_timeout}
-        if self.bitrate is not None:
-            out["bitrate"] = self.bitrate
-        return out
+        return {**can_bus_kwargs(self.interface, self.channel, self.bitrate), "ids": list(self.ids),
+                "mode": self.mode, "reply_timeout": self.reply_timeout}
 
 
 def check_opts(opts: Any, where: str = "rmd disarm opts") -> Plan:
