@@ -3,17 +3,28 @@
 from __future__ import annotations
 
 import collections
-import os
 import re
 import shutil
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import IO
 
 import pytest
+
+# The shared harness (tests/_robot_process.py) is imported as ``tests._robot_process``:
+# the repository's root is on sys.path under pytest, and put there for a script
+# (screenshots.py) that imports this module.
+ROOT = str(Path(__file__).resolve().parents[2])
+if ROOT not in sys.path:
+    sys.path.append(ROOT)
+
+from tests._robot_process import ask_to_quit, reap, runtime, wait_for, wait_ready  # noqa: E402
+from tests._robot_process import environment as shared_environment  # noqa: E402
+
+__all__ = ["CHROMIUM", "CHROMIUM_ARGS", "BEAMBOTS", "Drained", "RobotProcess", "ConsoleProcess", "wait_for",
+           "environment", "runtime", "env", "spawn"]
 
 SCRIPT = Path(__file__).with_name("robot_proc.py")
 # The system's Chromium (Debian's package, installed by .ci/run); Playwright never downloads one.
@@ -69,13 +80,7 @@ class RobotProcess:
         self.proc = subprocess.Popen([sys.executable, str(SCRIPT), *names], env=dict(env, BB_TEST_CONTROL=str(control)),
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.stderr = Drained(self.proc.stderr, "robot " + " ".join(names), keep=self.STDERR_LINES)
-        line = self.proc.stdout.readline()  # wait on the process saying so, not on a sleep
-        if not line.startswith("ready "):
-            self.kill()
-            raise AssertionError(f"robot process did not start: {line!r}\n{self.stderr.text()}")
-        _, pid, sock = line.split()
-        self.pid = int(pid)
-        self.socket = Path(sock)
+        self.pid, self.socket = wait_ready(self.proc, self.stderr.text)
 
     def send(self, line: str) -> None:
         self.proc.stdin.write(line + "\n")
@@ -99,31 +104,18 @@ class RobotProcess:
         if self.proc.poll() is not None:
             self._reap(None)
             return
-        try:
-            self.proc.stdin.write("quit\n")
-            self.proc.stdin.flush()
-        except BrokenPipeError:
-            pass
+        ask_to_quit(self.proc)
         self._reap(60)
 
     def _reap(self, timeout: float | None) -> None:
-        """Wait for the exit, then read stdout to its end (stderr belongs to the drain
-        thread, so not ``communicate``, which would read it as well)."""
+        """Wait for the exit (stderr belongs to the drain thread: :func:`reap`), then join the drain."""
         try:
-            self.proc.stdin.close()
-        except BrokenPipeError:
-            pass
-        try:
-            self.proc.wait(timeout)
+            reap(self.proc, timeout)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.proc.wait()
+            reap(self.proc, None)
             raise AssertionError(f"robot process {self.proc.pid} did not exit within {timeout} s of quit; "
                                  f"its stderr ends:\n{self.stderr.text()}") from None
-        finally:
-            if not self.proc.stdout.closed:  # reaped once already (kill, then the fixture's stop)
-                self.proc.stdout.read()
-                self.proc.stdout.close()
         self.stderr.text()
 
 
@@ -155,41 +147,15 @@ class ConsoleProcess:
         return self.stderr.text()
 
     def _reap(self, timeout: float | None) -> None:
-        # Not communicate: stderr belongs to the drain thread.
-        self.proc.wait(timeout)
-        self.proc.stdout.read()
-        self.proc.stdout.close()
-
-
-def wait_for(predicate, what: str, timeout: float = 30.0, interval: float = 0.02):
-    """Poll ``predicate`` until it returns a truthy value (the condition, not a sleep guess)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(interval)
+        reap(self.proc, timeout)   # not communicate: stderr belongs to the drain thread
 
 
 def environment(runtime: Path) -> dict[str, str]:
-    env = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime))
-    env.pop("BEAMBOTS_JOURNAL", None)
-    env.pop("BEAMBOTS_CONSOLE_PASSWORD", None)
-    return env
+    """A child's environment for ``runtime``: no journal, no console password of the developer's."""
+    return shared_environment(runtime, drop=("BEAMBOTS_CONSOLE_PASSWORD",))
 
 
 # Fixtures shared by tests/console and tests/mcp (each conftest imports them).
-@pytest.fixture
-def runtime(tmp_path, monkeypatch) -> Path:
-    """A private runtime folder, also this test process's (for ``beambots.operator``)."""
-    d = tmp_path / "run"
-    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
-    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
-    return d
-
-
 @pytest.fixture
 def env(runtime) -> dict[str, str]:
     return environment(runtime)

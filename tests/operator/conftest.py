@@ -8,8 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from tests import _robot_process
+from tests._robot_process import reap, wait_ready
 
 SCRIPT = Path(__file__).with_name("robot_process.py")
+runtime = _robot_process.runtime  # the fixture: a private runtime folder
 
 
 class RobotProcess:
@@ -27,14 +30,7 @@ class RobotProcess:
             self.proc = subprocess.Popen([sys.executable, str(SCRIPT), *names],
                                          env=dict(env, OPS_TEST_CONTROL=str(control)), stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=err, text=True)
-        line = self.proc.stdout.readline()  # wait on the process saying so, not on a sleep
-        if not line.startswith("ready "):
-            self.proc.kill()
-            self.proc.communicate()
-            raise AssertionError(f"robot process did not start: {line!r}\n{self.stderr()}")
-        _, pid, sock = line.split()
-        self.pid = int(pid)
-        self.socket = Path(sock)
+        self.pid, self.socket = wait_ready(self.proc, self.stderr)
 
     def fail_disarm(self, on: bool = True) -> None:
         self._flag("fail", on)
@@ -56,17 +52,9 @@ class RobotProcess:
     def stop(self) -> str:
         if self.proc.poll() is not None:
             return ""
-        out, _ = self.proc.communicate(timeout=60)
+        out = reap(self.proc, 60)   # its end of input: the robots stop and it prints "stopped ..."
         assert self.proc.returncode == 0, self.stderr()
         return out
-
-
-@pytest.fixture
-def runtime(tmp_path, monkeypatch) -> Path:
-    d = tmp_path / "run"
-    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
-    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
-    return d
 
 
 @pytest.fixture
@@ -94,4 +82,4 @@ def spawn(tmp_path, runtime):
         finally:
             if p.proc.poll() is None:
                 p.proc.kill()
-            p.proc.communicate()  # reaps it and closes the pipes
+            reap(p.proc, None)  # reaps it and closes the pipes

@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -17,6 +16,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from .._robot_process import ask_to_quit, environment, reap, runtime, wait_for, wait_ready
+
+# Re-exported: the test modules import the fixtures and helpers they use from here.
+__all__ = ["RobotProcess", "raw_request", "connect", "read_answer", "LongPolls", "wait_for", "mcp_session",
+           "runtime", "env", "spawn", "BEAMBOTS"]
 
 SCRIPT = Path(__file__).with_name("authority_robot.py")
 BEAMBOTS = Path(sys.executable).with_name("beambots")
@@ -32,14 +37,7 @@ class RobotProcess:
         with open(log, "wb") as err:
             self.proc = subprocess.Popen([sys.executable, str(SCRIPT), *names], env=env, stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=err, text=True)
-        line = self.proc.stdout.readline()  # wait on the process saying so, not on a sleep
-        if not line.startswith("ready "):
-            self.proc.kill()
-            self.proc.communicate()
-            raise AssertionError(f"robot process did not start: {line!r}\n{log.read_text()}")
-        _, pid, sock = line.split()
-        self.pid = int(pid)
-        self.socket = Path(sock)
+        self.pid, self.socket = wait_ready(self.proc, log.read_text)
 
     def send(self, line: str) -> None:
         assert self.query(line), f"the robot process did not do {line!r}"
@@ -63,16 +61,12 @@ class RobotProcess:
     def stop(self) -> str:
         """Stop it (its robots disarm); returns its log."""
         if self.proc.poll() is None:
+            ask_to_quit(self.proc)
             try:
-                self.proc.stdin.write("quit\n")
-                self.proc.stdin.flush()
-            except BrokenPipeError:
-                pass
-            try:
-                self.proc.communicate(timeout=60)
+                reap(self.proc, 60)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
-                self.proc.communicate()
+                reap(self.proc, None)
         return self.log.read_text(errors="replace")
 
 
@@ -139,18 +133,6 @@ class LongPolls:
             t.join(30)
 
 
-def wait_for(predicate, what: str, timeout: float = 60.0, interval: float = 0.01):
-    """Poll ``predicate`` until it returns a truthy value (the condition, not a sleep guess)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(interval)
-
-
 def mcp_session(env: dict[str, str], *args: str, calls):
     """Start ``beambots mcp ARGS`` under the mcp SDK's stdio client; run ``calls(client)``."""
     from mcp import Client, StdioServerParameters
@@ -169,19 +151,8 @@ def mcp_session(env: dict[str, str], *args: str, calls):
 
 
 @pytest.fixture
-def runtime(tmp_path, monkeypatch) -> Path:
-    """A private runtime folder, also this test process's (for ``beambots.operator``)."""
-    d = tmp_path / "run"
-    monkeypatch.setenv("BEAMBOTS_RUNTIME_DIR", str(d))
-    monkeypatch.delenv("BEAMBOTS_JOURNAL", raising=False)
-    return d
-
-
-@pytest.fixture
 def env(runtime) -> dict[str, str]:
-    e = dict(os.environ, BEAMBOTS_RUNTIME_DIR=str(runtime))
-    e.pop("BEAMBOTS_JOURNAL", None)
-    return e
+    return environment(runtime)
 
 
 @pytest.fixture
