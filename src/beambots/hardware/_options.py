@@ -10,8 +10,8 @@ with the expected form in the message").
 
 :func:`begin_disarm` is the first step of every driver's stateless disarm: the
 opts checked as above, then the device opened afresh, each failure returned as
-the ``Failed`` the executor reports (:func:`open_can_for_disarm` for the CAN
-drivers; the serial drivers' is in ``_cmdserial``).
+the ``Failed`` the executor reports (the serial drivers begin with
+``_cmdserial.open_for_disarm``, the CAN drivers with ``_canbus.open_can_for_disarm``).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from typing import Any, TypeVar
 from ..errors import Failed
 
 __all__ = ["reject_unknown", "check_port", "check_baudrate", "check_seconds", "check_bool", "check_int",
-           "check_positive", "check_id_list", "check_can_interface", "can_bus_kwargs", "RS485", "check_rs485",
-           "rs485_opts", "begin_disarm", "open_can_for_disarm"]
+           "check_positive", "check_id_list", "check_can_interface", "RS485", "check_rs485", "rs485_opts",
+           "begin_disarm"]
 
 P = TypeVar("P")
 H = TypeVar("H")
@@ -121,20 +121,6 @@ def check_can_interface(opts: Mapping[str, Any], where: str) -> tuple[str, str, 
     if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0):
         raise ValueError(f"{where}: bitrate must be a positive int, got {bitrate!r}")
     return opts["interface"], opts["channel"], bitrate
-
-
-def can_bus_kwargs(interface: str, channel: str, bitrate: int | None) -> dict[str, Any]:
-    """The keyword arguments of ``can.Bus`` (and canopen's ``connect``) for a checked interface.
-
-    Also the interface's part of a CAN driver's registered disarm opts (the same three
-    keys :func:`check_can_interface` reads back). ``bitrate`` is passed only when given:
-    an interface that sets its own rate (a socketcan link configured by ``ip link``,
-    ``virtual``) is left to it.
-    """
-    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
-    if bitrate is not None:
-        kwargs["bitrate"] = bitrate
-    return kwargs
 
 
 RS485_MODES = ("auto", "kernel", "software")
@@ -263,20 +249,3 @@ def begin_disarm(opts: Any, check: Callable[[Any], P], name: Callable[[P], str],
         return Failed(f"{what}: cannot open {device}: {exc}; {undone}")
     return plan, what, handle
 
-
-def open_can_for_disarm(opts: Any, check: Callable[[Any], P], name: Callable[[P], str], open_bus: Callable[[P], H],
-                        undone: str) -> tuple[P, str, H] | Failed:
-    """Check a CAN disarm's opts and open its interface afresh (:func:`begin_disarm`).
-
-    ``open_bus(plan)`` opens the interface (``can.Bus``, a canopen network); an
-    interface python-can does not know, a missing device or a missing optional
-    dependency give ``"<name>: cannot open the interface: <error>; <undone>"``
-    (``undone``: ``"NO motor disarmed"``).
-
-    Returns:
-        ``(plan, name, bus)``, the caller shutting the bus down; or ``Failed``.
-    """
-    import can  # the optional dependency (beambots[can]): imported by the disarm that needs it
-
-    return begin_disarm(opts, check, name, lambda plan, _what: open_bus(plan),
-                        (can.CanError, OSError, ValueError, ImportError), "the interface", undone)

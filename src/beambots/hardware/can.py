@@ -46,8 +46,9 @@ from typing import Any, ClassVar, cast
 from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
+from ._canbus import can_bus_kwargs, open_can_for_disarm
 from ._motion import MotionRefused, is_armed, still_armed
-from ._options import can_bus_kwargs, check_seconds, open_can_for_disarm, reject_unknown
+from ._options import check_seconds, reject_unknown
 
 __all__ = ["MIT_ENTER", "MIT_EXIT", "ODRIVE_SET_AXIS_STATE", "ODRIVE_HEARTBEAT", "AXIS_STATE_IDLE",
            "AXIS_STATE_CLOSED_LOOP", "DAMIAO_DISABLED", "DAMIAO_ENABLED", "PROTOCOLS", "Motor",

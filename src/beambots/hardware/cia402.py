@@ -44,17 +44,10 @@ from typing import Any, ClassVar
 from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
+from ._canbus import can_bus_kwargs, open_can_for_disarm
 from ._cmdserial import check_budget
 from ._motion import MotionRefused, is_armed, still_armed
-from ._options import (
-    can_bus_kwargs,
-    check_bool,
-    check_can_interface,
-    check_id_list,
-    check_seconds,
-    open_can_for_disarm,
-    reject_unknown,
-)
+from ._options import check_bool, check_can_interface, check_id_list, check_seconds, reject_unknown
 from ._serialbus import NoReply
 
 __all__ = ["CONTROLWORD", "STATUSWORD", "HEARTBEAT_CONSUMER", "CW_DISABLE_VOLTAGE", "CW_QUICK_STOP", "CW_SHUTDOWN",
