@@ -7,18 +7,28 @@ so the words live here once. Every check raises ValueError whose message begins
 with ``where`` (e.g. ``"EStop base/estop"``, ``"dynamixel disarm opts"``) and names
 the offending value and the expected form (STYLE: "Unknown options are rejected
 with the expected form in the message").
+
+:func:`begin_disarm` is the first step of every driver's stateless disarm: the
+opts checked as above, then the device opened afresh, each failure returned as
+the ``Failed`` the executor reports (the serial drivers begin with
+``_cmdserial.open_for_disarm``, the CAN drivers with ``_canbus.open_can_for_disarm``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
+
+from ..errors import Failed
 
 __all__ = ["reject_unknown", "check_port", "check_baudrate", "check_seconds", "check_bool", "check_int",
-           "check_positive", "check_id_list", "check_can_interface", "RS485", "check_rs485",
-           "rs485_opts"]
+           "check_positive", "check_id_list", "check_can_interface", "RS485", "check_rs485", "rs485_opts",
+           "begin_disarm"]
+
+P = TypeVar("P")
+H = TypeVar("H")
 
 
 def reject_unknown(given: Iterable[str], expected: Iterable[str], where: str, *,
@@ -204,3 +214,38 @@ def _rs485_fields(value: Mapping[str, Any], where: str) -> dict[str, Any]:
 def rs485_opts(settings: RS485 | None) -> dict[str, Any]:
     """``{"rs485": ...}`` for a plan's JSON opts, or nothing when it is off (the opts stay as before)."""
     return {} if settings is None else {"rs485": settings.opts()}
+
+
+def begin_disarm(opts: Any, check: Callable[[Any], P], name: Callable[[P], str], open_device: Callable[[P, str], H],
+                 errors: tuple[type[BaseException], ...], device: str, undone: str) -> tuple[P, str, H] | Failed:
+    """The preamble every stateless disarm shares: check the opts, then open the device afresh.
+
+    A disarm runs on an executor thread or in the guardian and must return, not raise,
+    when it cannot even start, so both failures come back as the ``Failed`` the robot
+    reports: a bad opt as the check's own message, a device that does not open as
+    ``"<name>: cannot open <device>: <error>; <undone>"`` (``undone`` says what was NOT
+    made safe, e.g. ``"servos NOT unloaded"``).
+
+    Args:
+        opts: the registered disarm opts, unchecked.
+        check: the driver's opts check (raises ValueError naming the bad key).
+        name: the checked plan's name in every message (the port and the ids).
+        open_device: opens the plan's device; gets the plan and its name.
+        errors: what ``open_device`` raises for a device that is not there.
+        device: the device's noun in the message (``"port"``, ``"the interface"``).
+        undone: what stays unsafe when the device does not open.
+
+    Returns:
+        ``(plan, name, handle)``, the caller owning the handle; or ``Failed``.
+    """
+    try:
+        plan = check(opts)
+    except ValueError as exc:
+        return Failed(str(exc))
+    what = name(plan)
+    try:
+        handle = open_device(plan, what)
+    except errors as exc:
+        return Failed(f"{what}: cannot open {device}: {exc}; {undone}")
+    return plan, what, handle
+

@@ -44,6 +44,7 @@ from typing import Any, ClassVar
 from .._generated import RejectCode
 from ..errors import Failed
 from ..robot._components import ComponentContext, Controller
+from ._canbus import can_bus_kwargs, open_can_for_disarm
 from ._cmdserial import check_budget
 from ._motion import MotionRefused, is_armed, still_armed
 from ._options import check_bool, check_can_interface, check_id_list, check_seconds, reject_unknown
@@ -110,12 +111,9 @@ class Plan:
             self.quick_stop_time if self.quick_stop else 0.0)
 
     def opts(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "nodes": list(self.nodes),
-                               "sdo_timeout": self.sdo_timeout, "quick_stop": self.quick_stop,
-                               "quick_stop_time": self.quick_stop_time, "budget": self.budget}
-        if self.bitrate is not None:
-            out["bitrate"] = self.bitrate
-        return out
+        return {**can_bus_kwargs(self.interface, self.channel, self.bitrate), "nodes": list(self.nodes),
+                "sdo_timeout": self.sdo_timeout, "quick_stop": self.quick_stop,
+                "quick_stop_time": self.quick_stop_time, "budget": self.budget}
 
 
 def check_opts(opts: Any, where: str = "cia402 disarm opts") -> Plan:
@@ -136,13 +134,10 @@ def check_opts(opts: Any, where: str = "cia402 disarm opts") -> Plan:
 def _network(plan: Plan) -> Any:
     import canopen
 
-    kwargs: dict[str, Any] = {"interface": plan.interface, "channel": plan.channel}
-    if plan.bitrate is not None:
-        kwargs["bitrate"] = plan.bitrate
     network = canopen.Network()
     # The notifier thread's recv timeout: disconnect() joins it, so it bounds the disarm's tail.
     network.NOTIFIER_CYCLE = 0.01
-    return network.connect(**kwargs)
+    return network.connect(**can_bus_kwargs(plan.interface, plan.channel, plan.bitrate))
 
 
 def _node(network: Any, node_id: int, sdo_timeout: float) -> Any:
@@ -173,15 +168,11 @@ def disarm_cia402(opts: Any) -> Failed | None:
     import canopen
     from canopen.sdo.exceptions import SdoError
 
-    try:
-        plan = check_opts(opts)
-    except ValueError as exc:
-        return Failed(str(exc))
-    what = f"CANopen {plan.interface}:{plan.channel} (nodes {plan.nodes})"
-    try:
-        network = _network(plan)
-    except (can.CanError, OSError, ValueError, ImportError) as exc:
-        return Failed(f"{what}: cannot open the interface: {exc}; NO drive disabled")
+    opened = open_can_for_disarm(opts, check_opts, lambda p: f"CANopen {p.interface}:{p.channel} (nodes {p.nodes})",
+                                 _network, "NO drive disabled")
+    if isinstance(opened, Failed):
+        return opened
+    plan, what, network = opened
     silent: list[int] = []
     refused: list[str] = []
     on: list[str] = []
