@@ -27,7 +27,7 @@ from .._generated import (
     RejectCode,
     SafetyState,
 )
-from ..errors import CommandRejected, DefinitionError, SafetyError
+from ..errors import CommandRejected, DefinitionError, DisarmFailed, SafetyError
 from ..pubsub import PubSub, Transition
 from ..supervision import Supervisor
 from . import _services
@@ -200,18 +200,22 @@ class Robot(ComponentTree, CommandRouting):
                          timeout: float | None = None) -> None:
         """Disarm now, directly (no command routing): for e-stops and watchdogs.
 
-        Does nothing when the robot is not armed. Runs on the caller's thread.
+        Does nothing when the robot is safe and no arm is under way; an arm in flight
+        is waited for and then disarmed (``SafetyController.disarm_if_live``). Runs on
+        the caller's thread; logged once the disarm has run, so the log line does not
+        stand between the e-stop and the first callback.
+
+        Raises:
+            DisarmFailed: a callback failed, raised or timed out; the robot is in error.
         """
-        if self.safety_controller.state(self.name) not in OPERATIONAL_STATES:
-            return
-        log.warning("robot %r: emergency disarm (%s) %s", self.name, cause, reason or "")
         try:
-            self.safety_controller.flip_disarm(self.name, timeout=timeout, cause=cause)
-        except SafetyError as exc:
-            # Another request got there first (or escalated meanwhile): the robot is
-            # already leaving armed, which is all an emergency disarm asks for.
-            if exc.code not in _safety.DISARM_SUPERSEDED | {RejectCode.IN_ERROR}:
-                raise
+            report = self.safety_controller.disarm_if_live(self.name, timeout=timeout, cause=cause)
+        except DisarmFailed:
+            log.warning("robot %r: emergency disarm (%s) %s: a callback failed, the robot is in error",
+                        self.name, cause, reason or "")
+            raise
+        if report is not None:
+            log.warning("robot %r: emergency disarm (%s) %s", self.name, cause, reason or "")
 
     # ---------------------------------------------------------------- commands
     @property

@@ -531,13 +531,50 @@ class SafetyController:
     def flip_disarm(self, robot: RobotRef, timeout: float | None = None, *,
                     cause: str = "command") -> DisarmReport:
         """Run the disarm directly, bypassing routing (the same flip as a disarm
-        command's ``ctx.safety.disarm()``; ``Robot.emergency_disarm`` uses it).
+        command's ``ctx.safety.disarm()``).
 
         Blocks until every callback returned or its timeout passed. Another request
         for the robot meanwhile is answered at once (``already_disarming``).
         """
         rec = self._rec(robot)
         return self._disarm(rec, self._timeout(rec, timeout), _check_cause(cause))
+
+    def disarm_if_live(self, robot: RobotRef, timeout: float | None = None, *,
+                       cause: str) -> DisarmReport | None:
+        """Disarm directly unless the robot is safe and no arm is under way: the
+        e-stop's and the watchdog's disarm (``Robot.emergency_disarm``).
+
+        An arm in flight counts as live. Its commit re-checks the gates and assigns
+        ``armed`` under the robot's write lock, so an e-stop that read ``disarmed``
+        just before that assignment, and returned, would leave the robot armed under
+        its own hold. The caller's refusal (a hold, a gate) is in place before this
+        call, so an arm that reserves after the read of ``arming`` is refused at its
+        commit; one already reserved is waited for here (its commit holds the lock
+        the disarm decides under) and then disarmed. ``arming`` is read before the
+        state for the same reason: an arm that ends between the two reads has
+        already assigned ``armed``, which the state read then sees.
+
+        Returns:
+            The report of the disarm this call ran, or None when there was nothing to
+            do (safe, or another request was already making the robot safe).
+
+        Raises:
+            DisarmFailed: a callback failed, raised or timed out; robot is in error.
+        """
+        rec = self._rec(robot)
+        cause = _check_cause(cause)
+        in_flight = rec.arming
+        if not in_flight and rec.state not in OPERATIONAL_STATES:
+            return None
+        try:
+            return self._disarm(rec, self._timeout(rec, timeout), cause)
+        except SafetyError as exc:
+            # Already safe (the arm was refused), already being made safe, or an
+            # escalation decided error meanwhile: the robot is leaving armed, which is
+            # all an emergency disarm asks for.
+            if exc.code in _routing.DISARM_SUPERSEDED or exc.code is RejectCode.IN_ERROR:
+                return None
+            raise
 
     def force_disarm(self, robot: RobotRef, *, operator: str | None = None, reason: str | None = None,
                      cause: str = "api") -> None:
