@@ -266,3 +266,42 @@ def test_robot_start_and_stop_enrol_and_withdraw(runtime):
         ctl.shutdown()
     assert robot not in operator.enrolled()
     assert not path.exists()
+
+
+def test_disarm_of_every_robot_disarms_them_all_when_no_thread_can_be_started(runtime, monkeypatch):
+    """``disarm`` without a robot runs one thread per robot; a process out of threads
+    (``Thread.start`` raising) still disarms every robot, on the request's thread, and
+    answers for each, instead of stopping at the first robot it could not start."""
+    import threading
+
+    from beambots import Robot, SafetyController, safety
+
+    class Bare(Robot):
+        pass
+
+    real_start = threading.Thread.start
+
+    def start(self: threading.Thread) -> None:
+        if self.name.startswith("beambots-operator-disarm:"):
+            raise RuntimeError("can't start new thread")
+        real_start(self)
+
+    ctl = SafetyController(install_shutdown_hooks=False)
+    robots = [Bare.start(safety_controller=ctl, name=n) for n in ("one", "two")]
+    try:
+        for r in robots:
+            safety.arm(r)
+        path = operator.enroll(robots[0])
+        operator.enroll(robots[1])
+        monkeypatch.setattr(threading.Thread, "start", start)
+        resp = operator.request(path, {"op": "disarm"})
+        monkeypatch.undo()
+        assert resp["ok"] is True, resp
+        assert sorted(a["name"] for a in resp["robots"]) == ["one", "two"]
+        assert [safety.state(r).value for r in robots] == ["disarmed", "disarmed"]
+    finally:
+        monkeypatch.undo()
+        for r in robots:
+            r.stop()
+            operator.withdraw(r)
+        ctl.shutdown()

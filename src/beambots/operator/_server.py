@@ -569,10 +569,19 @@ class _Server:
                 return
             answers[id(r)] = self._act(r, Op.DISARM, {"op": Op.DISARM}, caller, uid)
 
-        threads = [threading.Thread(target=one, args=(r,), name=f"beambots-operator-disarm:{r.name}", daemon=True)
-                   for r in robots]
-        for t in threads:
-            t.start()
+        threads = []
+        for r in robots:
+            t = threading.Thread(target=one, args=(r,), name=f"beambots-operator-disarm:{r.name}", daemon=True)
+            try:
+                t.start()
+            except RuntimeError:
+                # No thread to be had (the process is out of them): disarm this robot
+                # here, after the ones already started, rather than not at all and
+                # with no answer for any of them.
+                log.error("operator: no thread to disarm robot %r; disarming it on the request's thread", r.name)
+                one(r)
+                continue
+            threads.append(t)
         for t in threads:
             t.join()
         out = [{"name": r.name, **answers.get(id(r), error_response("internal", "no answer (logged)"))}
