@@ -9,6 +9,15 @@ Threads (each owned and joined by :meth:`FleetLink.close`):
   for the link thread): paho's thread never waits for a disarm, so a slow or hung
   disarm callback cannot stall its keepalive, its acknowledgements or the next
   message (a release, a newer e-stop).
+
+  No paho callback takes a lock of ours, nor waits for anything: they set attributes
+  and put on :class:`queue.SimpleQueue` (unbounded, its put never blocks). paho runs
+  some callbacks under its own mutexes (``on_publish`` under ``_out_message_mutex``,
+  which ``Client.publish`` of a QoS 1 message takes too), so a callback that took a
+  lock held around a paho call would deadlock the two threads: paho's would read
+  nothing more (no e-stop, no keepalive) and the link thread would never run the
+  deadman again. Holding ``_publish_lock`` (or ``_lock``) while calling paho is
+  therefore safe, and the rule is on the callbacks' side: keep them lock-free.
 * ``beambots-fleet:<robot>:estop``: parked on a queue, it runs each e-stop's disarm
   the moment the hold is set; it does nothing else, so it is never busy with a
   publish when an e-stop arrives (a disarm never waits on a publish).
@@ -136,8 +145,11 @@ class FleetLink:
         self._arm_revoked = False
         self._connected = threading.Event()
         self._online = threading.Event()  # the broker acknowledged our ONLINE
-        self._online_lock = threading.Lock()
+        # The mid of this connection's ONLINE, and whether its PUBACK is awaited: the
+        # link thread writes both, paho's on_publish only reads the second (no lock, see
+        # the module docstring), and the link thread compares the mid it is handed.
         self._online_mid: int | None = None
+        self._online_pending = False
         self._connected_since: str | None = None
         self._down_since: float | None = clock()  # not connected yet counts as down
         # When the current connection came up; it resets the deadman clock (clears
@@ -296,9 +308,12 @@ class FleetLink:
         self._events.put(("disconnected", reason_text(reason)))
 
     def _on_publish(self, client: Any, userdata: Any, mid: int, reason: Any, properties: Any) -> None:
-        with self._online_lock:
-            if mid == self._online_mid and self._connected.is_set():
-                self._online.set()
+        # paho calls this holding its _out_message_mutex, which the link thread's
+        # publish needs: hand the mid to the link thread, take no lock (module docstring).
+        # _online_pending is set before the ONLINE is published, so its PUBACK is never
+        # missed; while nothing is pending, a state's publish wakes nobody.
+        if self._online_pending:
+            self._events.put(("published", mid))
 
     def _on_message(self, client: Any, userdata: Any, msg: Any) -> None:
         if msg.topic != self.topics.estop:
@@ -475,14 +490,16 @@ class FleetLink:
                 self.connects += 1
                 self._connected_since = m.timestamp()
             self._connected.set()
-            with self._online_lock:
-                # "Online" once the broker acknowledged our ONLINE (on_publish, paho's
-                # thread); this thread never waits for it.
-                info = self._client.publish(self._t["connection"], m.encode(m.connection(
-                    self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
-                self._online_mid = info.mid
-                if info.rc == 0 and info.is_published():  # is_published raises once the link dropped again
-                    self._online.set()
+            # "Online" once the broker acknowledged our ONLINE: its PUBACK comes back
+            # through on_publish as a "published" event, handled on this thread after
+            # _online_mid is set below (events are in order), so no lock is needed and
+            # none is held while paho publishes. This thread never waits for it.
+            self._online_pending = True
+            info = self._client.publish(self._t["connection"], m.encode(m.connection(
+                self._headers.take("connection"), m.ONLINE)), qos=1, retain=True)
+            self._online_mid = info.mid
+            if info.rc == 0 and info.is_published():  # is_published raises once the link dropped again
+                self._set_online()
             log.info("robot %s: fleet link up (%s)", self.robot.name, self.fleet.address)
             return True
         if kind == "disconnected":
@@ -501,6 +518,10 @@ class FleetLink:
                                 "counts it as down since %.3f s ago", self.robot.name, self._clock() - up,
                                 self.fleet.uptime_needed, self._clock() - self._down_since)
             return False
+        if kind == "published":
+            if arg == self._online_mid and self._connected.is_set():
+                self._set_online()
+            return False
         if kind == "actions":
             payload, retained = arg
             return self._handle_actions(payload, retained)
@@ -514,6 +535,10 @@ class FleetLink:
             self._publish_factsheet()
             return False
         return kind == "publish"
+
+    def _set_online(self) -> None:
+        self._online_pending = False
+        self._online.set()
 
     # ------------------------------------------------------------- deadman
     def _deadman_due(self) -> float | None:
@@ -539,7 +564,20 @@ class FleetLink:
 
     def _check_deadman(self) -> None:
         """Armed and cut off for ``deadman`` seconds: disarm. Runs after every event, so
-        an arm while the link is still down past the deadman is undone at once too."""
+        an arm while the link is still down past the deadman is undone at once too.
+
+        Runs on the link thread, which also publishes: what keeps a publish from holding
+        the deadman off is that it cannot wait on paho's thread. The link thread calls
+        paho only through ``Client.publish``; with paho's own thread running
+        (``loop_start``), publish queues the packet and wakes that thread through a
+        non-blocking socket pair, never writing the broker's socket itself, and the only
+        paho mutexes it takes (``_mid_generate_mutex``, ``_out_message_mutex`` for QoS 1)
+        are held by paho's thread around non-blocking work and our callbacks, which take
+        no lock and never block (module docstring). A dead or frozen broker therefore
+        makes a publish fail or queue, never wait, and the next wake-up (at the latest
+        when the deadman is due, see _run) runs this check. A link thread that dies
+        disarms on its way out (_loop).
+        """
         due = self._deadman_due()
         if due is None or self._clock() < due or self._deadman_running:
             return
