@@ -131,7 +131,9 @@ class FleetLink:
         self._publish_lock = threading.Lock()  # builds and sends one state message at a time
         self._last_content: _Content | None = None  # what the last state message said
         self._hold: dict[str, Any] | None = None
-        self._hold_stamp: datetime | None = None  # header timestamp of the e-stop message that holds us
+        # The newest header timestamp of the e-stops received while the hold is in place:
+        # what a release must be after (docs/fleet.md, "The fleet e-stop").
+        self._hold_stamp: datetime | None = None
         self._actions: collections.OrderedDict[str, m.ActionRecord] = collections.OrderedDict()
         self._seen: collections.OrderedDict[str, None] = collections.OrderedDict()
         self._hw_errors: collections.deque[dict[str, Any]] = collections.deque(maxlen=KEEP_ERRORS)
@@ -340,11 +342,18 @@ class FleetLink:
             return
         good = [a for a in actions if a.error is None]
         last = good[-1] if good else None  # one message says one thing: its last valid action wins
+        stamp = m.parse_timestamp(header["timestamp"])
         if last is not None and last.action_type == m.FLEET_ESTOP:
             hold = {"operator": last.parameters["operator"], "reason": str(last.parameters.get("reason", "")),
                     "actionId": last.action_id, "since": m.timestamp()}
-            self._hold = hold
-            self._hold_stamp = m.parse_timestamp(header["timestamp"])
+            held = self._hold_stamp if self._hold is not None else None
+            self._hold = hold  # who and why: the e-stop received last (each one re-asserts the hold)
+            # The newest stamp, never the last received: an older e-stop delivered late
+            # (paho re-sends a QoS 1 publish with its original payload once its
+            # sender's link is back; a replay) holds too, but must not lower the bar a
+            # release has to clear below the newer e-stop already holding the robot.
+            if held is None or (stamp is not None and stamp > held):
+                self._hold_stamp = stamp
             self.estop_held_ns = time.monotonic_ns()
             # The disarm request first: the hold above already refuses every arm, and
             # the e-stop thread starts the disarm while this thread goes back to the
@@ -357,14 +366,14 @@ class FleetLink:
                 self._events.put(("message_error", (f"fleet e-stop action refused: {a.error[1]}", a.action_id)))
         if last is None or last.action_type == m.FLEET_ESTOP:
             return
-        stamp = m.parse_timestamp(header["timestamp"])
         held = self._hold_stamp
-        if self._hold is not None and held is not None and (stamp is None or stamp < held):
+        if self._hold is not None and held is not None and (stamp is None or stamp <= held):
             # An older release (a replay, or one that crossed a newer e-stop) must not
-            # lift a newer hold; nor may one whose age cannot be read. Fail safe: held.
+            # lift a newer hold; nor may one whose age cannot be read, nor one of the
+            # same millisecond (which came first cannot be told). Fail safe: held.
             self._events.put(("message_error", (
                 f"fleet release {last.action_id!r} refused: its timestamp {header['timestamp']!r} is not "
-                f"after that of the e-stop holding this robot ({held.isoformat()})", last.action_id)))
+                f"after that of the newest e-stop holding this robot ({held.isoformat()})", last.action_id)))
             return
         was, self._hold, self._hold_stamp = self._hold, None, None
         if was is not None:
