@@ -16,8 +16,8 @@ Threads (each owned and joined by :meth:`FleetLink.close`):
   which ``Client.publish`` of a QoS 1 message takes too), so a callback that took a
   lock held around a paho call would deadlock the two threads: paho's would read
   nothing more (no e-stop, no keepalive) and the link thread would never run the
-  deadman again. Holding ``_publish_lock`` (or ``_lock``) while calling paho is
-  therefore safe, and the rule is on the callbacks' side: keep them lock-free.
+  deadman again. Holding ``_publish_lock`` around a publish is therefore safe, and
+  the rule is on the callbacks' side: keep them lock-free.
 * ``beambots-fleet:<robot>:estop``: parked on a queue, it runs each e-stop's disarm
   the moment the hold is set; it does nothing else, so it is never busy with a
   publish when an e-stop arrives (a disarm never waits on a publish).
