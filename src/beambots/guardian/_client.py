@@ -48,7 +48,7 @@ from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
 from ._health import HEALTH_TOPIC, GuardianHealth
 from ._proxy import JournalProxy
-from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, _RunnerConn
+from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, Unanswered, _RunnerConn
 from ._spawn import start_guardian as _start_guardian
 
 __all__ = ["GuardianClient", "GuardianRunner", "JournalProxy", "GuardianHealth", "HEALTH_TOPIC", "ACK_SECONDS",
@@ -615,9 +615,20 @@ class GuardianClient:
 
     def _receive(self, conn: _RunnerConn, msg: dict[str, Any], expect: frozenset[str], timeout: float,
                  ack_within: float | None, start: float) -> dict[str, Any]:
-        """Read the answer to ``msg`` sent on ``conn``; the connection goes back to the pool."""
+        """Read the answer to ``msg`` sent on ``conn``; the connection goes back to the pool.
+
+        Raises:
+            Unanswered: a disarm (``ack_within`` given) past its deadline; the connection
+                is NOT closed: the caller kills the guardian, then reads what it left
+                there, then closes it (:meth:`GuardianRunner._after_deadline`).
+        """
         try:
             reply = conn.receive(msg, expect, timeout, ack_within, start)
+        except TimeoutError as exc:
+            if ack_within is None:
+                conn.close()
+                raise
+            raise Unanswered(str(exc), conn, msg) from None
         except BaseException:
             conn.close()  # a half-read answer would confuse the next request
             raise

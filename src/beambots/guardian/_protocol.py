@@ -358,3 +358,9 @@ class LineReader:
             if not data:
                 return None
             self._buf += data
+
+    def take_buffered(self) -> bytes:
+        """What was received but not returned as a line yet (the buffer is emptied)."""
+        data = bytes(self._buf)
+        self._buf.clear()
+        return data

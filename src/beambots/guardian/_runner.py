@@ -42,13 +42,21 @@ FALLBACK_WARM = 16  # in-process workers parked for a run after a lost guardian
 # exists to avoid. libc send() through ctypes.PyDLL keeps the GIL (PyDLL does not
 # release it), and with MSG_DONTWAIT it cannot block: a short request fits in the
 # socket buffer; anything left over goes through sock.sendall.
+# The same for reading what a killed guardian left in its runner socket: libc recv()
+# with MSG_DONTWAIT, so the hung-guardian path releases the GIL no more than before.
 try:
-    _libc_send: Any = ctypes.PyDLL(None, use_errno=True).send
+    _libc = ctypes.PyDLL(None, use_errno=True)
+    _libc_send: Any = _libc.send
     _libc_send.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t, ctypes.c_int)
     _libc_send.restype = ctypes.c_ssize_t
+    _libc_recv: Any = _libc.recv
+    _libc_recv.argtypes = (ctypes.c_int, ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+    _libc_recv.restype = ctypes.c_ssize_t
 except (OSError, AttributeError):  # pragma: no cover -- not glibc/musl: the plain path still works
-    _libc_send = None
+    _libc_send = _libc_recv = None
 _SEND_FLAGS = getattr(socket, "MSG_DONTWAIT", 0) | getattr(socket, "MSG_NOSIGNAL", 0)
+_RECV_FLAGS = getattr(socket, "MSG_DONTWAIT", 0)
+_RECV_CHUNK = 65536
 
 
 def _send_holding_gil(sock: socket.socket, data: bytes) -> None:
@@ -58,6 +66,34 @@ def _send_holding_gil(sock: socket.socket, data: bytes) -> None:
             return
         data = data[max(n, 0):]
     sock.sendall(data)
+
+
+def _recv_ready(sock: socket.socket) -> bytes:
+    """One read of what is in ``sock`` now, never waiting: b"" at the end of the stream
+    and also when nothing is there (the caller stops reading either way)."""
+    if _libc_recv is not None:  # pragma: no branch -- None only without glibc/musl (above)
+        buf = ctypes.create_string_buffer(_RECV_CHUNK)
+        n = _libc_recv(sock.fileno(), buf, _RECV_CHUNK, _RECV_FLAGS)
+        return buf.raw[:n] if n > 0 else b""
+    sock.setblocking(False)  # pragma: no cover -- the plain path, without glibc/musl
+    try:  # pragma: no cover
+        return sock.recv(_RECV_CHUNK)
+    except OSError:  # pragma: no cover -- BlockingIOError: nothing there
+        return b""
+
+
+class Unanswered(TimeoutError):
+    """A disarm request missed its deadline (not accepted, or not answered, in time).
+
+    Its connection is handed over still open: once the guardian is killed and reaped,
+    what it sent before it died is still readable (:meth:`_RunnerConn.leftover`), and
+    is what tells whether any callback ran there.
+    """
+
+    def __init__(self, text: str, conn: _RunnerConn, msg: dict[str, Any]) -> None:
+        super().__init__(text)
+        self.conn = conn
+        self.msg = msg
 
 
 def _timeval(seconds: float) -> bytes:
@@ -74,6 +110,7 @@ class _RunnerConn:
         sock.settimeout(None)
         self.sock = sock
         self.reader = P.LineReader(sock)
+        self.accepted = False  # the request in flight has been acknowledged (its callbacks may run)
 
     def request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float,
                 ack_within: float | None = None) -> dict[str, Any]:
@@ -97,9 +134,40 @@ class _RunnerConn:
     def receive(self, msg: dict[str, Any], expect: frozenset[str], timeout: float, ack_within: float | None,
                 start: float) -> dict[str, Any]:
         """The answer to ``msg`` sent at ``start`` (after its ``accepted``, with ``ack_within``)."""
+        self.accepted = False
         if ack_within is not None:
             self._read(msg, frozenset({P.Msg.ACCEPTED}), start + ack_within, "accept")
+            self.accepted = True
         return self._read(msg, expect, start + timeout, "answer")
+
+    def leftover(self, msg: dict[str, Any]) -> tuple[bool, dict[str, Any] | None]:
+        """What a guardian that is now DEAD (killed and reaped) said about the disarm ``msg``.
+
+        Returns ``(may_have_run, result)``: the guardian sends ``accepted`` before any
+        callback starts, so without it (a half line included) none ran there; with it
+        and its ``result``, that result is the run's; with it and no usable result
+        (killed mid-run or mid-answer, or a line that does not decode), some may have
+        run, and which is unknown. Reads only what is there, never waiting: the peer
+        is dead, so nothing more can come.
+        """
+        data = bytearray(self.reader.take_buffered())
+        while len(data) <= 2 * P.MAX_LINE + 2:  # an accepted and a result at most
+            chunk = _recv_ready(self.sock)
+            if not chunk:
+                break
+            data += chunk
+        accepted = self.accepted
+        for line in bytes(data).split(b"\n")[:-1]:  # the part after the last newline is a half line
+            try:
+                reply = P.decode(line, frozenset({P.Msg.RESULT if accepted else P.Msg.ACCEPTED}))
+            except P.ProtocolError:
+                return True, None  # not what the guardian sends: assume the worst
+            if reply.get("id") != msg["id"]:
+                return True, None
+            if accepted:
+                return True, reply
+            accepted = True
+        return accepted, None
 
     def _read(self, msg: dict[str, Any], expect: frozenset[str], deadline: float, what: str) -> dict[str, Any]:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(deadline - time.monotonic()))
@@ -229,11 +297,15 @@ class GuardianRunner:
         c = self._client
         try:
             reply = reply_of()
+        except Unanswered as exc:
+            try:
+                return self._after_deadline(robot, entries, timeout, gen, proc, exc)
+            finally:
+                exc.conn.close()
         except TimeoutError as exc:
-            # Not accepted (or answered) in time: the callbacks must not wait any
-            # longer. A guardian we spawned is killed first, so that it can never run
-            # them too; a shared one (not ours to kill) had the heartbeat window to
-            # accept, and its hang detector decides whether it is lost.
+            # No request went out (a new runner connection's welcome did not come in
+            # time): nothing can have run there, but a spawned guardian that sits on a
+            # connection is killed all the same, before the callbacks run here.
             c._kill_unresponsive(proc, gen, f"guardian pid {c.guardian_pid}: {exc}")
             log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
         except OSError as exc:  # the connection is gone: so is the guardian
@@ -241,12 +313,53 @@ class GuardianRunner:
         except P.ProtocolError as exc:  # this answer was unusable: this request failed
             log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
         else:
-            results = tuple(CallbackResult(tuple(r["path"]), r["ok"], r["kind"], r["detail"], r["seconds"])
-                            for r in reply["results"])
-            if len(results) == len(entries):
-                return DisarmReport(robot, timeout, results, reply["seconds"])
-            log.critical("guardian runner: robot %r: the guardian answered %d results for %d callbacks",
-                         robot, len(results), len(entries))
+            return self._report(robot, entries, timeout, reply)
+        return None
+
+    def _report(self, robot: str, entries: tuple[Entry, ...], timeout: float,
+                reply: dict[str, Any]) -> DisarmReport | None:
+        results = tuple(CallbackResult(tuple(r["path"]), r["ok"], r["kind"], r["detail"], r["seconds"])
+                        for r in reply["results"])
+        if len(results) == len(entries):
+            return DisarmReport(robot, timeout, results, reply["seconds"])
+        log.critical("guardian runner: robot %r: the guardian answered %d results for %d callbacks",
+                     robot, len(results), len(entries))
+        return None
+
+    def _after_deadline(self, robot: str, entries: tuple[Entry, ...], timeout: float, gen: int,
+                        proc: subprocess.Popen[bytes] | None, exc: Unanswered) -> DisarmReport | None:
+        """A disarm not accepted (or answered) in time: the callbacks must not wait any longer.
+
+        A guardian we spawned is SIGKILLed and reaped FIRST, and only then is its
+        connection read: the robot's deadline is the kernel's, but acting on it needs
+        the GIL, and a guardian that woke in between may have accepted the request,
+        run the callbacks and answered. Its result, when it is there, is the run's
+        (the callbacks ran exactly once, in the guardian); with no ``accepted`` none
+        ran there and they run in-process (exactly once); with ``accepted`` and no
+        result they run in-process again (at least once: the fail-safe choice for a
+        disarm whose state is unknown). A shared guardian (not ours to kill) had the
+        heartbeat window to accept; its hang detector decides whether it is lost, and
+        the callbacks run in-process.
+        """
+        c = self._client
+        why = f"guardian pid {c.guardian_pid}: {exc}"
+        if not c._kill_unresponsive(proc, gen, why):
+            log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
+            return None
+        may_have_run, reply = exc.conn.leftover(exc.msg)
+        if reply is not None:
+            report = self._report(robot, entries, timeout, reply)
+            if report is not None:
+                log.critical("guardian runner: robot %r: %s, but it ran the disarm and answered before it was "
+                             "killed: its result stands, no callback runs in-process", robot, exc)
+                return report
+        if may_have_run:
+            log.critical("guardian runner: robot %r: %s; it had accepted the request and was killed before it "
+                         "answered, so %s may have run there (in part): running every one in-process again "
+                         "(at least once)", robot, exc, ", ".join("/".join(e.path) for e in entries))
+        else:
+            log.critical("guardian runner: robot %r: %s; it never accepted the request (no callback ran there): "
+                         "running this disarm in-process", robot, exc)
         return None
 
     def _in_process(self, robot: str, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
