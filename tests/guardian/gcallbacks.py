@@ -7,6 +7,7 @@ the pipe (an event), never on a sleep.
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 from collections.abc import Mapping
@@ -98,3 +99,14 @@ def mark_runner_alone(opts: Mapping[str, Any]) -> None:
     with open(opts["guardian_pid"]) as f:
         gpid = int(f.read())
     _tell(opts, "ran", f"guardian={'alive' if _alive(gpid) else 'gone'}")
+
+
+def stop_in_guardian(opts: Mapping[str, Any]) -> None:
+    """In process ``opts['pid']`` (the robot): like ``mark``. Anywhere else (the guardian):
+    tell the FIFO, then SIGSTOP the whole process, so the guardian has accepted the
+    request and started the callback, and never answers."""
+    _tell(opts, "ran")
+    if os.getpid() != opts["pid"]:
+        # Sent to this thread, not the process: the kernel may hand a process-directed
+        # SIGSTOP to another thread, and this one would return (and be answered) first.
+        signal.pthread_kill(threading.get_ident(), signal.SIGSTOP)
