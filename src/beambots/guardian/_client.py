@@ -517,16 +517,34 @@ class GuardianClient:
                 self._publish()
 
     def _disarm_for_loss(self) -> None:
+        """Disarm an armed robot after the loss, deciding "armed" under the robot's write lock.
+
+        An arm whose commit re-checked this gate just before the loss (healthy then)
+        assigns ``armed`` after it, under the write lock; a lock-free read of the state
+        before that assignment sees ``disarmed`` and would leave the robot armed with
+        no guardian. So there is no such read here: the disarm is asked for at once
+        (through the robot's flagged disarm command, when it has one), and when that
+        answers ``already_disarmed`` (the routed path reads the state before any lock)
+        the direct disarm, the one ``Robot.emergency_disarm`` uses, decides again under
+        the lock: it waits for a commit in flight and disarms, or finds the robot
+        really disarmed (nothing to do).
+        """
         ctl = self._controller
+        cause = P.CAUSE_GUARDIAN_LOST
         try:
-            if not ctl.is_armed(self.robot):
-                return
-            log.critical("guardian: robot %r: armed without a guardian: disarming (cause guardian_lost)", self.robot)
-            ctl.disarm(self.robot, cause=P.CAUSE_GUARDIAN_LOST)
+            try:
+                ctl.disarm(self.robot, cause=cause)
+            except SafetyError as exc:
+                if exc.code != RejectCode.ALREADY_DISARMED:
+                    raise
+                ctl.flip_disarm(self.robot, cause=cause)
         except DisarmFailed as exc:
             log.critical("guardian: robot %r: the disarm after losing the guardian failed: %s", self.robot, exc)
         except SafetyError as exc:
             log.info("guardian: robot %r: no disarm after losing the guardian: %s", self.robot, exc.code)
+        else:
+            log.critical("guardian: robot %r: was armed without a guardian: disarmed (cause guardian_lost)",
+                         self.robot)
 
     def _restore(self) -> None:
         """Replace the lost connection (and a spawned guardian), then re-register everything.
