@@ -37,6 +37,7 @@ import threading
 import time
 
 import gcallbacks
+import pytest
 
 from beambots.guardian import GuardianClient
 from beambots.safety import SafetyController
@@ -150,14 +151,19 @@ def test_a_guardian_that_acknowledges_late_and_the_robot_never_both_run_one_disa
             os.close(fd)
 
 
-def test_a_guardian_killed_mid_run_leaves_its_callbacks_to_run_again_in_process(fifo, caplog):
+@pytest.mark.parametrize(("window", "timeout", "killed_for"), [
+    (5.0, 2.0, "did not answer"),  # the answer deadline (timeout + 1 s) comes first
+    (0.5, 20.0, "no answer from guardian"),  # the heartbeat's (lost_after, 1.5 s) comes first
+], ids=["answer-deadline", "heartbeat"])
+def test_a_guardian_killed_mid_run_leaves_its_callbacks_to_run_again_in_process(fifo, caplog, window, timeout,
+                                                                               killed_for):
     """Accepted, then never answered (the guardian stops itself inside the callback): the
     robot cannot know what ran there, so after killing it, it runs every callback again
-    in-process (at least once, the fail-safe side) and says which may have run twice."""
-    # A generous ack deadline (the guardian is not stopped when the request comes: it must
-    # accept it; the deadline is min(timeout, ack_timeout)), and a heartbeat window longer
-    # than the answer deadline (timeout + 1 s), so the deadline finds the silent guardian.
-    g = GuardianClient.spawn(robot="r2", window=5.0, disarm_timeout=3.0, ack_timeout=3.0)
+    in-process (at least once, the fail-safe side) and says which may have run twice,
+    whichever deadline found the guardian silent."""
+    # A generous ack deadline: the guardian is not stopped when the request comes, and
+    # must accept it (the deadline is min(timeout, ack_timeout)).
+    g = GuardianClient.spawn(robot="r2", window=window, disarm_timeout=3.0, ack_timeout=3.0)
     ctl = SafetyController(install_shutdown_hooks=False)
     gpid = g.guardian_pid
     try:
@@ -167,13 +173,13 @@ def test_a_guardian_killed_mid_run_leaves_its_callbacks_to_run_again_in_process(
         ctl.register("r2", ("base", "servo"), gcallbacks.stop_in_guardian, {"fifo": fifo.path, "pid": os.getpid()})
         ctl.arm("r2")
         with caplog.at_level("CRITICAL", logger="beambots.guardian.client"):
-            report = ctl.disarm("r2", timeout=2.0)  # answered within 3 s, or the guardian is killed
+            report = ctl.disarm("r2", timeout=timeout)
         first, second = (line.split()[:3] for line in fifo.lines(2))
         assert first == ["ran", "-", str(gpid)]  # started in the guardian, which then stopped
         assert second == ["ran", "-", str(os.getpid())]  # and again in-process, after it was killed
         assert [(r.path, r.ok) for r in report.results] == [(("base", "servo"), True)]
         assert ctl.state("r2").value == "disarmed"
-        assert g.lost_reason is not None and "did not answer" in g.lost_reason, g.lost_reason
+        assert g.lost_reason is not None and killed_for in g.lost_reason, g.lost_reason
         said = [r.getMessage() for r in caplog.records if "may have run there" in r.getMessage()]
         assert len(said) == 1 and "base/servo" in said[0] and "at least once" in said[0], said
         assert fifo.drain() == []

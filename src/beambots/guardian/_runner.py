@@ -96,6 +96,11 @@ class Unanswered(TimeoutError):
         self.msg = msg
 
 
+class ClosedAfterAccept(ConnectionError):
+    """The runner connection closed between a disarm's ``accepted`` and its ``result``
+    (the guardian died or was killed mid-run): its callbacks may have run there."""
+
+
 def _timeval(seconds: float) -> bytes:
     seconds = max(seconds, 0.001)
     return struct.pack("ll", int(seconds), int((seconds % 1) * 1e6))
@@ -176,6 +181,8 @@ class _RunnerConn:
         except BlockingIOError:  # SO_RCVTIMEO expired
             raise TimeoutError(f"guardian did not {what} the {msg['type']} request in time") from None
         if line is None:
+            if self.accepted:
+                raise ClosedAfterAccept("guardian closed the connection after it accepted the request")
             raise ConnectionError("guardian closed the connection")
         reply = P.decode(line, expect)
         if reply.get("id") != msg["id"]:
@@ -310,6 +317,8 @@ class GuardianRunner:
             log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
         except OSError as exc:  # the connection is gone: so is the guardian
             c._lost(f"disarm request failed: {exc}", gen)
+            if isinstance(exc, ClosedAfterAccept):
+                self._say_may_have_run(robot, entries, str(exc))
         except P.ProtocolError as exc:  # this answer was unusable: this request failed
             log.critical("guardian runner: robot %r: the guardian's answer was refused (%s)", robot, exc)
         else:
@@ -354,13 +363,17 @@ class GuardianRunner:
                              "killed: its result stands, no callback runs in-process", robot, exc)
                 return report
         if may_have_run:
-            log.critical("guardian runner: robot %r: %s; it had accepted the request and was killed before it "
-                         "answered, so %s may have run there (in part): running every one in-process again "
-                         "(at least once)", robot, exc, ", ".join("/".join(e.path) for e in entries))
+            self._say_may_have_run(robot, entries, f"{exc}; it had accepted the request and was killed before it "
+                                                   "answered")
         else:
             log.critical("guardian runner: robot %r: %s; it never accepted the request (no callback ran there): "
                          "running this disarm in-process", robot, exc)
         return None
+
+    @staticmethod
+    def _say_may_have_run(robot: str, entries: tuple[Entry, ...], why: str) -> None:
+        log.critical("guardian runner: robot %r: %s, so %s may have run there (in part): running every one "
+                     "in-process again (at least once)", robot, why, ", ".join("/".join(e.path) for e in entries))
 
     def _in_process(self, robot: str, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
         with self._lock:
