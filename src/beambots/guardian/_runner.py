@@ -6,7 +6,9 @@ is read with kernel timeouts. When the guardian cannot take it (gone, not
 acknowledged in time, not answered, a wire limit), the callbacks run in an
 in-process :class:`~beambots.safety.ThreadExecutor` whose workers are parked in
 advance; a spawned guardian that missed a deadline is killed first
-(:meth:`GuardianClient._kill_unresponsive`), so only one runner drives them.
+(:meth:`GuardianClient._kill_unresponsive`), so only one runner drives them, and what
+it had sent by then is read after the kill: an answer there is the run's, and only
+what it may not have run runs in-process (:meth:`GuardianRunner._after_deadline`).
 """
 
 from __future__ import annotations
@@ -204,9 +206,9 @@ class GuardianRunner:
     the guardian is gone, does not accept the request within
     :meth:`GuardianClient.ack_within` (a spawned one is then SIGKILLed first, so that
     only one runner ever drives the callbacks) or does not answer within ``timeout +
-    1 s`` (likewise), and when
-    the run cannot go on the wire at all (a timeout over its cap, a request over its
-    size), the run falls back to an in-process :class:`~beambots.safety.ThreadExecutor`
+    1 s`` (likewise; an answer it sent before it died is used), and when the run
+    cannot go on the wire at all (a timeout over its cap, a request over its size),
+    the run falls back to an in-process :class:`~beambots.safety.ThreadExecutor`
     (logged CRITICAL): the callbacks run either way.
     """
 
