@@ -48,7 +48,7 @@ from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
 from ._health import HEALTH_TOPIC, GuardianHealth
 from ._proxy import JournalProxy
-from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, _RunnerConn
+from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, Unanswered, _RunnerConn
 from ._spawn import start_guardian as _start_guardian
 
 __all__ = ["GuardianClient", "GuardianRunner", "JournalProxy", "GuardianHealth", "HEALTH_TOPIC", "ACK_SECONDS",
@@ -517,16 +517,34 @@ class GuardianClient:
                 self._publish()
 
     def _disarm_for_loss(self) -> None:
+        """Disarm an armed robot after the loss, deciding "armed" under the robot's write lock.
+
+        An arm whose commit re-checked this gate just before the loss (healthy then)
+        assigns ``armed`` after it, under the write lock; a lock-free read of the state
+        before that assignment sees ``disarmed`` and would leave the robot armed with
+        no guardian. So there is no such read here: the disarm is asked for at once
+        (through the robot's flagged disarm command, when it has one), and when that
+        answers ``already_disarmed`` (the routed path reads the state before any lock)
+        the direct disarm, the one ``Robot.emergency_disarm`` uses, decides again under
+        the lock: it waits for a commit in flight and disarms, or finds the robot
+        really disarmed (nothing to do).
+        """
         ctl = self._controller
+        cause = P.CAUSE_GUARDIAN_LOST
         try:
-            if not ctl.is_armed(self.robot):
-                return
-            log.critical("guardian: robot %r: armed without a guardian: disarming (cause guardian_lost)", self.robot)
-            ctl.disarm(self.robot, cause=P.CAUSE_GUARDIAN_LOST)
+            try:
+                ctl.disarm(self.robot, cause=cause)
+            except SafetyError as exc:
+                if exc.code != RejectCode.ALREADY_DISARMED:
+                    raise
+                ctl.flip_disarm(self.robot, cause=cause)
         except DisarmFailed as exc:
             log.critical("guardian: robot %r: the disarm after losing the guardian failed: %s", self.robot, exc)
         except SafetyError as exc:
             log.info("guardian: robot %r: no disarm after losing the guardian: %s", self.robot, exc.code)
+        else:
+            log.critical("guardian: robot %r: was armed without a guardian: disarmed (cause guardian_lost)",
+                         self.robot)
 
     def _restore(self) -> None:
         """Replace the lost connection (and a spawned guardian), then re-register everything.
@@ -615,9 +633,20 @@ class GuardianClient:
 
     def _receive(self, conn: _RunnerConn, msg: dict[str, Any], expect: frozenset[str], timeout: float,
                  ack_within: float | None, start: float) -> dict[str, Any]:
-        """Read the answer to ``msg`` sent on ``conn``; the connection goes back to the pool."""
+        """Read the answer to ``msg`` sent on ``conn``; the connection goes back to the pool.
+
+        Raises:
+            Unanswered: a disarm (``ack_within`` given) past its deadline; the connection
+                is NOT closed: the caller kills the guardian, then reads what it left
+                there, then closes it (:meth:`GuardianRunner._after_deadline`).
+        """
         try:
             reply = conn.receive(msg, expect, timeout, ack_within, start)
+        except TimeoutError as exc:
+            if ack_within is None:
+                conn.close()
+                raise
+            raise Unanswered(str(exc), conn, msg) from None
         except BaseException:
             conn.close()  # a half-read answer would confuse the next request
             raise
