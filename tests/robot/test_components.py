@@ -121,7 +121,11 @@ def test_registration_audit_reports_a_component_that_never_registers(start, capl
     msg = sub.get(timeout=30)
     assert msg is not None and isinstance(msg.payload, RegistrationAudit)
     assert msg.payload.path == ("sensor", "imu")
-    assert "did not register" in caplog.text
+    assert (msg.payload.component, msg.payload.seconds) == ("Forgetful", AUDIT_SECONDS)
+    warned = [rec for rec in caplog.records if rec.name == "beambots.robot" and "did not register" in rec.getMessage()]
+    assert [rec.getMessage() for rec in warned] == [
+        f"robot {r.name!r}: component sensor/imu (Forgetful) implements disarm but did not register it within "
+        f"{AUDIT_SECONDS:.1f} s of starting: the controller cannot make its hardware safe"]
 
 
 def test_report_error_publishes_and_changes_nothing(start):
