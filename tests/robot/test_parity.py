@@ -110,8 +110,11 @@ def test_a_refused_motion_is_logged_at_warning_naming_the_actuator_and_journaled
     assert ei.value.code == "not_armed"
     warnings = [rec for rec in caplog.records
                 if rec.levelno == logging.WARNING and "refused a motion" in rec.getMessage()]
-    assert warnings and "base/j1/servo" in warnings[0].getMessage() and "not_armed" in warnings[0].getMessage()
+    message = str(ei.value)
+    assert [w.getMessage() for w in warnings] == [
+        f"robot {r.name!r}: actuator base/j1/servo refused a motion (not_armed): {message}"]
     r.stop()
     with Journal(path) as j:
         (rec,) = j.records(robot=r.name, kinds=["motion_refused"])
     assert rec.fields["path"] == ["base", "j1", "servo"] and rec.fields["code"] == "not_armed"
+    assert rec.fields["message"] == message

@@ -138,3 +138,14 @@ def test_a_restart_whose_start_fails_is_retried_and_charged_as_a_start_failure()
         assert sup.restart_count == 2
     finally:
         stop_all(sup)
+
+
+def test_a_workers_context_names_the_child_its_supervisor_and_the_incarnation():
+    workers = Workers()
+    sup = Supervisor("arm", [workers.spec("servo")], clock=ManualClock())
+    sup.start()
+    try:
+        ctx = workers.current["servo"].ctx
+        assert repr(ctx) == "WorkerContext(child_id='servo', supervisor='arm', incarnation=0)"
+    finally:
+        stop_all(sup)
