@@ -123,3 +123,19 @@ def test_a_classmethod_disarm_without_a_readable_signature_is_still_named():
         type("Odd", (Robot,), {"topology": Link("base", Joint("j", Actuator(
             "servo", type("Builtin", (Actuator,), {"disarm": classmethod(iter)}))))})
     assert "@classmethod def disarm(?)" in str(err.value)
+
+
+def test_a_command_run_for_a_front_end_records_that_front_end_as_the_flips_cause(start):
+    """``execute_from(cause, ...)``: the operator server runs a console's or an MCP
+    client's command this way, and the journal must name who asked, not ``command``."""
+    from beambots.commands import Arm, Disarm
+
+    class R(Robot):
+        commands = [Command("arm", handler=Arm, allowed_states=["disarmed"]),
+                    Command("disarm", handler=Disarm, allowed_states=["idle", "executing"])]
+
+    r = start(R)
+    r.execute_from("console", "arm").result(timeout=30)
+    assert r.safety_controller.last_causes(r.name)["arm"] == "console"
+    r.execute_from("mcp", "disarm").result(timeout=30)
+    assert r.safety_controller.last_causes(r.name)["disarm"] == "mcp"
