@@ -212,3 +212,25 @@ def test_a_monitor_stopping_the_whole_tree_from_a_failed_subtree_does_not_deadlo
     # the restarted topology's monitor reports the stop too, also without waiting.
     assert results[0] == (False, False)
     assert all(stopped is False for _, stopped in results)
+
+
+def test_each_abandoned_worker_is_counted_and_logged_naming_it_and_its_thread(caplog):
+    release = threading.Event()
+    sup = Supervisor("sup", [ChildSpec(n, lambda: IgnoresStopping(release), shutdown_timeout=0.05)
+                             for n in ("left", "right")])
+    sup.start()
+    try:
+        with caplog.at_level(logging.WARNING, logger="beambots.supervision"):
+            assert sup.stop(timeout=WAIT)
+        assert sup.abandoned_count == 2
+        lines = [r.getMessage() for r in caplog.records if "abandoned" in r.getMessage()]
+        # reverse start order: the last child is stopped (and given up on) first
+        assert lines == [
+            f"supervisor 'sup': child 'right' did not stop within its shutdown_timeout; its thread "
+            f"'{THREAD_PREFIX}sup/right' is abandoned (1 so far)",
+            f"supervisor 'sup': child 'left' did not stop within its shutdown_timeout; its thread "
+            f"'{THREAD_PREFIX}sup/left' is abandoned (2 so far)"]
+    finally:
+        release.set()
+        for t in abandoned_threads():
+            t.join(WAIT)
