@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
-from beambots.errors import RegistrationError
+from beambots.errors import BeambotsError, RegistrationError
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
 from . import _protocol as P
@@ -84,7 +84,7 @@ def _recv_ready(sock: socket.socket) -> bytes:
         return b""
 
 
-class Unanswered(TimeoutError):
+class Unanswered(BeambotsError, TimeoutError):
     """A disarm request missed its deadline (not accepted, or not answered, in time).
 
     Its connection is handed over still open: once the guardian is killed and reaped,
@@ -98,7 +98,7 @@ class Unanswered(TimeoutError):
         self.msg = msg
 
 
-class ClosedAfterAccept(ConnectionError):
+class ClosedAfterAccept(BeambotsError, ConnectionError):
     """The runner connection closed between a disarm's ``accepted`` and its ``result``
     (the guardian died or was killed mid-run): its callbacks may have run there."""
 
