@@ -11,6 +11,7 @@ from typing import Any
 import jsonschema
 import pytest
 
+from beambots import Actuator
 from beambots.fleet import FleetClient
 
 SCHEMAS = Path(__file__).with_name("vda5050")
@@ -42,3 +43,15 @@ def refused(fleet: FleetClient, robot: str, action_type: str, **parameters: str)
     with pytest.raises(ActionFailed) as e:
         fleet.act(robot, action_type, **parameters)
     return e.value.code
+
+
+class NoopServo(Actuator):
+    """An actuator whose disarm does nothing: what a fleet test's robot needs to have
+    a disarm callback to run (and to be armed at all)."""
+
+    def start(self, ctx: Any) -> None:
+        ctx.register_disarm({})
+
+    @staticmethod
+    def disarm(opts: Any) -> None:
+        return None

@@ -31,6 +31,8 @@ import threading
 import time
 from typing import Any
 
+from tests.fleet.fleet_helpers import NoopServo
+
 from beambots import Actuator, Joint, Link, Robot, Settings, safety
 from beambots.fleet import Fleet
 from beambots.fleet import _messages as m
@@ -118,15 +120,6 @@ class Proxy:
                 return
 
 
-class _Servo(Actuator):
-    def start(self, ctx: Any) -> None:
-        ctx.register_disarm({})
-
-    @staticmethod
-    def disarm(opts: Any) -> None:
-        return None
-
-
 def _frames_at(name: str, file_end: str) -> bool:
     """Whether some thread is (innermost frame) in function ``name`` of a file ending ``file_end``."""
     return any(f.f_code.co_name == name and f.f_code.co_filename.endswith(file_end)
@@ -160,7 +153,7 @@ def main() -> None:
     cls = type("FlappedRobot", (Robot,), {
         "settings": Settings(fleet=Fleet(url=f"mqtt://127.0.0.1:{proxy.port}", serial_number="flapped", keepalive=2,
                                          deadman=5.0)),
-        "topology": Link("base", Joint("j1", Actuator("servo", _Servo)))})
+        "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
     robot = cls.start()
     safety.arm(robot)
     assert proxy.at_lock.wait(WAIT), "no second connection"

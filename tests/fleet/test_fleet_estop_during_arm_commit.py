@@ -28,6 +28,7 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 import pytest
+from tests.fleet.fleet_helpers import NoopServo
 
 from beambots import Actuator, Joint, Link, Robot, Settings, safety
 from beambots.fleet import Fleet, LocalBroker
@@ -37,15 +38,6 @@ from beambots.safety import Blocker
 
 WAIT = 30.0  # bounds a broken run only
 GATE_WAIT = 2.0  # a fixed robot (its e-stop waits for the commit) always waits this long; a broken one fails either way
-
-
-class _Servo(Actuator):
-    def start(self, ctx: Any) -> None:
-        ctx.register_disarm({})
-
-    @staticmethod
-    def disarm(opts: Any) -> None:
-        return None
 
 
 class _SlowCommit:
@@ -74,7 +66,7 @@ def broker() -> Iterator[LocalBroker]:
 def test_an_estop_during_an_arms_commit_never_leaves_the_robot_armed(broker: LocalBroker) -> None:
     cls = type("RacedRobot", (Robot,), {
         "settings": Settings(fleet=Fleet(url=broker.url, serial_number="raced", state_interval=30.0)),
-        "topology": Link("base", Joint("j1", Actuator("servo", _Servo)))})
+        "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
     robot = cls.start()
     gate = _SlowCommit()
     moves: list[str] = []

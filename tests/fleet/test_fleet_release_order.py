@@ -27,6 +27,7 @@ from typing import Any
 
 import paho.mqtt.client as mqtt
 import pytest
+from tests.fleet.fleet_helpers import NoopServo
 
 from beambots import Actuator, Joint, Link, Robot, Settings, safety
 from beambots.errors import SafetyError
@@ -35,15 +36,6 @@ from beambots.fleet import _messages as m
 from beambots.fleet._mqtt import VERSION, Topics
 
 WAIT = 30.0  # bounds a broken run only
-
-
-class _Servo(Actuator):
-    def start(self, ctx: Any) -> None:
-        ctx.register_disarm({})
-
-    @staticmethod
-    def disarm(opts: Any) -> None:
-        return None
 
 
 class _States:
@@ -92,7 +84,7 @@ def broker() -> Iterator[LocalBroker]:
 
 def test_a_late_older_estop_does_not_let_an_older_release_lift_a_newer_hold(broker: LocalBroker) -> None:
     cls = type("HeldRobot", (Robot,), {"settings": Settings(fleet=Fleet(url=broker.url, serial_number="held")),
-                                       "topology": Link("base", Joint("j1", Actuator("servo", _Servo)))})
+                                       "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
     robot = cls.start()
     states = _States(broker)
     op = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="beambots-operator-release-order")
@@ -140,7 +132,7 @@ def test_a_release_stamped_the_same_millisecond_as_the_estop_does_not_lift_it(br
     # "not after" the holding e-stop's timestamp is refused: an equal one is not after
     # (two operators in one millisecond: which came first cannot be told, so held).
     cls = type("SameMsRobot", (Robot,), {"settings": Settings(fleet=Fleet(url=broker.url, serial_number="same")),
-                                         "topology": Link("base", Joint("j1", Actuator("servo", _Servo)))})
+                                         "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
     robot = cls.start()
     states = _States(broker)
     op = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="beambots-operator-release-order")
