@@ -78,7 +78,7 @@ def _recv_ready(sock: socket.socket) -> bytes:
         n = _libc_recv(sock.fileno(), buf, _RECV_CHUNK, _RECV_FLAGS)
         return buf.raw[:n] if n > 0 else b""
     sock.setblocking(False)  # pragma: no cover -- the plain path, without glibc/musl
-    try:  # pragma: no cover
+    try:  # pragma: no cover -- the plain path, without glibc/musl
         return sock.recv(_RECV_CHUNK)
     except OSError:  # pragma: no cover -- BlockingIOError: nothing there
         return b""
