@@ -19,6 +19,7 @@ waits on.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -82,17 +83,32 @@ def broker() -> Iterator[LocalBroker]:
         yield b
 
 
-def test_a_late_older_estop_does_not_let_an_older_release_lift_a_newer_hold(broker: LocalBroker) -> None:
-    cls = type("HeldRobot", (Robot,), {"settings": Settings(fleet=Fleet(url=broker.url, serial_number="held")),
-                                       "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
+@contextlib.contextmanager
+def _held_cell(broker: LocalBroker, serial: str) -> Iterator[tuple[Robot, _States, mqtt.Client]]:
+    """A fleet robot, a subscriber to every state message, and an operator client,
+    connected; everything stopped after (the robot disarmed first if still live)."""
+    cls = type(f"Robot_{serial}", (Robot,), {"settings": Settings(fleet=Fleet(url=broker.url, serial_number=serial)),
+                                            "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
     robot = cls.start()
     states = _States(broker)
     op = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="beambots-operator-release-order")
     op.connect(broker.host, broker.port)
     op.loop_start()
-    topic = Topics("uagv").estop
     try:
         assert robot.fleet_link.wait_connected(WAIT)
+        yield robot, states, op
+    finally:
+        op.disconnect()
+        op.loop_stop()
+        states.close()
+        if safety.state(robot) != "disarmed":
+            safety.disarm(robot)
+        robot.stop()
+
+
+def test_a_late_older_estop_does_not_let_an_older_release_lift_a_newer_hold(broker: LocalBroker) -> None:
+    topic = Topics("uagv").estop
+    with _held_cell(broker, "held") as (robot, states, op):
         safety.arm(robot)
         now = time.time()
 
@@ -119,28 +135,13 @@ def test_a_late_older_estop_does_not_let_an_older_release_lift_a_newer_hold(brok
         with pytest.raises(SafetyError) as refused:
             safety.arm(robot)
         assert refused.value.code == "fleet_estop"
-    finally:
-        op.disconnect()
-        op.loop_stop()
-        states.close()
-        if safety.state(robot) != "disarmed":
-            safety.disarm(robot)
-        robot.stop()
 
 
 def test_a_release_stamped_the_same_millisecond_as_the_estop_does_not_lift_it(broker: LocalBroker) -> None:
     # "not after" the holding e-stop's timestamp is refused: an equal one is not after
     # (two operators in one millisecond: which came first cannot be told, so held).
-    cls = type("SameMsRobot", (Robot,), {"settings": Settings(fleet=Fleet(url=broker.url, serial_number="same")),
-                                         "topology": Link("base", Joint("j1", Actuator("servo", NoopServo)))})
-    robot = cls.start()
-    states = _States(broker)
-    op = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="beambots-operator-release-order")
-    op.connect(broker.host, broker.port)
-    op.loop_start()
     topic = Topics("uagv").estop
-    try:
-        assert robot.fleet_link.wait_connected(WAIT)
+    with _held_cell(broker, "same") as (robot, states, op):
         now = time.time()
         op.publish(topic, _estop_topic_msg(m.FLEET_ESTOP, "stop", now, operator="ann"), qos=1,
                    retain=True).wait_for_publish(WAIT)
@@ -151,8 +152,3 @@ def test_a_release_stamped_the_same_millisecond_as_the_estop_does_not_lift_it(br
             ref.get("referenceValue") == "same-ms-release" for e in s["errors"]
             for ref in e.get("errorReferences", [])))
         assert last["beambots"]["fleetEstop"] is not None, "a release not after the e-stop's timestamp lifted it"
-    finally:
-        op.disconnect()
-        op.loop_stop()
-        states.close()
-        robot.stop()
