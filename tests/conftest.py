@@ -22,6 +22,9 @@ from pathlib import Path
 
 import pytest
 
+# Under mutmut only: functions that run in a spawned guardian get the tests that reach them.
+pytest_plugins = ["tests._mutation_support"]
+
 _LEFT: list[str] = []
 _SKIPPED: list[tuple[str, str]] = []
 
