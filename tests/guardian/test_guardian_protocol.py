@@ -24,6 +24,15 @@ from beambots.guardian import _protocol as P
 CONTROL = P.TO_GUARDIAN["control"]
 
 
+def _line_id(line: bytes) -> str:
+    # A test id a command line can name again: pytest's escaped form of bytes that are not
+    # UTF-8 ("\\xff\\xfe") is not found when passed back (mutmut re-runs tests by id).
+    try:
+        return line.decode("utf-8")
+    except UnicodeDecodeError:
+        return "not-utf-8"
+
+
 @pytest.mark.parametrize("line, words", [
     (b"\xff\xfe", "not a JSON line"),
     (b"{not json", "not a JSON line"),
@@ -40,7 +49,7 @@ CONTROL = P.TO_GUARDIAN["control"]
     (b'{"type": "unregister", "path": []}', "component path"),
     (b'{"type": "record", "kind": "transition", "fields": {}}', "journal record kind"),
     (b'{"type": "record", "kind": "hardware_error", "fields": []}', "JSON object"),
-], ids=lambda v: v if isinstance(v, str) else None)
+], ids=lambda v: v if isinstance(v, str) else _line_id(v))
 def test_decode_refuses(line, words):
     with pytest.raises(ProtocolError, match=words):
         P.decode(line, CONTROL)
