@@ -9,13 +9,19 @@ listed), no tests (no selected test reaches the function), equivalent, and two s
 over the mutants run: ``(killed + timeout) / (run - equivalent)`` (mutmut's convention)
 and the strict ``killed / (run - equivalent)``. Survivors are listed after the table.
 
-Usage: ``python tests/evidence/mutation_report.py [--markdown]``; exits 1 when a module
-of the safety core scores below the goal, 2 when there are no results to read.
+Usage: ``python tests/evidence/mutation_report.py [--markdown] [--sample FILE]``; exits 1
+when a module of the safety core scores below the goal, 2 when there are no results to read.
+
+``--sample FILE`` (one mutant name a line, or a JSON list) counts only those mutants: a
+uniform random sample of an area too large for one pass (docs/testing.md says which).
+The total line then also gives the 95 % Wilson interval of the whole area's score.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import re
 import subprocess
 import sys
@@ -59,9 +65,31 @@ def parse(results: str) -> dict[str, str]:
     return out
 
 
+def load_sample(path: Path) -> set[str]:
+    """The mutant names of a sample file: a JSON list, or one name a line."""
+    text = path.read_text(encoding="utf-8")
+    names = json.loads(text) if text.lstrip().startswith("[") else text.split()
+    if not names or not all(isinstance(n, str) for n in names):
+        raise ValueError(f"{path}: expected mutant names (a JSON list of strings, or one a line)")
+    for n in names:
+        module_of(n)  # a name that is not a mutant's is refused by name
+    return set(names)
+
+
+def wilson(hits: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion ``hits / n``."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = hits / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
+    ap.add_argument("--sample", type=Path, help="count only the mutants this file names (a random sample)")
     args = ap.parse_args(argv)
     mutmut = Path(sys.executable).with_name("mutmut")
     run = subprocess.run([str(mutmut), "results", "--all", "true"], capture_output=True, text=True)
@@ -69,6 +97,14 @@ def main(argv: list[str] | None = None) -> int:
     if not statuses:
         print("no mutmut results here: run `make mutate` first", file=sys.stderr)
         return 2
+    if args.sample is not None:
+        sample = load_sample(args.sample)
+        unknown = sorted(sample - statuses.keys())
+        if unknown:
+            print(f"{args.sample}: {len(unknown)} names are not mutants of this tree, e.g. {unknown[0]}",
+                  file=sys.stderr)
+            return 2
+        statuses = {k: v for k, v in statuses.items() if k in sample}
     equivalent = load_equivalent()
     per: dict[str, Counter[str]] = defaultdict(Counter)
     survivors: list[str] = []
@@ -112,6 +148,19 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for r in [header, *rows]:
             print(f"{r[0]:<34} " + " ".join(f"{str(x):>9}" for x in r[1:]))
+    total = Counter[str]()
+    for c in per.values():
+        total.update(c)
+    denom = total["run"] - total["equivalent"]
+    caught = total["killed"] + total["timeout"]
+    line = (f"\nall: {total['run']} of {total['generated']} run, {caught} of {denom} killed or timed out"
+            f" ({100 * caught / denom:.1f} %), {total['killed']} killed outright"
+            f" ({100 * total['killed'] / denom:.1f} %)"
+            if denom else "\nall: nothing run")
+    if args.sample is not None and denom:
+        lo, hi = wilson(caught, denom)
+        line += f"; 95 % interval of the area's score: {100 * lo:.1f}-{100 * hi:.1f} %"
+    print(line)
     not_run = sorted(m for m, c in per.items() if not c["run"])
     if not_run:
         print(f"\nnot measured in this pass: {', '.join(not_run)}")
