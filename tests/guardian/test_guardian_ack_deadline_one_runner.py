@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
 import select
 import signal
 import socket
@@ -181,7 +182,14 @@ def test_a_guardian_killed_mid_run_leaves_its_callbacks_to_run_again_in_process(
         assert ctl.state("r2").value == "disarmed"
         assert g.lost_reason is not None and killed_for in g.lost_reason, g.lost_reason
         said = [r.getMessage() for r in caplog.records if "may have run there" in r.getMessage()]
-        assert len(said) == 1 and "base/servo" in said[0] and "at least once" in said[0], said
+        assert len(said) == 1, said
+        # Whole: who, why (the deadline's own words), which callbacks, and what happens now.
+        # The answer deadline kills it while the request waits; the heartbeat's kill closes
+        # the connection under the waiting request, which says so.
+        why = (r".*did not answer.*; it had accepted the request and was killed before it answered"
+               if killed_for == "did not answer" else r"guardian closed the connection after it accepted the request")
+        assert re.fullmatch(r"guardian runner: robot 'r2': " + why + r", so base/servo may have run there "
+                            r"\(in part\): running every one in-process again \(at least once\)", said[0]), said[0]
         assert fifo.drain() == []
     finally:
         try:

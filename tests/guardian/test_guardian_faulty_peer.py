@@ -172,16 +172,28 @@ def test_a_guardian_disarm_notice_sends_the_robot_to_error(folder, robot, fifo):
     r.ctl.register("r1", ("base", "mark"), gcallbacks.mark, {"fifo": fifo.path, "tag": "mark"})
     r.ctl.arm("r1")
     sub = r.ctl.pubsub("r1").subscribe(("state_machine",))
-    fake.control().sendall(fg.line({"type": "guardian_disarm", "state": "error", "reason": "heartbeat",
-                                    "failures": []}))
-    while True:
-        msg = sub.get(timeout=WAIT)
-        assert msg is not None, "the robot did not go to error after the guardian's notice"
-        if msg.payload.to_state is SafetyState.ERROR:
-            break
+    with LogWait("beambots.guardian.client") as said, LogWait("beambots.safety") as safety_log:
+        fake.control().sendall(fg.line({"type": "guardian_disarm", "state": "error", "reason": "heartbeat",
+                                        "failures": []}))
+        while True:
+            msg = sub.get(timeout=WAIT)
+            assert msg is not None, "the robot did not go to error after the guardian's notice"
+            if msg.payload.to_state is SafetyState.ERROR:
+                break
+        said.wait(r"^guardian: robot 'r1': the guardian ran every disarm callback on its own \(heartbeat\) and "
+                  r"recorded error; this process goes to error$")
+        # The escalation names the guardian's reason (the log line of a step into error).
+        safety_log.wait(r"^robot 'r1': \S+ -> \S+ \(escalate, cause guardian, guardian disarmed: heartbeat\); ")
     assert msg.payload.cause == "guardian"
     assert r.g.guardian_disarms == 1
     assert r.g.healthy  # the guardian acted; it is not lost
+    with LogWait("beambots.guardian.client") as said:
+        fake.control().sendall(fg.line({"type": "guardian_disarm", "state": "error", "reason": "window",
+                                        "failures": []}))
+        said.wait(r"^guardian: robot 'r1': the guardian ran every disarm callback on its own \(window\) and "
+                  r"recorded error; this process goes to error$")
+    assert r.g.guardian_disarms == 2  # every notice counted, not only the first
+    assert r.ctl.state("r1") is SafetyState.ERROR  # already there: escalation is idempotent in error
 
 
 def test_an_invalid_line_on_the_control_connection_is_a_lost_guardian(folder, robot, fifo):
@@ -197,7 +209,7 @@ def test_a_guardian_disarm_notice_about_a_disarmed_robot_changes_nothing(folder,
     with LogWait("beambots.guardian.client") as logs:
         fake.control().sendall(fg.line({"type": "guardian_disarm", "state": "disarmed", "reason": "heartbeat",
                                         "failures": []}))
-        logs.wait(r"robot 'r1': escalation after the guardian's disarm: already_disarmed")
+        logs.wait(r"^guardian: robot 'r1': escalation after the guardian's disarm: already_disarmed$")
     assert r.ctl.state("r1") is SafetyState.DISARMED
     assert r.g.guardian_disarms == 1 and r.g.healthy
 

@@ -14,7 +14,7 @@ import os
 import signal
 
 import grobot
-from ghelpers import wait_exit
+from ghelpers import LogWait, wait_exit
 
 from beambots import safety
 from beambots.guardian._client import ACK_SECONDS
@@ -33,7 +33,11 @@ def test_a_stopped_guardian_is_killed_then_the_callbacks_run_once_in_process(tmp
         # Every thread of it stopped (a group stop is not instant: one thread takes the
         # signal and stops the others), so the request finds it stopped, as in the bench.
         os.waitid(os.P_PID, gpid, os.WSTOPPED | os.WNOWAIT)
-        safety.disarm(robot)
+        with LogWait("beambots.guardian.client") as said:
+            safety.disarm(robot)
+            # Stopped before it could accept: nothing ran there, and the log says so whole.
+            said.wait(rf"^guardian runner: robot '{robot.name}': .+; it never accepted the request \(no callback ran "
+                      r"there\): running this disarm in-process$")
         (line,) = fifo.lines(1)
         word, tag, pid, _stamp, alone = line.split()
         assert (word, tag, int(pid)) == ("ran", "servo", os.getpid())  # in-process

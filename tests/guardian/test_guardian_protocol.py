@@ -243,3 +243,21 @@ def test_guardian_refuses_a_runtime_directory_writable_by_others(tmp_path):
                          capture_output=True, timeout=60)
     assert out.returncode == 2
     assert b"not writable by group/others" in out.stderr
+
+
+@pytest.mark.parametrize(("mtype", "shown"), [
+    ("sudo", "'sudo'"),
+    ("t" * 78, repr("t" * 78)),  # a repr of exactly 80 characters is shown whole
+    ("t" * 79, repr("t" * 79)[:77] + "..."),  # 81: its first 77, then "..."
+    (None, "None"),
+])
+def test_an_unknown_message_type_is_named_whole_or_cut_at_80_characters(mtype, shown):
+    with pytest.raises(ProtocolError) as err:
+        P.decode(json.dumps({"type": mtype}).encode(), CONTROL)
+    assert str(err.value) == f"unknown message type {shown}"
+
+
+def test_a_bad_field_is_named_with_its_value():
+    with pytest.raises(ProtocolError) as err:
+        P.decode(b'{"type": "heartbeat", "seq": "one"}', CONTROL)
+    assert str(err.value).endswith("got 'one'"), str(err.value)
