@@ -119,17 +119,6 @@ class _RunnerConn:
         self.reader = P.LineReader(sock)
         self.accepted = False  # the request in flight has been acknowledged (its callbacks may run)
 
-    def request(self, msg: dict[str, Any], expect: frozenset[str], timeout: float,
-                ack_within: float | None = None) -> dict[str, Any]:
-        """Send ``msg``; return the answer of a type in ``expect`` within ``timeout``.
-
-        With ``ack_within``, an ``accepted`` must come first within that many seconds
-        (a disarm: a guardian that does not even read the request is found long
-        before the callbacks' timeout).
-        """
-        start = self.send(msg, timeout)
-        return self.receive(msg, expect, timeout, ack_within, start)
-
     def send(self, msg: dict[str, Any], timeout: float, data: bytes | None = None) -> float:
         """Send ``msg`` (already encoded as ``data``, if given) holding the GIL (no switch
         interval on the way); when it was sent."""
@@ -140,7 +129,12 @@ class _RunnerConn:
 
     def receive(self, msg: dict[str, Any], expect: frozenset[str], timeout: float, ack_within: float | None,
                 start: float) -> dict[str, Any]:
-        """The answer to ``msg`` sent at ``start`` (after its ``accepted``, with ``ack_within``)."""
+        """The answer to ``msg`` sent at ``start``, of a type in ``expect``, within ``timeout``.
+
+        With ``ack_within``, an ``accepted`` must come first within that many seconds
+        (a disarm: a guardian that does not even read the request is found long
+        before the callbacks' timeout).
+        """
         self.accepted = False
         if ack_within is not None:
             self._read(msg, frozenset({P.Msg.ACCEPTED}), start + ack_within, "accept")
