@@ -23,6 +23,8 @@ def test_the_plan_of_every_state_is_the_process_lost_cell():
                                   and m.Action.RUN_CALLBACKS in st.actions)
         assert machine.watched(s.value) == plan.acts
     assert machine.live == frozenset(x.value for x in m.OPERATIONAL_STATES | m.TRANSIENT_STATES)
+    # Which spec it decides with: the guardian logs this hash when it runs an edited machine.
+    assert machine.sha256 == m.SPEC_SHA256 and len(machine.sha256) == 64
 
 
 def test_unknown_states_are_not_watched_and_a_rejected_outcome_stays_put():
