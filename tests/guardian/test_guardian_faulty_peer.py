@@ -104,9 +104,10 @@ def test_a_registration_whose_connection_closes_unanswered_is_refused_while_the_
 
 
 @pytest.mark.parametrize("answer, words", [
-    (lambda req: [fg.accepted(req), fg.result(req, [])], "the guardian answered 0 results for 1 callbacks"),
+    (lambda req: [fg.accepted(req), fg.result(req, [])],
+     "guardian runner: robot 'r1': the guardian answered 0 results for 1 callbacks"),
     (lambda req: [fg.accepted(req), fg.result(req, fg.failed(req, "x"), request_id=req["id"] + 1)],
-     "the guardian's answer was refused"),
+     "guardian runner: robot 'r1': the guardian's answer was refused ("),
 ], ids=["too-few-results", "wrong-id"])
 def test_an_unusable_disarm_answer_runs_the_callbacks_in_process(folder, robot, fifo, caplog, answer, words):
     def script(req):
@@ -116,7 +117,8 @@ def test_an_unusable_disarm_answer_runs_the_callbacks_in_process(folder, robot, 
     r.ctl.register("r1", ("base", "mark"), gcallbacks.mark, {"fifo": fifo.path, "tag": "mark"})
     r.ctl.arm("r1")
     with caplog.at_level(logging.CRITICAL, logger="beambots.guardian.client"):
-        r.ctl.disarm("r1")
+        report = r.ctl.disarm("r1", timeout=4.0)
+    assert report.timeout == 4.0  # the in-process run keeps the caller's timeout
     assert _ran_in(fifo) == os.getpid()  # here, since the guardian's word was unusable
     assert r.ctl.state("r1") is SafetyState.DISARMED
     assert words in caplog.text

@@ -33,3 +33,16 @@ def test_robot_with_guardian_runs_disarm_in_the_guardian_and_journals(journal_pa
                                                    "transition", "clean_stop"]
     with Journal(journal_path) as j:
         assert j.startup_state(robot.name) == ("disarmed", "callbacks")
+
+
+def test_the_guardians_answer_is_the_report_with_the_callers_robot_and_timeout(journal_path, fifo):
+    robot = grobot.make_robot(str(journal_path), fifo.path).start()
+    try:
+        g = robot._guardian
+        safety.arm(robot)
+        report = robot.safety_controller.disarm(robot.name, timeout=4.0)
+        (line,) = fifo.lines(1)
+        assert int(line.split()[2]) == g.guardian_pid  # the guardian ran it and answered
+        assert (report.robot, report.timeout, [x.ok for x in report.results]) == (robot.name, 4.0, [True])
+    finally:
+        robot.stop()
