@@ -162,3 +162,11 @@ def test_without_an_installed_assembly_the_start_says_how_to_get_one(controller,
 
 def test_importing_beambots_installs_the_assembly():
     assert isinstance(seams.assembly(), _services.Assembly)
+
+
+def test_install_makes_the_assembly_every_later_start_uses(monkeypatch):
+    # beambots installs its assembly at import, before a test (or a mutant) runs: call it here.
+    made = _services.Assembly()
+    monkeypatch.setattr(seams, "_installed", None)
+    seams.install(made)
+    assert seams.assembly() is made
