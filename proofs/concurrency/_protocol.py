@@ -37,7 +37,9 @@ unbounded, so a wait that could hang is reported as a deadlock), pre-arm checks 
 arm gates, more than one robot, callbacks that fail only sometimes, a command
 handler that fails by itself, the guardian process (it acts after the robot process
 is gone, when there is nothing left to interleave with; its state mirror is
-written under the write lock, so it sees commits in order).
+written under the write lock, so it sees commits in order). Who runs a disarm that
+missed the guardian's deadline, the guardian or the robot, is the separate model of
+:mod:`._claim`.
 """
 
 from __future__ import annotations

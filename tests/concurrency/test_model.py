@@ -27,6 +27,8 @@ from beambots_proofs.concurrency import (
     explore,
     explore_race,
 )
+from beambots_proofs.concurrency._claim import INVARIANTS as CLAIM_INVARIANTS
+from beambots_proofs.concurrency._claim import ClaimModel, check_claim
 
 
 def assert_found(race, *, new: bool, hint: str) -> None:
@@ -133,3 +135,58 @@ def test_the_snippet_in_docs_concurrency_runs():
     assert blocks, "docs/concurrency.md should carry a runnable python snippet"
     for block in blocks:
         exec(compile(block, "docs/concurrency.md", "exec"), {})
+
+
+# ------------------------------------------------------------------ a late disarm's two runners
+def test_the_old_shared_guardian_protocol_let_two_runners_drive_one_disarm():
+    """The gap the claim closes: a shared guardian that accepts between the robot's
+    kernel deadline and its close runs the callbacks while the robot runs them too."""
+    res = check_claim("shared_old")
+    assert set(res.findings) == {"never_two_runners_at_once", "twice_only_after_a_death"}
+    trace = res.findings["never_two_runners_at_once"].trace
+    print("\n" + res.findings["never_two_runners_at_once"].render())
+    assert trace == ["guardian reads the request", "guardian sends accepted", "robot's acknowledgement deadline passes",
+                     "robot closes the connection, runs them in-process"]
+
+
+@pytest.mark.parametrize("mode", ["spawned", "shared_claim"])
+def test_a_late_disarm_has_one_runner_at_a_time_and_always_ends(mode):
+    res = check_claim(mode)
+    assert res.findings == {}
+    assert res.finals > 5  # not vacuous: several ways to end (reported, run in-process, failed)
+
+
+def test_each_claim_invariant_can_fail():
+    """No invariant of the late-disarm model is vacuous: each is broken by a protocol
+    that leaves out one step of the claim."""
+
+    class AcceptsBeforeTaking(ClaimModel):  # the guardian says accepted without the byte
+        def _guardian(self, s):
+            if s.g == "pending":
+                yield "guardian reads the request (takes no claim)", s._replace(g="took")
+            else:
+                yield from super()._guardian(s)
+
+    class ReportsWithoutWaiting(ClaimModel):  # the robot takes a result that never came
+        def _robot(self, s):
+            if s.r == "wait_taken":
+                yield "robot takes a result it never read", s._replace(r="done_guardian")
+            else:
+                yield from super()._robot(s)
+
+    class WaitsForever(ClaimModel):  # no answer deadline once the claim is lost
+        def _robot(self, s):
+            for label, t in super()._robot(s):
+                if not label.startswith("robot's answer deadline passes: every callback failed"):
+                    yield label, t
+
+    broken = set()
+    for model in (AcceptsBeforeTaking("shared_claim"), ReportsWithoutWaiting("shared_claim"),
+                  WaitsForever("shared_claim")):
+        broken |= set(explore(model).findings)
+    assert broken == set(CLAIM_INVARIANTS)
+
+
+def test_a_claim_model_of_an_unknown_mode_is_refused_by_name():
+    with pytest.raises(ValueError, match="unknown mode 'shared'; expected one of"):
+        ClaimModel("shared")

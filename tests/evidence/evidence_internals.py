@@ -21,6 +21,7 @@ from typing import Any
 from evidence_helpers import WAIT
 
 from beambots.guardian import _protocol as P
+from beambots.guardian._claim import Claim
 
 # The guardian tests' helpers are one directory over; pytest puts that directory on
 # sys.path only once it collects it, which is after this one.
@@ -94,13 +95,15 @@ class RawRunner:
         self.sock.settimeout(WAIT)
         self.sock.connect(sock_path)
         self.reader = P.LineReader(self.sock)
-        self.sock.sendall(P.encode({"type": "hello", "v": P.VERSION, "role": "runner", "robot": robot,
-                                    "session": session}))
+        self.claim = Claim()  # a runner passes its claim pipe with the hello
+        socket.send_fds(self.sock, [P.encode({"type": "hello", "v": P.VERSION, "role": "runner", "robot": robot,
+                                              "session": session})], [self.claim.read_fd])
         line = self.reader.read_line()
         assert line is not None, "guardian refused the runner connection"
         P.decode(line, {"welcome"})
 
     def disarm(self, request_id: int, timeout: float, entries: list[dict[str, Any]]) -> dict[str, Any]:
+        self.claim.arm()  # this request's claim, for the guardian to take
         self.sock.sendall(P.encode({"type": "disarm", "id": request_id, "timeout": timeout, "entries": entries}))
         while True:  # an "accepted" acknowledgement may come first
             line = self.reader.read_line()
@@ -111,3 +114,4 @@ class RawRunner:
 
     def close(self) -> None:
         self.sock.close()
+        self.claim.close()

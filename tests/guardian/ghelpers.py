@@ -12,11 +12,14 @@ import os
 import re
 import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
+
+from beambots.guardian._claim import Claim
 
 HERE = Path(__file__).resolve().parent
 PY = sys.executable
@@ -278,3 +281,12 @@ class LogWait(logging.Handler):
     def __exit__(self, *exc: object) -> None:
         self._logger.removeHandler(self)
         self._logger.setLevel(self._old)
+
+
+def send_runner_hello(sock: socket.socket, hello: bytes) -> Claim:
+    """Send a runner connection's ``hello`` line with a claim pipe attached, as a robot
+    does (docs/guardian.md, "The channel"); the claim holds its first request's byte."""
+    claim = Claim()
+    claim.arm()
+    socket.send_fds(sock, [hello], [claim.read_fd])
+    return claim

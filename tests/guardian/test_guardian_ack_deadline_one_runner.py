@@ -23,6 +23,11 @@ that ``recv`` (read from ``/proc/self/task/<tid>/syscall``); only then is the gu
 let go (SIGCONT), and the GIL is held until its callback has run and its ``accepted``
 and ``result`` are both in the robot's runner socket (peeked at, not read). That is a
 robot process with busy threads on a loaded machine, and nothing more.
+
+The same window with a shared guardian (``beambots guardian``, which the robot cannot
+kill): the guardian took the request's claim before the robot could, so the robot
+waits for its answer and uses it, and runs nothing itself (docs/guardian.md, "A
+shared guardian").
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ import time
 
 import gcallbacks
 import pytest
+from ghelpers import StandaloneGuardian
 
 from beambots.guardian import GuardianClient
 from beambots.safety import SafetyController
@@ -72,16 +78,28 @@ def _read_line_holding_gil(fd: int) -> str:
     return buf.raw[:max(n, 0)].decode()
 
 
-def test_a_guardian_that_acknowledges_late_and_the_robot_never_both_run_one_disarm(tmp_path):
+@pytest.mark.parametrize("kind", ["spawned", "shared"])
+def test_a_guardian_that_acknowledges_late_and_the_robot_never_both_run_one_disarm(tmp_path, kind):
+    """Spawned: killed after its late answer, which is used. Shared (``beambots
+    guardian``, not the robot's to kill): it took the request's claim before the robot
+    could, so the robot waits for its answer and uses it (docs/guardian.md, "A shared
+    guardian")."""
     assert os.uname().machine == "x86_64", "the recvfrom syscall number below is x86_64's"
     fifo = str(tmp_path / "callbacks.fifo")
     os.mkfifo(fifo)
     keep_w = os.open(fifo, os.O_RDWR)  # a writer of our own: no EOF, and opening never blocks
     r = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
     rblock = os.open(fifo, os.O_RDONLY)  # blocking: what the GIL-holding read waits on
-    # A spawned guardian, its acknowledgement deadline set through the public parameter
-    # (long enough that this thread surely holds the GIL before it expires).
-    g = GuardianClient.spawn(robot="r1", window=5.0, disarm_timeout=5.0, ack_timeout=1.0)
+    # The acknowledgement deadline is set through the public parameter (long enough that
+    # this thread surely holds the GIL before it expires).
+    shared = None
+    if kind == "spawned":
+        g = GuardianClient.spawn(robot="r1", window=5.0, disarm_timeout=5.0, ack_timeout=1.0)
+    else:
+        rundir = tmp_path / "run"
+        rundir.mkdir(mode=0o700)
+        shared = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+        g = GuardianClient.connect(shared.socket, robot="r1", window=5.0, disarm_timeout=5.0, ack_timeout=1.0)
     ctl = SafetyController(install_shutdown_hooks=False)
     old_interval = sys.getswitchinterval()
     gpid = g.guardian_pid
@@ -138,8 +156,12 @@ def test_a_guardian_that_acknowledges_late_and_the_robot_never_both_run_one_disa
         # callback a second time.
         assert again == "", (f"the guardian (pid {gpid}) ran the disarm callback and answered, and the robot process "
                              f"then ran it again in-process: {again!r}")
-        # It missed its deadline all the same: killed (and restarted) for it.
-        assert g.lost_reason is not None and "did not accept" in g.lost_reason, g.lost_reason
+        if shared is None:
+            # It missed its deadline all the same: killed (and restarted) for it.
+            assert g.lost_reason is not None and "did not accept" in g.lost_reason, g.lost_reason
+        else:
+            # Not the robot's to kill, and not lost: late is not gone.
+            assert g.healthy and g.lost_reason is None and shared.proc.poll() is None
     finally:
         sys.setswitchinterval(old_interval)
         try:
@@ -148,6 +170,8 @@ def test_a_guardian_that_acknowledges_late_and_the_robot_never_both_run_one_disa
             pass
         ctl.shutdown()
         g.close()
+        if shared is not None:
+            assert shared.stop() == 0
         for fd in (r, rblock, keep_w):
             os.close(fd)
 

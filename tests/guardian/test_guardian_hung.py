@@ -12,12 +12,18 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 
+import gcallbacks
 import grobot
-from ghelpers import LogWait, wait_exit
+import pytest
+from ghelpers import WAIT, LogWait, StandaloneGuardian, wait_exit
 
 from beambots import safety
+from beambots.errors import DisarmFailed
+from beambots.guardian import GuardianClient
 from beambots.guardian._client import ACK_SECONDS
+from beambots.safety import SafetyController
 
 
 def test_a_stopped_guardian_is_killed_then_the_callbacks_run_once_in_process(tmp_path, journal_path, fifo):
@@ -51,21 +57,115 @@ def test_a_stopped_guardian_is_killed_then_the_callbacks_run_once_in_process(tmp
 
 
 def test_a_shared_guardian_is_not_the_robots_to_kill(tmp_path):
-    from ghelpers import StandaloneGuardian
-
-    from beambots.guardian import GuardianClient
-
     rundir = tmp_path / "run"
     rundir.mkdir(mode=0o700)
     sg = StandaloneGuardian(rundir / "guardian.sock")
     try:
         c = GuardianClient.connect(sg.socket, robot="shared")
         try:
-            # The heartbeat window, not the kill deadline: a shared guardian serves others.
-            assert c.ack_within(5.0) == c.lost_after > ACK_SECONDS
+            # The same short deadline as a spawned one (the request's claim, not a kill,
+            # keeps a late shared guardian from running it too), but never killed.
+            assert c.ack_within(5.0) == ACK_SECONDS < c.lost_after
             assert c._kill_unresponsive(None, c._gen, "test") is False
             assert sg.proc.poll() is None
         finally:
             c.close()
     finally:
         assert sg.stop() == 0
+
+
+class SharedRobot:
+    """Robot ``r1`` on a controller, served by a shared guardian (``beambots guardian``)."""
+
+    def __init__(self, rundir, *, disarm_timeout: float = 5.0) -> None:
+        self.guardian = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+        # A long window: only the disarm's own deadlines are at work here, never the
+        # hang detector.
+        self.g = GuardianClient.connect(self.guardian.socket, robot="r1", window=5.0, disarm_timeout=disarm_timeout)
+        self.ctl = SafetyController(install_shutdown_hooks=False)
+        self.ctl.add_robot("r1", runner=self.g.runner, state_sync=self.g.journal_proxy,
+                           registration_validator=self.g.validate_registration, disarm_timeout=disarm_timeout)
+        self.g.attach(self.ctl, "r1")
+        self.pid = self.guardian.proc.pid
+
+    def stop_guardian(self) -> None:
+        os.kill(self.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, self.pid, os.WSTOPPED | os.WNOWAIT)  # every thread of it stopped
+
+    def close(self) -> None:
+        os.kill(self.pid, signal.SIGCONT)
+        self.ctl.shutdown()
+        self.g.close()
+        assert self.guardian.stop() == 0
+
+
+def test_a_stopped_shared_guardian_never_runs_the_disarm_the_robot_took_back(rundir, fifo):
+    """A shared guardian is not the robot's to kill. Stopped before it read the request:
+    at the acknowledgement deadline the robot takes the request's claim and runs the
+    callbacks in-process; the guardian, woken, finds the claim gone and drops the
+    request. Then it serves the next disarm as before."""
+    r = SharedRobot(rundir)
+    try:
+        assert r.g.ack_within(5.0) == ACK_SECONDS
+        r.ctl.register("r1", ("base", "a"), gcallbacks.mark, {"fifo": fifo.path, "tag": "a"})
+        r.ctl.arm("r1")
+        r.stop_guardian()
+        with LogWait("beambots.guardian.client") as said:
+            r.ctl.disarm("r1")
+            said.wait(r"^guardian runner: robot 'r1': .+; the shared guardian never took the request, and now cannot "
+                      r"\(its claim is ours\): running this disarm in-process$")
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(os.getpid())]]
+        assert r.ctl.state("r1").value == "disarmed"
+        os.kill(r.pid, signal.SIGCONT)
+        r.guardian.wait_log(r"robot 'r1' took disarm request \d+ back before this guardian took it \(it runs the "
+                            r"callbacks itself\): not running it here")
+        assert fifo.drain() == []  # the guardian dropped it: one run
+        assert r.g.healthy and r.g.lost_reason is None  # late is not lost
+        r.ctl.arm("r1")
+        r.ctl.disarm("r1")  # a new runner connection, a new claim: the guardian runs it
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(r.pid)]]
+    finally:
+        r.close()
+
+
+def test_a_shared_guardian_that_took_a_disarm_and_stopped_leaves_it_to_no_second_runner(rundir, fifo, tmp_path):
+    """Stopped mid-callback after it took the claim: the callbacks may still be running
+    there, so the robot does not run them too. At the answer deadline every one is
+    reported failed and the robot goes to error, for an operator to acknowledge."""
+    gate = tmp_path / "gate.fifo"
+    os.mkfifo(gate)
+    # Held by the test (read and write: opening never blocks), so the lines that let the
+    # guardian's callbacks go wait in the pipe for whenever they open it.
+    gate_fd = os.open(gate, os.O_RDWR)
+    r = SharedRobot(rundir, disarm_timeout=3.0)
+    failed: list[DisarmFailed] = []
+    try:
+        r.ctl.register("r1", ("base", "a"), gcallbacks.gate, {"fifo": fifo.path, "tag": "a", "gate": str(gate)})
+        r.ctl.arm("r1")
+
+        def disarm() -> None:
+            with pytest.raises(DisarmFailed) as exc:
+                r.ctl.disarm("r1")
+            failed.append(exc.value)
+
+        t = threading.Thread(target=disarm, name="test-disarm")
+        with LogWait("beambots.guardian.client") as said:
+            t.start()
+            assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(r.pid)]]  # it took it
+            r.stop_guardian()  # mid-callback, long before the callback's own timeout (3 s)
+            said.wait(r"^guardian runner: robot 'r1': the shared guardian pid \d+ took this disarm and did not answer "
+                      r"within 4 s; it may still be running it, so it is not run in-process too: base/a run in neither "
+                      r"process again \(two runners never drive them at once\), and the robot goes to error$")
+            t.join(WAIT)
+        assert not t.is_alive() and len(failed) == 1
+        ((path, kind, detail),) = failed[0].failures
+        assert (path, kind) == (("base", "a"), "timeout") and "took this disarm and did not answer" in detail
+        assert r.ctl.state("r1").value == "error"
+        assert fifo.drain() == []  # nothing ran in-process
+    finally:
+        # Every run of the gate the guardian may still start (its own, when the robot's
+        # session ends at its stop, included) goes at once.
+        os.write(gate_fd, b"go\n" * 8)
+        t.join(WAIT)
+        r.close()
+        os.close(gate_fd)

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from ghelpers import StandaloneGuardian
+from ghelpers import StandaloneGuardian, send_runner_hello
 
 from beambots.guardian import MAX_LINE, ProtocolError
 from beambots.guardian import _protocol as P
@@ -137,13 +137,47 @@ def test_runner_without_the_session_token_is_refused(guardian):
     s = _connect(guardian.socket)
     try:
         assert _hello(ctl, "r2")["type"] == "welcome"
-        s.sendall(json.dumps({"type": "hello", "v": 1, "role": "runner", "robot": "r2",
-                              "session": "0" * 32}).encode() + b"\n")
+        claim = send_runner_hello(s, json.dumps({"type": "hello", "v": 1, "role": "runner", "robot": "r2",
+                                                 "session": "0" * 32}).encode() + b"\n")
         assert _dropped(s)
+        claim.close()
     finally:
         s.close()
         ctl.close()
     guardian.wait_log(r"runner for robot 'r2' without a valid session token")
+
+
+@pytest.mark.parametrize(("passed", "words"), [
+    ("nothing", "a runner connection must pass its claim pipe with the hello (SCM_RIGHTS); none came"),
+    ("a file", "the descriptor passed with the hello is not a pipe"),
+    ("two pipes", "2 descriptors passed, at most 1 expected"),
+])
+def test_a_runner_hello_without_exactly_one_claim_pipe_is_refused_by_name(guardian, tmp_path, passed, words):
+    """The claim pipe decides who runs a late disarm (docs/guardian.md, "A shared
+    guardian"): a runner connection without one could never be told apart from one
+    whose robot took its request back, so it is refused at the hello."""
+    ctl = _connect(guardian.socket)
+    s = _connect(guardian.socket)
+    opened: list[int] = []
+    try:
+        session = _hello(ctl, "r3")["session"]
+        hello = json.dumps({"type": "hello", "v": 1, "role": "runner", "robot": "r3", "session": session}).encode()
+        if passed == "nothing":
+            s.sendall(hello + b"\n")
+        else:
+            if passed == "a file":
+                opened.append(os.open(tmp_path / "plain", os.O_RDWR | os.O_CREAT))
+            else:
+                for _ in range(2):
+                    opened += os.pipe()
+            socket.send_fds(s, [hello + b"\n"], opened[::2] if passed == "two pipes" else opened)  # read ends
+        assert _dropped(s)
+    finally:
+        s.close()
+        ctl.close()
+        for fd in opened:
+            os.close(fd)
+    assert words in guardian.wait_log(r"pid \d+, dropping its connection: bad hello: ")
 
 
 def test_a_second_session_for_the_same_robot_is_refused(guardian):

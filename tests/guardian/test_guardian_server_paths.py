@@ -21,6 +21,7 @@ import pytest
 from ghelpers import WAIT, StandaloneGuardian
 
 from beambots.guardian import _protocol as P
+from beambots.guardian._claim import Claim
 
 
 @pytest.fixture
@@ -44,11 +45,15 @@ class Conn:
         self.sock = _connect(path)
         self.reader = P.LineReader(self.sock)
         hello: dict[str, Any] = {"type": "hello", "v": P.VERSION, "role": role, "robot": robot}
+        self.claim: Claim | None = None
         if role == "control":
             hello.update(window=30.0, timeout=5.0)
+            self.send(hello)
         else:
             hello["session"] = session
-        self.send(hello)
+            self.claim = Claim()  # a runner passes its claim pipe with the hello, armed
+            self.claim.arm()
+            socket.send_fds(self.sock, [P.encode(hello)], [self.claim.read_fd])
         self.session = str(self.next({"welcome"})["session"])
 
     def send(self, msg: dict[str, Any]) -> None:
@@ -61,6 +66,8 @@ class Conn:
 
     def request(self, msg: dict[str, Any]) -> dict[str, Any]:
         """Send a runner request; its answer (after any ``accepted``)."""
+        if msg["type"] == "disarm" and self.claim is not None:
+            self.claim.arm()  # this request's claim, for the guardian to take
         self.send(msg)
         while (reply := self.next(set(P.TO_ROBOT["runner"])))["type"] == "accepted":
             pass
@@ -68,6 +75,8 @@ class Conn:
 
     def close(self) -> None:
         self.sock.close()
+        if self.claim is not None:
+            self.claim.close()
 
 
 def _entry(path: str, callback: str, **opts: Any) -> dict[str, Any]:

@@ -18,7 +18,7 @@ import signal
 import socket
 
 import pytest
-from ghelpers import WAIT, StandaloneGuardian, read_journal, tgkill
+from ghelpers import WAIT, StandaloneGuardian, read_journal, send_runner_hello, tgkill
 
 
 def _which(g: StandaloneGuardian, target: str) -> int:
@@ -70,7 +70,11 @@ class _Robot:
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(WAIT)
         s.connect(path)
-        s.sendall(json.dumps({"type": "hello", "v": 1, "robot": self.robot, **hello}).encode() + b"\n")
+        line = json.dumps({"type": "hello", "v": 1, "robot": self.robot, **hello}).encode() + b"\n"
+        if hello["role"] == "runner":
+            send_runner_hello(s, line)  # its claim stays open for the test's life
+        else:
+            s.sendall(line)
         return s
 
     def arm(self) -> None:

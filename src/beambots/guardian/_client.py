@@ -46,6 +46,7 @@ from beambots.safety import Blocker, Entry
 
 from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
+from ._claim import Claim
 from ._health import HEALTH_TOPIC, GuardianHealth
 from ._proxy import JournalProxy
 from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, Unanswered, _RunnerConn
@@ -82,8 +83,9 @@ class GuardianClient:
         guardian_disarms: how many times the guardian told us it disarmed on its own.
         lost_after: seconds without any word from the guardian (it answers every
             heartbeat) before it counts as hung: ``max(3 * window, 1.0)``.
-        ack_timeout: how long a spawned guardian has to acknowledge a disarm request
-            before it is killed and the callbacks run in-process (:data:`ACK_SECONDS`).
+        ack_timeout: how long the guardian has to acknowledge a disarm request before
+            the callbacks run in-process (:data:`ACK_SECONDS`): a spawned one is killed
+            first, a shared one loses the request's claim (:mod:`._claim`).
         restarts: how many times a lost guardian was restarted or reconnected.
         alive_seen: answers to heartbeats received (over every connection).
         lost_reason: why the guardian was last lost (None while it never was).
@@ -186,14 +188,17 @@ class GuardianClient:
 
     @classmethod
     def connect(cls, socket_path: str, *, robot: str, window: float = 0.5, disarm_timeout: float = 5.0,
-                journal_path: str | None = None) -> GuardianClient:
+                journal_path: str | None = None, ack_timeout: float = ACK_SECONDS) -> GuardianClient:
         """Connect to a guardian already running (``beambots guardian`` under systemd, say).
 
         A lost connection is retried (with back-off) on the same socket.
         """
-        return cls(robot, socket_path, window=window, disarm_timeout=disarm_timeout, journal_path=journal_path)
+        return cls(robot, socket_path, window=window, disarm_timeout=disarm_timeout, journal_path=journal_path,
+                   ack_timeout=ack_timeout)
 
-    def _open(self, role: str, timeout: float = REQUEST_TIMEOUT) -> socket.socket:
+    def _open(self, role: str, timeout: float = REQUEST_TIMEOUT, claim: Claim | None = None) -> socket.socket:
+        """A connection of ``role`` to the guardian, welcomed; a runner's hello carries
+        the read end of its ``claim`` pipe (armed first)."""
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             sock.settimeout(timeout)
@@ -210,7 +215,11 @@ class GuardianClient:
                 hello.update(window=self.window, timeout=self.disarm_timeout)
             else:
                 hello["session"] = self._session
-            sock.sendall(P.encode(hello))
+            data = P.encode(hello)
+            if claim is not None:
+                claim.arm()
+                data = data[socket.send_fds(sock, [data], [claim.read_fd]):]
+            sock.sendall(data)
             reader = P.LineReader(sock)
             line = reader.read_line()
             if line is None:
@@ -299,11 +308,12 @@ class GuardianClient:
     def ack_within(self, timeout: float) -> float:
         """How long a disarm request with this per-callback ``timeout`` waits for ``accepted``.
 
-        A spawned guardian gets :attr:`ack_timeout` (it acknowledges before validating
-        the request, so the bound does not grow with it) and is killed when it misses
-        it; a shared one, which this robot cannot kill, gets :attr:`lost_after`.
+        :attr:`ack_timeout`, spawned or shared (the guardian acknowledges before
+        validating the request, so the bound does not grow with it). A spawned one that
+        misses it is killed; a shared one, which this robot cannot kill, cannot run the
+        request once the robot has taken its claim (:mod:`._claim`).
         """
-        return min(timeout, self.ack_timeout if self._process is not None else self.lost_after)
+        return min(timeout, self.ack_timeout)
 
     def _kill_unresponsive(self, proc: subprocess.Popen[bytes] | None, gen: int, why: str) -> bool:
         """SIGKILL and reap the spawned guardian ``proc`` that missed a deadline; mark it lost.
@@ -613,7 +623,12 @@ class GuardianClient:
         conn = self._pooled()
         if conn is None:
             # A disarm cannot wait REQUEST_TIMEOUT for a stopped guardian's welcome.
-            conn = _RunnerConn(self._open(P.Role.RUNNER, min(timeout, ack_within or timeout)))
+            claim = Claim()
+            try:
+                conn = _RunnerConn(self._open(P.Role.RUNNER, min(timeout, ack_within or timeout), claim), claim)
+            except BaseException:
+                claim.close()
+                raise
         try:
             start = conn.send(msg, timeout)
         except BaseException:
@@ -646,10 +661,16 @@ class GuardianClient:
             if ack_within is None:
                 conn.close()
                 raise
-            raise Unanswered(str(exc), conn, msg) from None
+            raise Unanswered(str(exc), conn, msg, start, timeout) from None
         except BaseException:
             conn.close()  # a half-read answer would confuse the next request
             raise
+        if ack_within is not None:
+            try:
+                conn.claim.arm()  # the next disarm's claim (the guardian took this one's)
+            except OSError:  # pragma: no cover -- a write of one byte to our own empty pipe does not fail
+                conn.close()
+                return reply
         with self._pool_lock:
             if self._stop.is_set():
                 conn.close()

@@ -16,15 +16,18 @@ Connections and roles (docs/guardian.md "Protocol"):
   robot: ``welcome``, ``alive`` (the answer to each heartbeat: how the robot knows
   the guardian is not hung), ``guardian_disarm`` (the guardian acted on its own).
 * ``runner``: request/response, any number per session (one per concurrent
-  request). Robot to guardian: ``hello``, ``register``, ``disarm``. Guardian to
-  robot: ``welcome``, ``registered``, ``refused``, ``accepted`` (a disarm request
-  was read and its callbacks are starting), ``result``.
+  request). Robot to guardian: ``hello`` (with the connection's claim pipe attached,
+  ``SCM_RIGHTS``: :mod:`._claim`), ``register``, ``disarm``. Guardian to robot:
+  ``welcome``, ``registered``, ``refused``, ``accepted`` (a disarm request was read,
+  its claim taken, and its callbacks are starting), ``result``.
 """
 
 from __future__ import annotations
 
+import array
 import json
 import math
+import os
 import re
 import socket
 from collections.abc import Callable, Mapping
@@ -358,6 +361,45 @@ class LineReader:
             if not data:
                 return None
             self._buf += data
+
+    def read_line_and_fds(self, max_fds: int) -> tuple[bytes | None, list[int]]:
+        """The next line and the descriptors passed with it (``SCM_RIGHTS``): a hello.
+
+        Received close-on-exec. The caller owns the descriptors returned; on any
+        error they are closed here.
+
+        Raises:
+            ProtocolError: more than ``max_fds`` descriptors came (all are closed), or
+                the line grew past the limit.
+            TimeoutError / OSError: from the socket.
+        """
+        fds: list[int] = []
+        try:
+            while True:
+                i = self._buf.find(b"\n")
+                if i >= 0:
+                    line = bytes(self._buf[:i])
+                    del self._buf[:i + 1]
+                    return line, fds
+                if len(self._buf) > MAX_LINE:
+                    raise ProtocolError(f"line longer than the {MAX_LINE}-byte limit")
+                size = array.array("i").itemsize
+                data, ancillary, flags, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE((max_fds + 1) * size),
+                                                              socket.MSG_CMSG_CLOEXEC)
+                for level, kind, payload in ancillary:
+                    if level == socket.SOL_SOCKET and kind == socket.SCM_RIGHTS:
+                        got = array.array("i")
+                        got.frombytes(payload[:len(payload) - len(payload) % size])
+                        fds += got.tolist()
+                if len(fds) > max_fds or flags & socket.MSG_CTRUNC:
+                    raise ProtocolError(f"{len(fds)} descriptors passed, at most {max_fds} expected")
+                if not data:
+                    return None, fds
+                self._buf += data
+        except BaseException:
+            for fd in fds:
+                os.close(fd)
+            raise
 
     def take_buffered(self) -> bytes:
         """What was received but not returned as a line yet (the buffer is emptied)."""

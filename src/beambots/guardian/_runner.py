@@ -8,7 +8,9 @@ in-process :class:`~beambots.safety.ThreadExecutor` whose workers are parked in
 advance; a spawned guardian that missed a deadline is killed first
 (:meth:`GuardianClient._kill_unresponsive`), so only one runner drives them, and what
 it had sent by then is read after the kill: an answer there is the run's, and only
-what it may not have run runs in-process (:meth:`GuardianRunner._after_deadline`).
+what it may not have run runs in-process (:meth:`GuardianRunner._after_deadline`). A
+shared guardian is not the robot's to kill: the request's claim (:mod:`._claim`)
+decides who runs it, the robot or the guardian, never both.
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from typing import TYPE_CHECKING, Any
 
 from beambots.errors import BeambotsError, RegistrationError
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety._executor import TIMEOUT
 
 from . import _protocol as P
+from ._claim import Claim
 
 if TYPE_CHECKING:
     from ._client import GuardianClient
@@ -89,13 +93,19 @@ class Unanswered(BeambotsError, TimeoutError):
 
     Its connection is handed over still open: once the guardian is killed and reaped,
     what it sent before it died is still readable (:meth:`_RunnerConn.leftover`), and
-    is what tells whether any callback ran there.
+    is what tells whether any callback ran there; a shared guardian's answer can still
+    come there, when it took the request's claim (:meth:`_RunnerConn.answer_of_taken`).
+    ``start`` is when the request was sent, ``answer_within`` how long it had to be
+    answered.
     """
 
-    def __init__(self, text: str, conn: _RunnerConn, msg: dict[str, Any]) -> None:
+    def __init__(self, text: str, conn: _RunnerConn, msg: dict[str, Any], start: float,
+                 answer_within: float) -> None:
         super().__init__(text)
         self.conn = conn
         self.msg = msg
+        self.start = start
+        self.answer_within = answer_within
 
 
 class ClosedAfterAccept(BeambotsError, ConnectionError):
@@ -109,13 +119,18 @@ def _timeval(seconds: float) -> bytes:
 
 
 class _RunnerConn:
-    """A request/response connection; used by one thread at a time (pooled)."""
+    """A request/response connection; used by one thread at a time (pooled).
 
-    def __init__(self, sock: socket.socket) -> None:
+    ``claim`` is its claim pipe, whose read end went to the guardian with the hello:
+    it holds one byte whenever no disarm is outstanding (:mod:`._claim`).
+    """
+
+    def __init__(self, sock: socket.socket, claim: Claim) -> None:
         # Blocking mode with kernel timeouts (SO_RCVTIMEO): a blocking recv releases the
         # GIL once; Python's own timeout mode would poll() first and release it twice.
         sock.settimeout(None)
         self.sock = sock
+        self.claim = claim
         self.reader = P.LineReader(sock)
         self.accepted = False  # the request in flight has been acknowledged (its callbacks may run)
 
@@ -170,6 +185,19 @@ class _RunnerConn:
             accepted = True
         return accepted, None
 
+    def answer_of_taken(self, msg: dict[str, Any], deadline: float) -> dict[str, Any]:
+        """The result of disarm ``msg`` past its deadline, whose claim the guardian took
+        (so it runs the callbacks, and its answer may still come), by ``deadline``.
+
+        Raises:
+            TimeoutError: no result by then. ConnectionError: the connection closed.
+            ProtocolError: an unusable answer.
+        """
+        if not self.accepted:
+            self._read(msg, frozenset({P.Msg.ACCEPTED}), deadline, "accept")
+            self.accepted = True
+        return self._read(msg, frozenset({P.Msg.RESULT}), deadline, "answer")
+
     def _read(self, msg: dict[str, Any], expect: frozenset[str], deadline: float, what: str) -> dict[str, Any]:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _timeval(deadline - time.monotonic()))
         try:
@@ -190,6 +218,7 @@ class _RunnerConn:
             self.sock.close()
         except OSError:  # pragma: no cover -- close(2) of an open socket fd does not fail
             pass
+        self.claim.close()
 
 
 class GuardianRunner:
@@ -342,15 +371,13 @@ class GuardianRunner:
         (the callbacks ran exactly once, in the guardian); with no ``accepted`` none
         ran there and they run in-process (exactly once); with ``accepted`` and no
         result they run in-process again (at least once: the fail-safe choice for a
-        disarm whose state is unknown). A shared guardian (not ours to kill) had the
-        heartbeat window to accept; its hang detector decides whether it is lost, and
-        the callbacks run in-process.
+        disarm whose state is unknown). A shared guardian is not ours to kill:
+        :meth:`_after_shared_deadline`.
         """
         c = self._client
-        why = f"guardian pid {c.guardian_pid}: {exc}"
-        if not c._kill_unresponsive(proc, gen, why):
-            log.critical("guardian runner: robot %r: %s; running this disarm in-process", robot, exc)
-            return None
+        if proc is None:
+            return self._after_shared_deadline(robot, entries, timeout, exc)
+        c._kill_unresponsive(proc, gen, f"guardian pid {c.guardian_pid}: {exc}")
         may_have_run, reply = exc.conn.leftover(exc.msg)
         if reply is not None:
             report = self._report(robot, entries, timeout, reply)
@@ -365,6 +392,53 @@ class GuardianRunner:
             log.critical("guardian runner: robot %r: %s; it never accepted the request (no callback ran there): "
                          "running this disarm in-process", robot, exc)
         return None
+
+    def _after_shared_deadline(self, robot: str, entries: tuple[Entry, ...], timeout: float,
+                               exc: Unanswered) -> DisarmReport | None:
+        """A shared guardian's disarm past its deadline: whoever takes its claim runs it.
+
+        The robot takes the claim byte: when it gets it, the guardian never took the
+        request and now never will (it drops it when it wakes), and the callbacks run
+        in-process, exactly once. When the guardian has it, the guardian runs them,
+        and its answer is waited for until the request's own answer deadline; with
+        none by then they may still be running there, so they run nowhere else: every
+        one is reported failed (``timeout``) and the robot goes to error. A connection
+        that closes, or an answer that cannot be used, means the guardian's run is over
+        (in part, perhaps): they run in-process again, at least once.
+        """
+        conn = exc.conn
+        if conn.claim.take():
+            log.critical("guardian runner: robot %r: %s; the shared guardian never took the request, and now cannot "
+                         "(its claim is ours): running this disarm in-process", robot, exc)
+            return None
+        try:
+            reply = conn.answer_of_taken(exc.msg, exc.start + exc.answer_within)
+        except TimeoutError:
+            return self._taken_unanswered(robot, entries, timeout, exc)
+        except OSError as err:
+            self._say_may_have_run(robot, entries, f"{exc}; the shared guardian took the request, then its "
+                                                   f"connection closed ({err})")
+            return None
+        except P.ProtocolError as err:
+            log.critical("guardian runner: robot %r: %s; the shared guardian took the request and its answer was "
+                         "refused (%s): running this disarm in-process", robot, exc, err)
+            return None
+        report = self._report(robot, entries, timeout, reply)
+        if report is not None:
+            log.critical("guardian runner: robot %r: %s, but the shared guardian had taken the request and answered: "
+                         "its result stands, no callback runs in-process", robot, exc)
+        return report
+
+    def _taken_unanswered(self, robot: str, entries: tuple[Entry, ...], timeout: float,
+                          exc: Unanswered) -> DisarmReport:
+        waited = time.monotonic() - exc.start
+        detail = (f"the shared guardian pid {self._client.guardian_pid} took this disarm and did not answer within "
+                  f"{exc.answer_within:g} s; it may still be running it, so it is not run in-process too")
+        log.critical("guardian runner: robot %r: %s: %s run in neither process again (two runners never drive "
+                     "them at once), and the robot goes to error", robot, detail,
+                     ", ".join("/".join(e.path) for e in entries))
+        return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
+                                                  for e in entries), waited)
 
     @staticmethod
     def _say_may_have_run(robot: str, entries: tuple[Entry, ...], why: str) -> None:

@@ -53,6 +53,7 @@ from typing import Any
 
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 
+from . import _claim
 from . import _protocol as P
 from ._callbacks import resolve
 from ._decide import Machine, Pending, load_machine
@@ -393,22 +394,35 @@ class Guardian:
         """Reader thread of one connection: hello, then the role's loop."""
         conn.settimeout(HELLO_SECONDS)
         reader = P.LineReader(conn)
+        fds: list[int] = []
         try:
-            line = reader.read_line()
+            line, fds = reader.read_line_and_fds(1)
             if line is None:
                 conn.close()
                 return
             hello = P.decode(line, {P.Msg.HELLO})
             if hello["v"] != P.VERSION:
                 raise P.ProtocolError(f"hello: protocol version {hello['v']}, this guardian speaks {P.VERSION}")
-        except (P.ProtocolError, OSError) as exc:
+            if hello["role"] == P.Role.RUNNER:
+                if not fds:
+                    raise P.ProtocolError("hello: a runner connection must pass its claim pipe with the hello "
+                                          "(SCM_RIGHTS); none came")
+                _claim.adopt(fds[0])
+        except (P.ProtocolError, OSError, ValueError) as exc:
+            for fd in fds:
+                os.close(fd)
             self._refuse(conn, pid, f"bad hello: {exc}")
             return
         conn.settimeout(POLL)
         if hello["role"] == P.Role.CONTROL:
+            for fd in fds:
+                os.close(fd)  # a control connection has no use for one
             self._control(conn, reader, hello, pid, uid)
         else:
-            self._runner(conn, reader, hello, pid, uid)
+            try:
+                self._runner(conn, reader, hello, pid, uid, fds[0])
+            finally:
+                os.close(fds[0])
 
     def _send(self, s: _Session, conn: socket.socket, msg: dict[str, Any]) -> bool:
         try:
@@ -575,7 +589,10 @@ class Guardian:
         s.nowait.close()
 
     # ------------------------------------------------------------------ runner
-    def _runner(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int) -> None:
+    def _runner(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int,
+                claim: int) -> None:
+        """A runner connection's loop; ``claim`` is its claim pipe (:mod:`._claim`): a
+        disarm request runs here only when this guardian took its byte first."""
         with self._cond:
             s = self._sessions.get(hello["robot"])
         if s is None or hello.get("session") != s.token or uid != s.uid:
@@ -600,7 +617,7 @@ class Guardian:
                 # (256 KiB take tens of ms to validate): the robot waits only a short,
                 # fixed time for it, so a hung guardian is found at once.
                 early = P.disarm_request_id(line)
-                if early is not None and not self._send(s, conn, {"type": P.Msg.ACCEPTED, "id": early}):
+                if early is not None and not self._take(s, conn, claim, early):
                     break
                 msg = P.decode(line, P.TO_GUARDIAN[P.Role.RUNNER])
                 if msg["type"] == P.Msg.REGISTER:
@@ -609,7 +626,7 @@ class Guardian:
                     if early != msg["id"]:
                         if early is not None:  # pragma: no cover -- the tail is the last key, the id decode() read
                             raise P.ProtocolError(f"disarm: id {msg['id']} is not the {early} it ended with")
-                        if not self._send(s, conn, {"type": P.Msg.ACCEPTED, "id": msg["id"]}):
+                        if not self._take(s, conn, claim, msg["id"]):
                             break
                     with s.lock:
                         s.running += 1
@@ -632,6 +649,18 @@ class Guardian:
             conn.close()
         except OSError:  # pragma: no cover -- close(2) of an open socket fd does not fail
             pass
+
+    def _take(self, s: _Session, conn: socket.socket, claim: int, request: int) -> bool:
+        """Take disarm ``request``'s claim, then say ``accepted``: False (drop the
+        connection) when the robot took the claim first or the answer cannot go."""
+        if not _claim.take(claim):
+            # The robot's deadline passed before this guardian read the request (it was
+            # stopped, hung or starved), and the robot runs the callbacks itself: running
+            # them here too would drive the same hardware from two processes at once.
+            log.warning("guardian: robot %r took disarm request %d back before this guardian took it (it runs the "
+                        "callbacks itself): not running it here", s.robot, request)
+            return False
+        return self._send(s, conn, {"type": P.Msg.ACCEPTED, "id": request})
 
     def _resolve(self, ref: str, limit: float) -> Any:
         """``resolve(ref)`` on its own thread, waiting at most ``limit`` seconds.

@@ -1,0 +1,87 @@
+"""The claim pipe (``beambots.guardian._claim``): one byte, exactly one taker.
+
+The robot and a shared guardian both read the pipe of a runner connection; whoever
+takes its byte runs the outstanding disarm (docs/guardian.md, "A shared guardian").
+These check the primitive itself with real processes; the tests of
+test_guardian_hung.py and test_guardian_ack_deadline_one_runner.py check the
+protocol built on it against a real, stopped guardian.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+
+import pytest
+
+from beambots.guardian._claim import Claim, adopt, take
+
+
+def test_an_armed_claim_holds_one_byte_however_often_it_is_armed():
+    c = Claim()
+    try:
+        assert c.take() is False  # a new claim holds nothing until armed
+        c.arm()
+        c.arm()  # re-armed with a byte still there (a guardian that answered without taking it)
+        assert c.take() is True
+        assert c.take() is False
+    finally:
+        c.close()
+
+
+def test_of_many_processes_reading_one_armed_claim_exactly_one_takes_it():
+    c = Claim()
+    go_r, go_w = os.pipe()
+    children: list[tuple[int, int]] = []
+    try:
+        c.arm()
+        for _ in range(8):
+            r, w = os.pipe()
+            pid = os.fork()
+            if pid == 0:  # child: no pytest machinery from here on
+                code = 2
+                try:
+                    os.close(r)
+                    os.read(go_r, 1)  # all start together
+                    os.write(w, b"1" if take(c.read_fd) else b"0")
+                    code = 0
+                finally:
+                    os._exit(code)
+            os.close(w)
+            children.append((pid, r))
+        os.write(go_w, b"g" * len(children))
+        got = []
+        for pid, r in children:
+            got.append(os.read(r, 1))
+            os.close(r)
+            assert os.waitpid(pid, 0)[1] == 0
+        assert sorted(got) == [b"0"] * 7 + [b"1"]
+        assert c.take() is False  # and it is gone for the robot too
+    finally:
+        c.close()
+        os.close(go_r)
+        os.close(go_w)
+
+
+def test_the_guardian_takes_nothing_from_a_claim_whose_robot_is_gone():
+    c = Claim()
+    theirs = os.dup(c.read_fd)  # the guardian's copy, passed with the hello
+    try:
+        c.close()  # the robot ended: every writer gone, nothing armed
+        assert take(theirs) is False  # end of file: not the guardian's to run
+    finally:
+        os.close(theirs)
+
+
+def test_adopt_makes_a_blocking_pipe_non_blocking_and_refuses_anything_else(tmp_path):
+    r, w = os.pipe()  # blocking, as a careless peer might pass it
+    f = os.open(tmp_path / "plain", os.O_RDWR | os.O_CREAT)
+    try:
+        adopt(r)
+        assert fcntl.fcntl(r, fcntl.F_GETFL) & os.O_NONBLOCK
+        assert take(r) is False  # returns at once on an empty pipe
+        with pytest.raises(ValueError, match="not a pipe"):
+            adopt(f)
+    finally:
+        for fd in (r, w, f):
+            os.close(fd)
