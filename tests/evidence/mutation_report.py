@@ -68,7 +68,10 @@ def parse(results: str) -> dict[str, str]:
 def load_sample(path: Path) -> set[str]:
     """The mutant names of a sample file: a JSON list, or one name a line."""
     text = path.read_text(encoding="utf-8")
-    names = json.loads(text) if text.lstrip().startswith("[") else text.split()
+    try:
+        names = json.loads(text) if text.lstrip().startswith("[") else text.split()
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not a JSON list: {exc}") from None
     if not names or not all(isinstance(n, str) for n in names):
         raise ValueError(f"{path}: expected mutant names (a JSON list of strings, or one a line)")
     for n in names:
@@ -91,14 +94,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     ap.add_argument("--sample", type=Path, help="count only the mutants this file names (a random sample)")
     args = ap.parse_args(argv)
+    sample: set[str] | None = None
+    if args.sample is not None:
+        try:
+            sample = load_sample(args.sample)  # a bad file is refused before mutmut runs
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            print(f"mutation_report: --sample: {exc}", file=sys.stderr)
+            return 2
     mutmut = Path(sys.executable).with_name("mutmut")
     run = subprocess.run([str(mutmut), "results", "--all", "true"], capture_output=True, text=True)
     statuses = parse(run.stdout)
     if not statuses:
         print("no mutmut results here: run `make mutate` first", file=sys.stderr)
         return 2
-    if args.sample is not None:
-        sample = load_sample(args.sample)
+    if sample is not None:
         unknown = sorted(sample - statuses.keys())
         if unknown:
             print(f"{args.sample}: {len(unknown)} names are not mutants of this tree, e.g. {unknown[0]}",

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 import pytest
-from mutation_report import load_sample, module_of, wilson
+from mutation_report import load_sample, main, module_of, wilson
 
 NAME = "beambots.guardian._server.xǁGuardianǁ_act__mutmut_7"
 
@@ -40,3 +40,19 @@ def test_a_sample_file_without_mutant_names_is_refused(tmp_path: Path, text: str
     bad.write_text(text, encoding="utf-8")
     with pytest.raises(ValueError):
         load_sample(bad)
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ("[not json", "not a JSON list"),
+    ("[1, 2]", "expected mutant names"),
+    (None, "No such file"),
+])
+def test_a_bad_sample_file_is_one_line_naming_it_before_mutmut_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                                    text: str | None, words: str) -> None:
+    bad = tmp_path / "bad.txt"
+    if text is not None:
+        bad.write_text(text, encoding="utf-8")
+    assert main(["--sample", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mutation_report: --sample: ") and str(bad) in err and words in err
+    assert "\n" not in err  # one line, no traceback
