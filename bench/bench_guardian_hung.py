@@ -12,7 +12,13 @@ Half the trials run with four CPU-bound threads in the robot process.
 Goal: first callback <= 100 ms after the call (the acknowledgement deadline,
 ``beambots.guardian._client.ACK_SECONDS``, plus the kill and the in-process start).
 
-Usage: nice .venv/bin/python bench/bench_guardian_hung.py [--trials 20]
+``--shared``: the same with a shared guardian (``python -m beambots.guardian --socket``,
+reached with ``GuardianClient.connect`` on a ``SafetyController``, the API a shared
+guardian is used through), which the robot cannot kill: past the deadline it takes
+the request's claim and runs the callbacks in-process. Each trial checks one runner:
+every stamp from this process, and none from the guardian after it is let go.
+
+Usage: nice .venv/bin/python bench/bench_guardian_hung.py [--trials 20] [--shared]
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import argparse
 import os
 import select
 import signal
+import subprocess
 import sys
 import tempfile
 import threading
@@ -130,25 +137,88 @@ def trial(tmp: Path, i: int, load: int) -> tuple[float, bool]:
     return first - t0, one_runner and not extra
 
 
+def trial_shared(tmp: Path, i: int, load: int) -> tuple[float, bool]:
+    from beambots.guardian import GuardianClient
+    from beambots.safety import SafetyController
+
+    fifo = tmp / f"stamps-{i}.fifo"
+    os.mkfifo(fifo)
+    r_fd = os.open(fifo, os.O_RDONLY | os.O_NONBLOCK)
+    w_fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)  # keeps the FIFO open between writers
+    rundir = tmp / f"run-{i}"
+    rundir.mkdir(mode=0o700)
+    sock = rundir / "guardian.sock"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))  # it imports the callbacks by reference
+    guardian = subprocess.Popen([sys.executable, "-m", "beambots.guardian", "--socket", str(sock), "--window", "30"],
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+    assert guardian.stdout is not None
+    ready = guardian.stdout.readline().decode().strip()
+    if ready != f"ready {guardian.pid}":
+        raise RuntimeError(f"the shared guardian did not start: {ready!r}")
+    gpid_file = tmp / f"gpid-{i}"
+    gpid_file.write_text(str(guardian.pid))
+    ctl = SafetyController(install_shutdown_hooks=False)
+    g = GuardianClient.connect(str(sock), robot="shared", window=5.0)
+    stop = threading.Event()
+    burners = [threading.Thread(target=_burn, args=(stop,), daemon=True) for _ in range(load)]
+    try:
+        ctl.add_robot("shared", runner=g.runner, state_sync=g.journal_proxy,
+                      registration_validator=g.validate_registration)
+        g.attach(ctl, "shared")
+        for k in range(N_CALLBACKS):
+            ctl.register("shared", ("base", f"s{k}"), _stamp, {"fifo": str(fifo), "gpid": str(gpid_file)})
+        ctl.arm("shared")
+        for t in burners:
+            t.start()
+        os.kill(guardian.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, guardian.pid, os.WSTOPPED | os.WNOWAIT)  # every thread of it stopped
+        t0 = time.monotonic()
+        try:
+            ctl.disarm("shared")
+        except Exception as exc:  # noqa: BLE001 - reported as a failed trial, with its reason
+            print(f"trial {i}: disarm raised {type(exc).__name__}: {exc}", flush=True)
+        stop.set()
+        lines = _lines(r_fd, N_CALLBACKS, 30.0)
+        first = min(float(x.split()[0]) for x in lines) if lines else float("nan")
+        one_runner = len(lines) == N_CALLBACKS and all(int(x.split()[1]) == os.getpid() for x in lines)
+    finally:
+        stop.set()
+        for t in burners:
+            if t.is_alive():
+                t.join()
+        os.kill(guardian.pid, signal.SIGCONT)  # it wakes with the request the robot took back
+        ctl.shutdown()
+        g.close()
+        guardian.terminate()
+        guardian.wait(30)
+    extra = _lines(r_fd, 1, 0.2)  # a second runner (the woken guardian) would stamp again
+    os.close(r_fd)
+    os.close(w_fd)
+    return first - t0, one_runner and not extra
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--trials", type=int, default=20)
+    ap.add_argument("--shared", action="store_true", help="a shared guardian (GuardianClient.connect)")
     args = ap.parse_args()
     import logging
 
     logging.disable(logging.CRITICAL)  # the loss is logged CRITICAL every trial by design
     results: dict[int, list[float]] = {0: [], 4: []}
     single = 0
+    run = trial_shared if args.shared else trial
     with tempfile.TemporaryDirectory() as d:
         for i in range(args.trials):
             load = 4 if i % 2 else 0
-            dt, ok = trial(Path(d), i, load)
+            dt, ok = run(Path(d), i, load)
             results[load].append(dt)
             single += ok
+    kind = "shared guardian, controller" if args.shared else "guardian, routed"
     print(f"load average {os.getloadavg()[0]:.2f}; {args.trials} trials; one runner in {single}/{args.trials}")
     for load, xs in results.items():
         ms = [x * 1000 for x in xs if x == x]  # NaN: no callback ran (reported above)
-        print(f"hung guardian, routed, {load} CPU-bound threads: n={len(ms)} first callback p50 {pct(ms, 50):.1f} ms"
+        print(f"hung {kind}, {load} CPU-bound threads: n={len(ms)} first callback p50 {pct(ms, 50):.1f} ms"
               f"  p95 {pct(ms, 95):.1f} ms  max {max(ms):.1f} ms  (goal <= 100 ms)")
 
 
