@@ -9,11 +9,17 @@ guardian's pidfd; then it restarts the robot and reads the state it starts in.
 from __future__ import annotations
 
 import os
+import select
 import signal
+import socket
+import time
 
+import gcallbacks
 import pytest
-from ghelpers import WAIT, RobotProc, read_journal, wait_exit
+from ghelpers import WAIT, RobotProc, StandaloneGuardian, read_journal, wait_exit
 
+from beambots.guardian import GuardianClient
+from beambots.safety import SafetyController
 from beambots.testing import SimulatedDynamixelBus
 
 pytestmark = pytest.mark.slow
@@ -181,3 +187,92 @@ def test_a_process_lost_during_callbacks_toward_error_ends_in_error(tmp_path, jo
     assert [x.fields["trigger"] for x in recs if x.kind == "disarm_run" and x.fields.get("runner") == "guardian"] == [
         "channel_closed"]
     assert _restart_state(tmp_path, journal_path, fifo).split()[:2] == ["state", "error"]
+
+
+def test_a_guardian_stopped_past_the_window_does_not_take_its_own_stall_for_a_lost_robot(rundir, fifo):
+    """The robot heartbeats all along; the guardian is SIGSTOPped for longer than the
+    window (and less than the robot's own hang detector). When it wakes, the beats are
+    waiting unread in its socket: the silence was the guardian's, so it acts for nobody
+    and the robot stays armed."""
+    sg = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+    g = GuardianClient.connect(sg.socket, robot="r1", window=2.0)  # lost_after 6 s: the robot keeps trusting it
+    ctl = SafetyController(install_shutdown_hooks=False)
+    try:
+        ctl.add_robot("r1", runner=g.runner, state_sync=g.journal_proxy,
+                      registration_validator=g.validate_registration)
+        g.attach(ctl, "r1")
+        ctl.register("r1", ("base", "a"), gcallbacks.mark, {"fifo": fifo.path, "tag": "a"})
+        ctl.arm("r1")
+        os.kill(sg.proc.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, sg.proc.pid, os.WSTOPPED | os.WNOWAIT)
+        stopped_at = g.alive_seen
+        time.sleep(3.0)  # the stall itself: 1.5 windows (well inside the robot's 6 s)
+        os.kill(sg.proc.pid, signal.SIGCONT)
+        # Its watch or its reader goes first (the kernel's choice); either way, two more
+        # windows of answered heartbeats later the watch has decided again since.
+        deadline = time.monotonic() + WAIT
+        while g.alive_seen < stopped_at + 20:
+            assert time.monotonic() < deadline, "the guardian never answered heartbeats again"
+            select.select([], [], [], 0.05)
+        assert ctl.state("r1").value == "armed"
+        assert fifo.drain() == []
+        assert "lost while" not in sg.log_text()
+        assert g.healthy and g.guardian_disarms == 0
+    finally:
+        os.kill(sg.proc.pid, signal.SIGCONT)
+        ctl.shutdown()
+        g.close()
+        assert sg.stop() == 0
+
+
+class SessionPair:
+    """A real session of an in-process guardian's kind around one end of a socketpair."""
+
+    def __init__(self):
+        from beambots.guardian import _protocol as P
+        from beambots.guardian import _server
+
+        self.robot_end, guardian_end = socket.socketpair()
+        self.s = _server._Session("r1", "t" * 32, guardian_end, _server._Process(os.getpid()), os.getuid(),
+                                  window=0.5, timeout=5.0)
+        self.s.reader = P.LineReader(guardian_end)
+        self.s.last_beat = 100.0
+
+    def close(self):
+        self.robot_end.close()
+        self.s.control.close()
+        self.s.nowait.close()
+        self.s.process.close()
+
+
+@pytest.fixture
+def session():
+    s = SessionPair()
+    yield s
+    s.close()
+
+
+def test_a_silence_is_the_robots_only_when_nothing_it_said_is_waiting(session, caplog):
+    from beambots.guardian._server import CATCH_UP, _silence
+
+    s = session.s
+    assert _silence(s, 100.4, late=False) == 100.5  # inside the window: look again at its end
+    assert _silence(s, 100.6, late=False) is None  # silent past it, nothing waiting: lost
+    session.robot_end.sendall(b'{"type":"heartbeat","seq":1}\n')  # a beat the reader has not read yet
+    with caplog.at_level("INFO", logger="beambots.guardian"):
+        assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
+    assert "this guardian was late (stopped or starved: its words are waiting unread), not the robot" in caplog.text
+    s.reader.read_line()  # read, not yet handled (last_beat is the handler's)
+    assert s.reader.received > s.last_beat
+    assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
+
+
+def test_a_late_watch_puts_an_action_off_once_per_silence(session):
+    from beambots.guardian._server import CATCH_UP, _silence
+
+    s = session.s
+    s.reader.received = 0.0
+    assert _silence(s, 101.0, late=True) == 101.0 + CATCH_UP  # the readers catch up first
+    assert _silence(s, 101.2, late=True) is None  # and then, still silent: lost (a late guardian still acts)
+    s.last_beat = 102.0  # a new silence after the robot was heard again
+    assert _silence(s, 103.0, late=True) == 103.0 + CATCH_UP

@@ -30,6 +30,7 @@ import math
 import os
 import re
 import socket
+import time
 from collections.abc import Callable, Mapping
 from typing import Any, Final
 
@@ -341,6 +342,9 @@ class LineReader:
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self._buf = bytearray()
+        #: ``time.monotonic()`` when a read last returned data (0.0: never). Read by
+        #: another thread (a float store is atomic): words received and not yet handled.
+        self.received = 0.0
 
     def read_line(self) -> bytes | None:
         """The next line, or None at end of stream. Blocks per the socket's mode.
@@ -360,6 +364,7 @@ class LineReader:
             data = self.sock.recv(65536)
             if not data:
                 return None
+            self.received = time.monotonic()
             self._buf += data
 
     def read_line_and_fds(self, max_fds: int) -> tuple[bytes | None, list[int]]:
@@ -395,11 +400,16 @@ class LineReader:
                     raise ProtocolError(f"{len(fds)} descriptors passed, at most {max_fds} expected")
                 if not data:
                     return None, fds
+                self.received = time.monotonic()
                 self._buf += data
         except BaseException:
             for fd in fds:
                 os.close(fd)
             raise
+
+    def buffered(self) -> bool:
+        """Bytes were received and not returned as a line yet."""
+        return bool(self._buf)
 
     def take_buffered(self) -> bytes:
         """What was received but not returned as a line yet (the buffer is emptied)."""

@@ -66,6 +66,8 @@ log = logging.getLogger("beambots.guardian")
 HELLO_SECONDS = 5.0  # a connection must introduce itself within this
 POLL = 1.0  # socket timeout of reader threads: how often they notice stop()
 GONE_WAIT = 0.5  # after a channel closed: how long to wait for the process to finish exiting
+LATE_WAKE = 0.05  # the watch woke this much past its deadline: this process was stopped or starved
+CATCH_UP = 0.1  # how long a due action is put off after a late wake, for the readers to handle their backlog
 IMPORT_SECONDS = 5.0  # longest a callback module may take to import here (the robot waits 10 s)
 RESULT_ROOM = P.MAX_LINE - 4096  # bytes a result may use: details are cut to fit, never dropped
 
@@ -140,6 +142,8 @@ class _Session:
         self.pending: Pending | None = None  # a step the robot announced and has not committed yet
         self.acted_beat: float | None = None  # last_beat when a heartbeat loss was acted on
         self.last_beat = time.monotonic()  # written by the reader only; a float store is atomic
+        self.reader: P.LineReader | None = None  # the control reader, once the session reads
+        self.postponed_beat: float | None = None  # last_beat when a due action was put off (a late watch)
         self.acting = False
         self.idle = threading.Event()  # set while no action runs (guarded with `lock`)
         self.idle.set()
@@ -495,6 +499,7 @@ class Guardian:
         """
         robot = s.robot
         reason: str = P.Lost.CHANNEL_CLOSED
+        s.reader = reader
         if self._send(s, conn, {"type": P.Msg.WELCOME, "v": P.VERSION, "session": s.token, "pid": os.getpid()}):
             try:
                 while True:
@@ -726,26 +731,38 @@ class Guardian:
 
     # ------------------------------------------------------------------- watch
     def _watch(self) -> None:
-        """The watch thread: acts for every live robot whose heartbeat is older than its window."""
+        """The watch thread: acts for every live robot whose heartbeat is older than its window.
+
+        A silence is the robot's only when this guardian was there to hear it. A robot
+        whose words are waiting unread (in its socket, or received and not handled yet)
+        is not lost: this process was stopped or starved, not the robot. And when the
+        watch itself woke late (by more than :data:`LATE_WAKE`), every reader was as
+        late: an action that fell due then is put off once, by :data:`CATCH_UP`, so the
+        readers handle what came meanwhile first (a robot really lost is acted on then).
+        """
+        wake_at: float | None = None
         while not self._stopping.is_set():
             due: list[_Session] = []
             with self._cond:
                 now = time.monotonic()
+                late = wake_at is not None and now - wake_at > LATE_WAKE
                 nxt: float | None = None
                 for s in self._sessions.values():
                     if s.acting or s.closed or s.last_beat == s.acted_beat or not self.machine.watched(_effective(s)):
                         continue
-                    deadline = s.last_beat + s.window
-                    if now > deadline:
+                    when = _silence(s, now, late)
+                    if when is None:
                         due.append(s)
                     else:
-                        nxt = deadline if nxt is None else min(nxt, deadline)
+                        nxt = when if nxt is None else min(nxt, when)
                 if not due:
                     if self._stopping.is_set():
                         break  # checked under _cond: stop() notifies under it, no lost wake-up
                     # Woken early by a transition into a live state or by stop().
+                    wake_at = None if nxt is None else nxt + 0.001
                     self._cond.wait(None if nxt is None else nxt - now + 0.001)
                     continue
+                wake_at = None
             for s in due:
                 with s.lock:
                     if s.acting:
@@ -869,6 +886,38 @@ class Guardian:
         if self.journal is not None:
             # Only enqueues (never raises): the writer thread logs a write that fails.
             self.journal.record(kind, robot, **fields)
+
+
+def _silence(s: _Session, now: float, late: bool) -> float | None:
+    """When to look at watched session ``s`` again, or None: its robot is lost (act now).
+
+    ``late``: the watch woke more than :data:`LATE_WAKE` past its deadline.
+    """
+    deadline = s.last_beat + s.window
+    if now <= deadline:
+        return deadline
+    waiting = _words_waiting(s)
+    if waiting or (late and s.postponed_beat != s.last_beat):
+        if s.postponed_beat != s.last_beat:
+            log.info("guardian: robot %r: %.3f s since its last heartbeat was handled, but this guardian was late "
+                     "(stopped or starved: %s), not the robot; its readers catch up first", s.robot,
+                     now - s.last_beat, "its words are waiting unread" if waiting else "the watch woke late")
+        s.postponed_beat = s.last_beat  # put off once per silence for a late wake; for waiting words, always
+        return now + CATCH_UP
+    return None
+
+
+def _words_waiting(s: _Session) -> bool:
+    """The robot said something this guardian has not handled yet: its control socket
+    holds unread bytes, or its reader received some and has not handled them."""
+    reader = s.reader
+    if reader is not None and (reader.buffered() or reader.received > s.last_beat):
+        return True
+    try:
+        readable, _, _ = select.select([s.control], [], [], 0)
+    except (OSError, ValueError):
+        return False  # closed: the reader reports that
+    return bool(readable)
 
 
 def _effective_of(state: str | None, pending: Pending | None) -> str | None:
