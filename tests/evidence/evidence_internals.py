@@ -21,7 +21,7 @@ from typing import Any
 from evidence_helpers import WAIT
 
 from beambots.guardian import _protocol as P
-from beambots.guardian._claim import Claim
+from beambots.guardian._claim import Claim, DriveLock
 
 # The guardian tests' helpers are one directory over; pytest puts that directory on
 # sys.path only once it collects it, which is after this one.
@@ -36,8 +36,9 @@ class RawGuardianSession:
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.connect(sock_path)
         self.reader = P.LineReader(self.sock)
-        self.send({"type": "hello", "v": P.VERSION, "role": "control", "robot": robot,
-                   "window": window, "timeout": timeout})
+        self.lock = DriveLock()  # a control hello carries its drive lock
+        socket.send_fds(self.sock, [P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": robot,
+                                              "window": window, "timeout": timeout})], [self.lock.fd])
         self.sock.settimeout(WAIT)
         welcome = P.decode(self._line(), {"welcome"})
         self.session = welcome["session"]

@@ -46,7 +46,7 @@ def _ask_as(uid: int, sock: str, data: bytes) -> str:
             s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             s.settimeout(WAIT)
             s.connect(sock)
-            s.sendall(data)
+            socket.send_fds(s, [data], [os.memfd_create("drive-lock")])  # a control hello carries its drive lock
             os.write(w, s.makefile("rb").readline() or b"EOF")
         except BaseException as exc:  # say what went wrong instead of returning nothing
             os.write(w, f"child error: {exc!r}".encode())

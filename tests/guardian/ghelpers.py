@@ -19,7 +19,7 @@ import threading
 import time
 from pathlib import Path
 
-from beambots.guardian._claim import Claim
+from beambots.guardian._claim import Claim, DriveLock
 
 HERE = Path(__file__).resolve().parent
 PY = sys.executable
@@ -290,3 +290,11 @@ def send_runner_hello(sock: socket.socket, hello: bytes) -> Claim:
     claim.arm()
     socket.send_fds(sock, [hello], [claim.read_fd])
     return claim
+
+
+def send_control_hello(sock: socket.socket, hello: bytes) -> DriveLock:
+    """Send a control connection's ``hello`` line with a drive lock attached, as a robot
+    does (docs/guardian.md, "The channel")."""
+    lock = DriveLock()
+    socket.send_fds(sock, [hello], [lock.fd])
+    return lock

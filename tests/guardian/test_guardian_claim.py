@@ -14,7 +14,7 @@ import os
 
 import pytest
 
-from beambots.guardian._claim import Claim, adopt, take
+from beambots.guardian._claim import Claim, adopt, claim, take
 
 
 def test_an_armed_claim_holds_one_byte_however_often_it_is_armed():
@@ -65,23 +65,40 @@ def test_of_many_processes_reading_one_armed_claim_exactly_one_takes_it():
 
 def test_the_guardian_takes_nothing_from_a_claim_whose_robot_is_gone():
     c = Claim()
-    theirs = os.dup(c.read_fd)  # the guardian's copy, passed with the hello
+    theirs = adopt(os.dup(c.read_fd))  # the guardian's reader, as from the hello
     try:
         c.close()  # the robot ended: every writer gone, nothing armed
-        assert take(theirs) is False  # end of file: not the guardian's to run
+        assert claim(theirs) is False  # end of file: the robot took it, then closed: not the guardian's
+    finally:
+        os.close(theirs)
+    c = Claim()
+    c.arm()
+    theirs = adopt(os.dup(c.read_fd))
+    try:
+        c.close()  # a robot that died with a request outstanding: the byte is still there
+        assert claim(theirs) is True
     finally:
         os.close(theirs)
 
 
-def test_adopt_makes_a_blocking_pipe_non_blocking_and_refuses_anything_else(tmp_path):
-    r, w = os.pipe()  # blocking, as a careless peer might pass it
+def test_the_guardians_reader_never_waits_whatever_the_sender_does_with_its_descriptor(tmp_path):
+    """The sender keeps its own descriptor of the pipe's read end: clearing O_NONBLOCK
+    there (the flag belongs to the open file description) must not make the guardian's
+    read wait, which would stop every thread of a shared guardian."""
+    r, w = os.pipe()  # blocking, as a hostile sender leaves it
     f = os.open(tmp_path / "plain", os.O_RDWR | os.O_CREAT)
+    mine = adopt(os.dup(r))
     try:
-        adopt(r)
-        assert fcntl.fcntl(r, fcntl.F_GETFL) & os.O_NONBLOCK
-        assert take(r) is False  # returns at once on an empty pipe
+        fcntl.fcntl(r, fcntl.F_SETFL, 0)
+        assert claim(mine) is False  # empty: answered at once
+        os.write(w, b"\x01")
+        assert claim(mine) is True
+        from_write_end = adopt(os.dup(w))  # a write end passed by mistake reads the same pipe
+        os.write(w, b"\x01")
+        assert claim(from_write_end) is True
+        os.close(from_write_end)
         with pytest.raises(ValueError, match="not a pipe"):
-            adopt(f)
+            adopt(os.dup(f))
     finally:
-        for fd in (r, w, f):
+        for fd in (r, w, f, mine):
             os.close(fd)

@@ -12,7 +12,7 @@ import socket
 import subprocess
 from pathlib import Path
 
-from ghelpers import PY, WAIT, StandaloneGuardian, read_journal
+from ghelpers import PY, WAIT, StandaloneGuardian, read_journal, send_control_hello
 
 from beambots.guardian import _protocol as P
 from beambots.guardian._decide import load_machine
@@ -42,7 +42,8 @@ def _control(path: str, robot: str, *lines: dict) -> socket.socket:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(WAIT)
     s.connect(path)
-    s.sendall(P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": robot, "window": 30.0}))
+    send_control_hello(s, P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": robot,
+                                    "window": 30.0}))
     welcome = P.LineReader(s).read_line()
     assert welcome is not None and P.decode(welcome, {"welcome"})
     for msg in lines:

@@ -93,7 +93,8 @@ class SharedRobot:
         os.waitid(os.P_PID, self.pid, os.WSTOPPED | os.WNOWAIT)  # every thread of it stopped
 
     def close(self) -> None:
-        os.kill(self.pid, signal.SIGCONT)
+        if self.guardian.proc.poll() is None:
+            os.kill(self.pid, signal.SIGCONT)
         self.ctl.shutdown()
         self.g.close()
         assert self.guardian.stop() == 0
@@ -169,3 +170,71 @@ def test_a_shared_guardian_that_took_a_disarm_and_stopped_leaves_it_to_no_second
         t.join(WAIT)
         r.close()
         os.close(gate_fd)
+
+
+def test_a_shared_guardian_acting_for_its_robot_waits_for_the_robots_own_run(rundir, fifo, tmp_path):
+    """The robot runs a late disarm in-process (its guardian was stopped past the
+    acknowledgement deadline); the guardian then stops (SIGTERM) and acts for the robot,
+    whose callbacks are still running. It holds back until the robot's run ends: the
+    drive lock, which the robot holds while it runs them itself (docs/guardian.md)."""
+    gate = tmp_path / "gate.fifo"
+    os.mkfifo(gate)
+    gate_fd = os.open(gate, os.O_RDWR)  # the test's own end: opening never blocks, lines wait in the pipe
+    r = SharedRobot(rundir)
+    done = threading.Event()
+    try:
+        r.ctl.register("r1", ("base", "a"), gcallbacks.gate, {"fifo": fifo.path, "tag": "a", "gate": str(gate)})
+        r.ctl.arm("r1")
+        r.stop_guardian()
+
+        def disarm() -> None:
+            try:
+                r.ctl.disarm("r1")
+            finally:
+                done.set()
+
+        t = threading.Thread(target=disarm, name="test-disarm")
+        t.start()
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(os.getpid())]]  # in-process
+        os.kill(r.pid, signal.SIGCONT)
+        r.guardian.proc.send_signal(signal.SIGTERM)  # it acts for every robot it serves
+        r.guardian.wait_log(r"robot 'r1' is running its disarm callbacks itself \(in-process\): waiting for that "
+                            r"run to end \(at most [\d.]+ s\) before running them here")
+        assert fifo.drain() == []  # the guardian has not started them beside the robot's run
+        os.write(gate_fd, b"go\n")  # the robot's run ends
+        assert done.wait(WAIT)
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(r.pid)]]  # only then the guardian's
+        os.write(gate_fd, b"go\n")
+        assert r.guardian.wait() == 0
+        t.join(WAIT)
+    finally:
+        os.write(gate_fd, b"go\n" * 4)
+        done.wait(WAIT)
+        r.close()
+        os.close(gate_fd)
+
+
+def test_an_in_process_run_waits_for_the_guardians_run_and_never_runs_beside_it(fifo, caplog):
+    """The other side of the drive lock: while the guardian holds it (running the
+    callbacks of a robot it found lost), the robot's in-process run waits, and past
+    its timeout reports every callback failed instead of running them beside it."""
+    from beambots.guardian._claim import hold
+    from beambots.safety import Entry
+
+    g = GuardianClient.spawn(robot="r1", window=5.0)
+    theirs = os.open(f"/proc/self/fd/{g.drive_lock.fd}", os.O_RDWR)  # a description of its own, as the guardian's
+    try:
+        entries = (Entry(("base", "a"), gcallbacks.mark, {"fifo": fifo.path, "tag": "a"}),)
+        with hold(theirs, 0.0) as held, caplog.at_level("CRITICAL", logger="beambots.guardian.client"):
+            assert held
+            report = g.runner._in_process("r1", entries, 0.2)
+        ((path, ok, kind, detail, _seconds),) = report.results
+        assert (path, ok, kind) == (("base", "a"), False, "timeout")
+        assert "has been running this robot's disarm callbacks" in detail and "not run in-process too" in detail
+        assert "waiting for that run to end (at most 1.2 s) before running them here" in caplog.text
+        assert fifo.drain() == []  # nothing ran here
+        report = g.runner._in_process("r1", entries, 0.2)  # released: it runs
+        assert report.ok and [x.split()[:3] for x in fifo.lines(1)] == [["ran", "a", str(os.getpid())]]
+    finally:
+        os.close(theirs)
+        g.close()

@@ -8,6 +8,7 @@ connections, and a client running as another uid (a forked child that ``setuid``
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -15,11 +16,13 @@ import socket
 import tempfile
 from pathlib import Path
 
+import gcallbacks
 import pytest
-from ghelpers import StandaloneGuardian, send_runner_hello
+from ghelpers import StandaloneGuardian, send_control_hello, send_runner_hello
 
-from beambots.guardian import MAX_LINE, ProtocolError
+from beambots.guardian import MAX_LINE, GuardianClient, ProtocolError
 from beambots.guardian import _protocol as P
+from beambots.safety import SafetyController
 
 CONTROL = P.TO_GUARDIAN["control"]
 
@@ -84,8 +87,8 @@ def _connect(path: str) -> socket.socket:
 
 
 def _hello(s: socket.socket, robot: str) -> dict:
-    s.sendall(json.dumps({"type": "hello", "v": 1, "role": "control", "robot": robot, "window": 30}).encode()
-              + b"\n")
+    send_control_hello(s, json.dumps({"type": "hello", "v": 1, "role": "control", "robot": robot,
+                                      "window": 30}).encode() + b"\n")
     line = s.makefile("rb").readline()
     return json.loads(line)
 
@@ -180,12 +183,48 @@ def test_a_runner_hello_without_exactly_one_claim_pipe_is_refused_by_name(guardi
     assert words in guardian.wait_log(r"pid \d+, dropping its connection: bad hello: ")
 
 
+def test_a_peer_that_makes_its_claim_pipe_blocking_cannot_freeze_the_guardian_for_other_robots(guardian, fifo):
+    """A same-uid peer keeps its own descriptor of the claim pipe it passed, clears
+    O_NONBLOCK there (the flag belongs to the open file description) and sends a
+    disarm with the pipe empty. The guardian reads through a description of its own,
+    so it drops that request at once, and another robot's disarm still runs in it."""
+    ctl = _connect(guardian.socket)
+    s = _connect(guardian.socket)
+    r, w = os.pipe2(os.O_NONBLOCK)
+    good = GuardianClient.connect(guardian.socket, robot="good", window=5.0)
+    controller = SafetyController(install_shutdown_hooks=False)
+    try:
+        session = _hello(ctl, "evil")["session"]
+        socket.send_fds(s, [json.dumps({"type": "hello", "v": 1, "role": "runner", "robot": "evil",
+                                        "session": session}).encode() + b"\n"], [r])
+        assert json.loads(s.makefile("rb").readline())["type"] == "welcome"
+        fcntl.fcntl(r, fcntl.F_SETFL, 0)  # blocking, on the description the guardian was given
+        s.sendall(json.dumps({"type": "disarm", "id": 7, "timeout": 5.0, "entries": []}).encode() + b"\n")
+        guardian.wait_log(r"robot 'evil' took disarm request 7 back before this guardian took it")
+        controller.add_robot("good", runner=good.runner, state_sync=good.journal_proxy,
+                             registration_validator=good.validate_registration)
+        good.attach(controller, "good")
+        controller.register("good", ("base", "a"), gcallbacks.mark, {"fifo": fifo.path, "tag": "good"})
+        controller.arm("good")
+        controller.disarm("good")
+        assert [x.split()[:3] for x in fifo.lines(1)] == [["ran", "good", str(guardian.proc.pid)]]  # in the guardian
+        assert good.healthy
+    finally:
+        controller.shutdown()
+        good.close()
+        s.close()
+        ctl.close()
+        os.close(r)
+        os.close(w)
+
+
 def test_a_second_session_for_the_same_robot_is_refused(guardian):
     a = _connect(guardian.socket)
     b = _connect(guardian.socket)
     try:
         assert _hello(a, "r3")["type"] == "welcome"
-        b.sendall(json.dumps({"type": "hello", "v": 1, "role": "control", "robot": "r3"}).encode() + b"\n")
+        send_control_hello(b, json.dumps({"type": "hello", "v": 1, "role": "control", "robot": "r3"}).encode()
+                           + b"\n")
         assert _dropped(b)
     finally:
         a.close()

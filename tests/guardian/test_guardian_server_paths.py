@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from ghelpers import WAIT, StandaloneGuardian
+from ghelpers import WAIT, StandaloneGuardian, send_control_hello
 
 from beambots.guardian import _protocol as P
 from beambots.guardian._claim import Claim
@@ -41,14 +41,15 @@ def _connect(path: str) -> socket.socket:
 class Conn:
     """One connection to the guardian, after its hello was welcomed."""
 
-    def __init__(self, path: str, robot: str, role: str = "control", session: str | None = None) -> None:
+    def __init__(self, path: str, robot: str, role: str = "control", session: str | None = None, *,
+                 window: float = 30.0) -> None:
         self.sock = _connect(path)
         self.reader = P.LineReader(self.sock)
         hello: dict[str, Any] = {"type": "hello", "v": P.VERSION, "role": role, "robot": robot}
         self.claim: Claim | None = None
         if role == "control":
-            hello.update(window=30.0, timeout=5.0)
-            self.send(hello)
+            hello.update(window=window, timeout=5.0)
+            self.lock = send_control_hello(self.sock, P.encode(hello))  # with its drive lock
         else:
             hello["session"] = session
             self.claim = Claim()  # a runner passes its claim pipe with the hello, armed
@@ -83,9 +84,10 @@ def _entry(path: str, callback: str, **opts: Any) -> dict[str, Any]:
     return {"path": ["base", path], "callback": callback, "opts": opts}
 
 
-def _armed_robot(guardian: StandaloneGuardian, robot: str, *entries: dict[str, Any]) -> tuple[Conn, Conn]:
+def _armed_robot(guardian: StandaloneGuardian, robot: str, *entries: dict[str, Any],
+                 window: float = 30.0) -> tuple[Conn, Conn]:
     """A control session for ``robot`` with ``entries`` registered, reported armed; and its runner."""
-    control = Conn(guardian.socket, robot)
+    control = Conn(guardian.socket, robot, window=window)
     runner = Conn(guardian.socket, robot, "runner", control.session)
     for i, e in enumerate(entries, 1):
         assert runner.request({"type": "register", "id": i, **e})["type"] == "registered"
@@ -114,8 +116,8 @@ def _words(line: str) -> tuple[str, int]:
 def test_a_control_hello_carrying_a_session_token_is_refused(guardian):
     s = _connect(guardian.socket)
     try:
-        s.sendall(P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": "r1",
-                            "session": "0" * 32}))
+        send_control_hello(s, P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": "r1",
+                                        "session": "0" * 32}))
         assert s.recv(65536) == b""  # dropped without a welcome
     finally:
         s.close()
@@ -205,13 +207,39 @@ def test_a_loss_during_a_requested_disarm_waits_for_it_then_runs_the_callbacks(g
     runner.close()
 
 
+def test_a_session_that_ends_while_a_taken_disarm_runs_closes_that_runner_only_after_its_answer(guardian, fifo,
+                                                                                               tmp_path):
+    """The robot takes a runner connection closed after ``accepted`` for a run that is
+    over, and runs the callbacks again in-process. So the guardian never closes one
+    under a running request: here the robot is silent (no heartbeats: the watch acts
+    and waits for the request), then its control connection closes, which ends the
+    session while that request still runs."""
+    gate = _gate(tmp_path)
+    entry = _entry("gate", "gcallbacks:gate", fifo=fifo.path, tag="g", gate=gate)
+    control, runner = _armed_robot(guardian, "r1", entry, window=0.3)
+    runner.send({"type": "disarm", "id": 9, "timeout": 30.0, "entries": [entry]})
+    assert runner.next({"accepted"})["id"] == 9
+    assert [_words(x) for x in fifo.lines(1)] == [("g", guardian.proc.pid)]  # the request's run
+    guardian.wait_log(r"robot 'r1' lost while armed \(heartbeat_lost\)")  # it waits for the request
+    control.close()  # the session ends, the loss already being acted on
+    guardian.wait_log(r"robot 'r1': session over; 1 runner connection\(s\) with a disarm running close after its "
+                      r"answer")
+    _open_gate(gate)  # the request ends
+    assert runner.next({"result"})["results"][0]["ok"] is True  # answered, not cut off
+    assert runner.reader.read_line() is None  # and closed after it
+    assert [_words(x) for x in fifo.lines(1)] == [("g", guardian.proc.pid)]  # the loss's own run, after it
+    _open_gate(gate)
+    guardian.wait_log(r"robot 'r1': every callback succeeded")
+    runner.close()
+
+
 def test_a_hello_that_arrives_while_the_guardian_stops_is_refused(guardian, fifo, tmp_path):
     gate = _gate(tmp_path)
     control, runner = _armed_robot(
         guardian, "r1", _entry("gate", "gcallbacks:gate", fifo=fifo.path, tag="g", gate=gate))
     late = _connect(guardian.socket)
     hello = P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": "late", "window": 30.0})
-    late.sendall(hello[:10])  # connected, hello not complete yet
+    lock = send_control_hello(late, hello[:10])  # connected, hello not complete yet (its drive lock came)
     # Accepted in order: once this later connection is welcomed, `late` was accepted too.
     Conn(guardian.socket, "r1", "runner", control.session).close()
     guardian.proc.send_signal(signal.SIGTERM)
@@ -220,6 +248,7 @@ def test_a_hello_that_arrives_while_the_guardian_stops_is_refused(guardian, fifo
     late.sendall(hello[10:])
     assert late.recv(65536) == b""
     guardian.wait_log(r"hello: robot 'late': the guardian is stopping")
+    lock.close()
     _open_gate(gate)
     assert guardian.wait() == 0
     late.close()

@@ -18,7 +18,7 @@ import signal
 import socket
 
 import pytest
-from ghelpers import WAIT, StandaloneGuardian, read_journal, send_runner_hello, tgkill
+from ghelpers import WAIT, StandaloneGuardian, read_journal, send_control_hello, send_runner_hello, tgkill
 
 
 def _which(g: StandaloneGuardian, target: str) -> int:
@@ -74,7 +74,7 @@ class _Robot:
         if hello["role"] == "runner":
             send_runner_hello(s, line)  # its claim stays open for the test's life
         else:
-            s.sendall(line)
+            send_control_hello(s, line)  # and its drive lock
         return s
 
     def arm(self) -> None:

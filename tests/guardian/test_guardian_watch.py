@@ -262,9 +262,27 @@ def test_a_silence_is_the_robots_only_when_nothing_it_said_is_waiting(session, c
     with caplog.at_level("INFO", logger="beambots.guardian"):
         assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
     assert "this guardian was late (stopped or starved: its words are waiting unread), not the robot" in caplog.text
-    s.reader.read_line()  # read, not yet handled (last_beat is the handler's)
-    assert s.reader.received > s.last_beat
+    s.reader.read_line()  # read, not handled yet
+    assert s.reader.received > s.handled
     assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
+    s.handled = s.reader.received + 1e-6  # handled, and it was not a heartbeat (a transition, say)
+    assert _silence(s, 100.6, late=False) is None  # still silent: lost
+
+
+def test_a_robot_that_said_something_else_and_then_hung_is_lost(rundir):
+    """Words handled are not words waiting: a robot that reports armed and then never
+    heartbeats is lost after one window, however recent its last message."""
+    from test_guardian_server_paths import Conn
+
+    sg = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+    try:
+        control = Conn(sg.socket, "r1", window=0.3)
+        control.send({"type": "transition", "from_state": "disarmed", "to_state": "armed", "event": "arm",
+                      "cause": "api"})
+        sg.wait_log(r"robot 'r1' lost while armed \(heartbeat_lost\)")
+        control.close()
+    finally:
+        assert sg.stop() == 0
 
 
 def test_a_late_watch_puts_an_action_off_once_per_silence(session):

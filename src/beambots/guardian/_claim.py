@@ -1,4 +1,14 @@
-"""Who runs a disarm request: one byte in a pipe that the robot and the guardian both read.
+"""Who runs a robot's disarm callbacks: the robot process or the guardian, never both at once.
+
+Two arbiters, both the kernel's, passed with the hellos (``SCM_RIGHTS``):
+
+* a runner connection's **claim pipe** decides who runs one disarm request;
+* the session's **drive lock** (``flock`` on a memfd that each side opens through a
+  description of its own) is held by whichever runs the callbacks outside a request:
+  the robot's in-process runs, the guardian's run for a lost robot. ``flock`` is
+  released by the kernel when its holder dies, so a dead holder never blocks the other.
+
+The claim pipe:
 
 A robot can SIGKILL a guardian it spawned before it runs a late request's callbacks
 itself; a shared guardian (``beambots guardian`` serving several robots) is not its
@@ -16,14 +26,17 @@ the request, the robot waits for the guardian's answer instead of running them t
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import fcntl
 import os
 import stat
+import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["Claim", "take", "adopt"]
+__all__ = ["Claim", "take", "adopt", "claim", "DriveLock", "adopt_lock", "hold"]
 
 # One-byte reads and writes of a non-blocking pipe through libc with ctypes.PyDLL,
 # which keeps the GIL: os.read/os.write release it around the syscall, and with
@@ -31,12 +44,14 @@ __all__ = ["Claim", "take", "adopt"]
 # more, on the disarm's path (the claim is re-armed before the report is returned).
 try:
     _libc: Any = ctypes.PyDLL(None, use_errno=True)
-    _read, _write = _libc.read, _libc.write
+    _read, _write, _flock = _libc.read, _libc.write, _libc.flock
     for _f in (_read, _write):
         _f.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
         _f.restype = ctypes.c_ssize_t
+    _flock.argtypes = (ctypes.c_int, ctypes.c_int)
+    _flock.restype = ctypes.c_int
 except (OSError, AttributeError):  # pragma: no cover -- not glibc/musl: os.read/os.write below
-    _read = _write = None
+    _read = _write = _flock = None
 
 
 def take(fd: int) -> bool:
@@ -60,22 +75,63 @@ def take(fd: int) -> bool:
     return n == 1  # 0: end of file, every writer gone (the robot ended): not ours either
 
 
-def adopt(fd: int) -> None:
-    """Check that ``fd`` (from a robot's hello) is a pipe, and make reads of it never wait.
+def _own_reader(fd: int) -> int:
+    """A read end of pipe ``fd`` through an open file description of our own.
+
+    File status flags (``O_NONBLOCK``) belong to the description, and a passed
+    descriptor shares its sender's: the sender could clear the flag and make a read
+    wait for good. A pipe opened again through ``/proc/self/fd`` is a new description
+    with our flags, which nobody else holds (and a write end passed by mistake gives
+    a read end of the same pipe).
+    """
+    return os.open(f"/proc/self/fd/{fd}", os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+
+
+def adopt(fd: int) -> int:
+    """The guardian's reader of the claim pipe ``fd`` from a robot's hello (``fd`` is
+    closed either way): a description of its own, never waiting.
 
     Raises:
         ValueError: it is not a pipe.
+        OSError: it cannot be opened again.
     """
-    if not stat.S_ISFIFO(os.fstat(fd).st_mode):
-        raise ValueError("the descriptor passed with the hello is not a pipe")
-    fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) | os.O_NONBLOCK)
+    try:
+        if not stat.S_ISFIFO(os.fstat(fd).st_mode):
+            raise ValueError("the descriptor passed with the hello is not a pipe")
+        return _own_reader(fd)
+    finally:
+        os.close(fd)
+
+
+def claim(fd: int) -> bool:
+    """Take the claim byte from the guardian's reader ``fd``: True when it is ours.
+
+    An empty pipe means the robot took it; so does end of file (the byte is gone and
+    every writer closed: the robot took it, then closed the connection). A robot that
+    died without taking it left the byte there, and the guardian gets it.
+    """
+    try:
+        return bool(os.read(fd, 1))
+    except BlockingIOError:
+        return False
 
 
 class Claim:
-    """The robot's end of a runner connection's claim pipe (both of its ends)."""
+    """The robot's end of a runner connection's claim pipe.
+
+    ``read_fd`` is what the hello passes; the robot itself reads through a description
+    of its own (:func:`_own_reader`), so nothing the guardian does with the passed one
+    changes how the robot's reads behave.
+    """
 
     def __init__(self) -> None:
         self.read_fd, self._write_fd = os.pipe2(os.O_NONBLOCK | os.O_CLOEXEC)
+        try:
+            self._mine = _own_reader(self.read_fd)
+        except BaseException:
+            os.close(self.read_fd)
+            os.close(self._write_fd)
+            raise
 
     def arm(self) -> None:
         """Leave exactly one byte in the pipe: the next request's claim.
@@ -84,7 +140,7 @@ class Claim:
         whose last disarm was answered), so nobody else is reading meanwhile; a byte
         left by a request the guardian answered without taking it is read first.
         """
-        while take(self.read_fd):
+        while take(self._mine):
             pass
         if _write is None:  # pragma: no cover -- without glibc/musl
             os.write(self._write_fd, b"\x01")
@@ -95,11 +151,88 @@ class Claim:
     def take(self) -> bool:
         """Take the outstanding request's claim: True when the guardian never took it
         (and now never will), False when the guardian has it."""
-        return take(self.read_fd)
+        return take(self._mine)
 
     def close(self) -> None:
-        for fd in (self.read_fd, self._write_fd):
+        for fd in (self.read_fd, self._write_fd, self._mine):
             try:
                 os.close(fd)
             except OSError:  # pragma: no cover -- close(2) of a pipe end we own does not fail
                 pass
+
+
+# ------------------------------------------------------------------ the drive lock
+_POLL = 0.002  # seconds between tries of a drive lock the other side holds (an abnormal path)
+
+
+def _try_lock(fd: int) -> bool:
+    """One non-blocking try of an exclusive ``flock``: True when it is ours now."""
+    if _flock is None:  # pragma: no cover -- without glibc/musl
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            return False
+    if _flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB) == 0:  # keeps the GIL: the in-process disarm's path
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.EWOULDBLOCK, errno.EAGAIN):
+        return False
+    raise OSError(err, os.strerror(err))
+
+
+@contextlib.contextmanager
+def hold(fd: int, within: float, on_wait: Callable[[], None] | None = None) -> Iterator[bool]:
+    """Hold the drive lock ``fd`` for the block; yields False when the other side kept
+    it for ``within`` seconds (the block then runs without it, or gives up: its call).
+
+    ``on_wait`` is called once, when the lock is found held (for a log line).
+    """
+    held = _try_lock(fd)
+    if not held:
+        if on_wait is not None:
+            on_wait()
+        deadline = time.monotonic() + within
+        while not held and time.monotonic() < deadline:
+            time.sleep(_POLL)
+            held = _try_lock(fd)
+    try:
+        yield held
+    finally:
+        if held:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+
+
+def adopt_lock(fd: int) -> int:
+    """The guardian's description of the drive lock ``fd`` from a robot's control hello
+    (``fd`` is closed either way): ``flock`` excludes descriptions, not processes, so
+    the guardian's must be its own.
+
+    Raises:
+        ValueError: it is not a regular file (a memfd).
+        OSError: it cannot be opened again.
+    """
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ValueError("the descriptor passed with the control hello is not a drive lock (a memfd)")
+        return os.open(f"/proc/self/fd/{fd}", os.O_RDWR | os.O_CLOEXEC)
+    finally:
+        os.close(fd)
+
+
+class DriveLock:
+    """The robot's drive lock: one memfd for the guardian client's life, passed with
+    every control hello, so that a session the guardian still acts on after a
+    reconnect excludes the robot's runs as well as the current one does."""
+
+    def __init__(self) -> None:
+        self.fd = os.memfd_create("beambots-drive", os.MFD_CLOEXEC)
+
+    def hold(self, within: float, on_wait: Callable[[], None] | None = None) -> contextlib.AbstractContextManager[bool]:
+        return hold(self.fd, within, on_wait)
+
+    def close(self) -> None:
+        try:
+            os.close(self.fd)
+        except OSError:  # pragma: no cover -- close(2) of a memfd we own does not fail
+            pass

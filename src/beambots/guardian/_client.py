@@ -36,6 +36,7 @@ import socket
 import subprocess
 import threading
 import time
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -46,7 +47,7 @@ from beambots.safety import Blocker, Entry
 
 from . import _protocol as P
 from ._callbacks import callback_ref, check_opts
-from ._claim import Claim
+from ._claim import Claim, DriveLock
 from ._health import HEALTH_TOPIC, GuardianHealth
 from ._proxy import JournalProxy
 from ._runner import FALLBACK_WARM, GRACE, GuardianRunner, Unanswered, _RunnerConn
@@ -136,6 +137,12 @@ class GuardianClient:
         self._wake_recovery = threading.Event()
         self._last_heard = time.monotonic()
         self._session = ""  # the control connection's token, from its welcome
+        # Held by whichever process drives this robot's callbacks outside a request (the
+        # in-process runs here, the guardian's run for a lost robot): for the client's
+        # life, and never closed by close(): a guardian acting on this robot after it
+        # must still find an in-process run here (the finalizer closes it with the object).
+        self.drive_lock = DriveLock()
+        weakref.finalize(self, self.drive_lock.close)
         try:
             self._connect()
         except BaseException:
@@ -198,7 +205,7 @@ class GuardianClient:
 
     def _open(self, role: str, timeout: float = REQUEST_TIMEOUT, claim: Claim | None = None) -> socket.socket:
         """A connection of ``role`` to the guardian, welcomed; a runner's hello carries
-        the read end of its ``claim`` pipe (armed first)."""
+        the read end of its ``claim`` pipe (armed first), a control hello the drive lock."""
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             sock.settimeout(timeout)
@@ -218,7 +225,8 @@ class GuardianClient:
             data = P.encode(hello)
             if claim is not None:
                 claim.arm()
-                data = data[socket.send_fds(sock, [data], [claim.read_fd]):]
+            passed = claim.read_fd if claim is not None else self.drive_lock.fd
+            data = data[socket.send_fds(sock, [data], [passed]):]
             sock.sendall(data)
             reader = P.LineReader(sock)
             line = reader.read_line()

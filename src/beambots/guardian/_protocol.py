@@ -396,7 +396,9 @@ class LineReader:
                         got = array.array("i")
                         got.frombytes(payload[:len(payload) - len(payload) % size])
                         fds += got.tolist()
-                if len(fds) > max_fds or flags & socket.MSG_CTRUNC:
+                if flags & socket.MSG_CTRUNC:
+                    raise ProtocolError(f"more than {max_fds} descriptors passed (at most {max_fds} expected)")
+                if len(fds) > max_fds:
                     raise ProtocolError(f"{len(fds)} descriptors passed, at most {max_fds} expected")
                 if not data:
                     return None, fds

@@ -446,13 +446,31 @@ class GuardianRunner:
                      "in-process again (at least once)", robot, why, ", ".join("/".join(e.path) for e in entries))
 
     def _in_process(self, robot: str, entries: tuple[Entry, ...], timeout: float) -> DisarmReport:
+        """Run them here, holding the robot's drive lock (:mod:`._claim`): a guardian
+        running them for a robot it found lost holds it, and they never run beside that."""
         with self._lock:
             if self._fallback is None:
                 self._fallback = ThreadExecutor(warm=0)
             fallback = self._fallback
-        log.critical("guardian runner: robot %r: guardian unavailable; running %d disarm callbacks in-process",
-                     robot, len(entries))
-        return fallback.run(robot, entries, timeout)
+        within = timeout + GRACE
+
+        def waiting() -> None:
+            log.critical("guardian runner: robot %r: the guardian is running its disarm callbacks (it found the robot "
+                         "lost): waiting for that run to end (at most %.1f s) before running them here", robot,
+                         within)
+
+        start = time.monotonic()
+        with self._client.drive_lock.hold(within, waiting) as held:
+            if not held:
+                waited = time.monotonic() - start
+                detail = (f"the guardian (pid {self._client.guardian_pid}) has been running this robot's disarm "
+                          f"callbacks for {waited:.1f} s (it found the robot lost); not run in-process too")
+                log.critical("guardian runner: robot %r: %s: the robot goes to error", robot, detail)
+                return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
+                                                          for e in entries), waited)
+            log.critical("guardian runner: robot %r: guardian unavailable; running %d disarm callbacks in-process",
+                         robot, len(entries))
+            return fallback.run(robot, entries, timeout)
 
 
 class _GuardianRun:

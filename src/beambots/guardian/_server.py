@@ -66,6 +66,7 @@ log = logging.getLogger("beambots.guardian")
 HELLO_SECONDS = 5.0  # a connection must introduce itself within this
 POLL = 1.0  # socket timeout of reader threads: how often they notice stop()
 GONE_WAIT = 0.5  # after a channel closed: how long to wait for the process to finish exiting
+DRIVE_GRACE = 1.0  # past a robot's timeout, how long its own in-process run may hold its drive lock
 LATE_WAKE = 0.05  # the watch woke this much past its deadline: this process was stopped or starved
 CATCH_UP = 0.1  # how long a due action is put off after a late wake, for the readers to handle their backlog
 IMPORT_SECONDS = 5.0  # longest a callback module may take to import here (the robot waits 10 s)
@@ -143,12 +144,15 @@ class _Session:
         self.acted_beat: float | None = None  # last_beat when a heartbeat loss was acted on
         self.last_beat = time.monotonic()  # written by the reader only; a float store is atomic
         self.reader: P.LineReader | None = None  # the control reader, once the session reads
+        self.handled = 0.0  # monotonic time the reader last finished handling a line (written by it only)
+        self.drive = -1  # the robot's drive lock (:mod:`._claim`), ours to flock; set from the control hello
         self.postponed_beat: float | None = None  # last_beat when a due action was put off (a late watch)
         self.acting = False
         self.idle = threading.Event()  # set while no action runs (guarded with `lock`)
         self.idle.set()
         self.closed = False
         self.runners: set[socket.socket] = set()
+        self.busy: set[socket.socket] = set()  # runner connections whose disarm request is running
         self.running = 0  # disarm requests of the robot's running now (guarded by `lock`)
         self.ran = threading.Condition(self.lock)  # notified when one ends
         self.refs: dict[str, Any] = {}  # callback reference -> the object imported at registration
@@ -407,26 +411,25 @@ class Guardian:
             hello = P.decode(line, {P.Msg.HELLO})
             if hello["v"] != P.VERSION:
                 raise P.ProtocolError(f"hello: protocol version {hello['v']}, this guardian speaks {P.VERSION}")
-            if hello["role"] == P.Role.RUNNER:
-                if not fds:
-                    raise P.ProtocolError("hello: a runner connection must pass its claim pipe with the hello "
-                                          "(SCM_RIGHTS); none came")
-                _claim.adopt(fds[0])
+            if not fds:
+                raise P.ProtocolError(f"hello: a {hello['role']} connection must pass its "
+                                      f"{'claim pipe' if hello['role'] == P.Role.RUNNER else 'drive lock'} with the "
+                                      "hello (SCM_RIGHTS); none came")
+            adopt = _claim.adopt if hello["role"] == P.Role.RUNNER else _claim.adopt_lock
+            fds.insert(0, adopt(fds.pop(0)))  # ours replaces the passed one (closed)
         except (P.ProtocolError, OSError, ValueError) as exc:
             for fd in fds:
                 os.close(fd)
             self._refuse(conn, pid, f"bad hello: {exc}")
             return
         conn.settimeout(POLL)
-        if hello["role"] == P.Role.CONTROL:
-            for fd in fds:
-                os.close(fd)  # a control connection has no use for one
-            self._control(conn, reader, hello, pid, uid)
-        else:
-            try:
+        try:
+            if hello["role"] == P.Role.CONTROL:
+                self._control(conn, reader, hello, pid, uid, fds[0])
+            else:
                 self._runner(conn, reader, hello, pid, uid, fds[0])
-            finally:
-                os.close(fds[0])
+        finally:
+            os.close(fds[0])
 
     def _send(self, s: _Session, conn: socket.socket, msg: dict[str, Any]) -> bool:
         try:
@@ -456,7 +459,8 @@ class Guardian:
             s.send_lock.release()
 
     # ----------------------------------------------------------------- control
-    def _control(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int) -> None:
+    def _control(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int,
+                 drive: int) -> None:
         robot = hello["robot"]
         if "session" in hello:
             self._refuse(conn, pid, "hello: a control connection carries no session token")
@@ -474,6 +478,7 @@ class Guardian:
                 self._served += 1
                 s = _Session(robot, secrets.token_hex(16), conn, _Process(pid), uid,
                              float(hello.get("window", self.window)), float(hello.get("timeout", 5.0)))
+                s.drive = drive
                 self._sessions[robot] = s
         if stopping:
             self._refuse(conn, pid, f"hello: robot {robot!r}: the guardian is stopping")
@@ -512,6 +517,7 @@ class Guardian:
                     if line is None:
                         break
                     self._on_control(s, P.decode(line, P.TO_GUARDIAN[P.Role.CONTROL]))
+                    s.handled = time.monotonic()
             except P.ProtocolError as exc:
                 reason = f"dropped: {exc}"
                 log.warning("guardian: robot %r: refused message from pid %d, dropping its connection: %s",
@@ -582,9 +588,17 @@ class Guardian:
             self._journal("clean_stop", s.robot, pid=s.process.pid, state=s.state)
 
     def _close_session_sockets(self, s: _Session) -> None:
+        """Close the session's connections, except a runner whose disarm request is
+        running: the robot takes a closed connection after ``accepted`` for a run that
+        is over, so that one closes after its answer (its thread does it)."""
         with s.lock:
-            socks = [s.control, *s.runners]
-            s.runners.clear()
+            idle = [r for r in s.runners if r not in s.busy]
+            socks = [s.control, *idle]
+            s.runners.difference_update(idle)
+            busy = len(s.busy)
+        if busy:
+            log.info("guardian: robot %r: session over; %d runner connection(s) with a disarm running close after "
+                     "its answer", s.robot, busy)
         for c in socks:
             try:
                 c.shutdown(socket.SHUT_RDWR)
@@ -635,6 +649,7 @@ class Guardian:
                             break
                     with s.lock:
                         s.running += 1
+                        s.busy.add(conn)
                     try:
                         reply = self._disarm_request(s, msg)
                     finally:
@@ -643,12 +658,19 @@ class Guardian:
                             s.ran.notify_all()
                 if not self._send(s, conn, reply):
                     break
+                with s.lock:
+                    s.busy.discard(conn)
+                    if s.closed:
+                        break  # the session ended while this request ran: closed now, after its answer
         except P.ProtocolError as exc:
             log.warning("guardian: robot %r: refused runner message from pid %d, dropping the connection: %s",
                         s.robot, pid, exc)
-        except OSError:
-            pass
+        except OSError as exc:
+            if not s.closed:
+                log.warning("guardian: robot %r: runner connection of pid %d failed, dropping it: %s", s.robot, pid,
+                            exc)
         with s.lock:
+            s.busy.discard(conn)
             s.runners.discard(conn)
         try:
             conn.close()
@@ -658,7 +680,7 @@ class Guardian:
     def _take(self, s: _Session, conn: socket.socket, claim: int, request: int) -> bool:
         """Take disarm ``request``'s claim, then say ``accepted``: False (drop the
         connection) when the robot took the claim first or the answer cannot go."""
-        if not _claim.take(claim):
+        if not _claim.claim(claim):
             # The robot's deadline passed before this guardian read the request (it was
             # stopped, hung or starved), and the robot runs the callbacks itself: running
             # them here too would drive the same hardware from two processes at once.
@@ -816,7 +838,7 @@ class Guardian:
             for action in plan.actions:  # in the order the cell lists them
                 if action == m.run_callbacks:
                     self._await_requests(s)
-                    report = self._run_callbacks(s, entries, reason)
+                    report = self._run_driving(s, entries, reason)
                 elif action == m.cancel_commands:
                     # The robot's commands run in the robot's process: a dead one's died
                     # with it; a stopped one cancels them itself when it reads our notice.
@@ -848,6 +870,22 @@ class Guardian:
             with s.lock:
                 s.acting = False
                 s.idle.set()
+
+    def _run_driving(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport:
+        """Run the lost robot's callbacks holding its drive lock: a robot that is alive
+        and running them itself (in-process) holds it, and they run here only once its
+        run is over (or it died: the kernel releases the lock), never beside it."""
+        def waiting() -> None:
+            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for that "
+                         "run to end (at most %.1f s) before running them here", s.robot, s.timeout + DRIVE_GRACE)
+
+        with _claim.hold(s.drive, s.timeout + DRIVE_GRACE, waiting) as held:
+            if not held:
+                # Its run outlived its own timeout: the process is stopped or hung in the
+                # middle of it. Fail safe: disarm from here (if it resumes, both drive).
+                log.critical("guardian: robot %r still holds its drive lock after %.1f s (stopped or hung in its own "
+                             "disarm): running the callbacks here anyway", s.robot, s.timeout + DRIVE_GRACE)
+            return self._run_callbacks(s, entries, reason)
 
     def _await_requests(self, s: _Session) -> None:
         """Let a disarm the robot asked for (still running here when it was lost) end first,
@@ -911,7 +949,7 @@ def _words_waiting(s: _Session) -> bool:
     """The robot said something this guardian has not handled yet: its control socket
     holds unread bytes, or its reader received some and has not handled them."""
     reader = s.reader
-    if reader is not None and (reader.buffered() or reader.received > s.last_beat):
+    if reader is not None and (reader.buffered() or reader.received > s.handled):
         return True
     try:
         readable, _, _ = select.select([s.control], [], [], 0)
