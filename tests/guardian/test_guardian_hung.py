@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+import time
 
 import gcallbacks
 import grobot
@@ -150,6 +151,7 @@ def test_a_shared_guardian_that_took_a_disarm_and_stopped_leaves_it_to_no_second
             failed.append(exc.value)
 
         t = threading.Thread(target=disarm, name="test-disarm")
+        started = time.monotonic()
         with LogWait("beambots.guardian.client") as said:
             t.start()
             assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(r.pid)]]  # it took it
@@ -161,6 +163,10 @@ def test_a_shared_guardian_that_took_a_disarm_and_stopped_leaves_it_to_no_second
         assert not t.is_alive() and len(failed) == 1
         ((path, kind, detail),) = failed[0].failures
         assert (path, kind) == (("base", "a"), "timeout") and "took this disarm and did not answer" in detail
+        report = r.ctl.last_report("r1")
+        # It waited out the answer deadline (timeout 3 s + 1 s) from the request, no more
+        # than the whole test took.
+        assert 4.0 <= report.seconds == report.results[0].seconds < time.monotonic() - started
         assert r.ctl.state("r1").value == "error"
         assert fifo.drain() == []  # nothing ran in-process
     finally:
