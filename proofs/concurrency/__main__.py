@@ -9,8 +9,8 @@ from __future__ import annotations
 import sys
 
 from . import OPEN, RACES, check, explore_race
+from ._claim import EXPECTED, MODES, check_claim
 from ._claim import INVARIANTS as CLAIM_INVARIANTS
-from ._claim import MODES, check_claim
 
 
 def main(argv: list[str]) -> int:
@@ -38,11 +38,11 @@ def main(argv: list[str]) -> int:
         ok &= set(lost_new.findings) == open_
     for finding in OPEN:
         print(f"OPEN (not fixed by the new protocol): {finding.name}: {finding.summary}")
-    # The two runners of a disarm that missed its deadline (guardian/_claim.py): the
-    # old shared-guardian protocol must show the double run, the others nothing.
+    # Who drives a robot's callbacks, the guardian or the robot (guardian/_claim.py): the
+    # old shared-guardian protocols must show their double runs, the others nothing.
     for mode in MODES:
         res = check_claim(mode)
-        expected = {"never_two_runners_at_once", "twice_only_after_a_death"} if mode == "shared_old" else set()
+        expected = EXPECTED[mode]
         print(f"late disarm, {mode}: {res.states} states, {res.finals} complete interleavings; "
               f"{', '.join(sorted(res.findings)) or 'every invariant holds'} ({len(CLAIM_INVARIANTS)} checked)")
         if "-v" in argv or set(res.findings) != expected:

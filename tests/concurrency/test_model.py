@@ -149,7 +149,17 @@ def test_the_old_shared_guardian_protocol_let_two_runners_drive_one_disarm():
                      "robot closes the connection, runs them in-process"]
 
 
-@pytest.mark.parametrize("mode", ["spawned", "shared_claim"])
+def test_the_claim_alone_let_the_guardians_own_run_go_beside_the_robots():
+    """What the first claim protocol missed (an attacker session found it on the real
+    code): the guardian's run for a robot it found lost, beside the robot's in-process
+    run of a request it took back. The drive lock closes it."""
+    res = check_claim("shared_claim")
+    assert set(res.findings) == {"never_two_runners_at_once"}
+    print("\n" + res.findings["never_two_runners_at_once"].render())
+    assert "guardian runs the callbacks for the lost robot" in res.findings["never_two_runners_at_once"].trace
+
+
+@pytest.mark.parametrize("mode", ["spawned", "shared_lock"])
 def test_a_late_disarm_has_one_runner_at_a_time_and_always_ends(mode):
     res = check_claim(mode)
     assert res.findings == {}
@@ -181,8 +191,8 @@ def test_each_claim_invariant_can_fail():
                     yield label, t
 
     broken = set()
-    for model in (AcceptsBeforeTaking("shared_claim"), ReportsWithoutWaiting("shared_claim"),
-                  WaitsForever("shared_claim")):
+    for model in (AcceptsBeforeTaking("shared_lock"), ReportsWithoutWaiting("shared_lock"),
+                  WaitsForever("shared_lock")):
         broken |= set(explore(model).findings)
     assert broken == set(CLAIM_INVARIANTS)
 
