@@ -36,7 +36,7 @@ class RawGuardianSession:
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.connect(sock_path)
         self.reader = P.LineReader(self.sock)
-        self.lock = DriveLock()  # a control hello carries its drive lock
+        self.lock = DriveLock.create()  # a control hello carries its drive lock
         socket.send_fds(self.sock, [P.encode({"type": "hello", "v": P.VERSION, "role": "control", "robot": robot,
                                               "window": window, "timeout": timeout})], [self.lock.fd])
         self.sock.settimeout(WAIT)

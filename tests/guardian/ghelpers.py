@@ -295,6 +295,6 @@ def send_runner_hello(sock: socket.socket, hello: bytes) -> Claim:
 def send_control_hello(sock: socket.socket, hello: bytes) -> DriveLock:
     """Send a control connection's ``hello`` line with a drive lock attached, as a robot
     does (docs/guardian.md, "The channel")."""
-    lock = DriveLock()
+    lock = DriveLock.create()
     socket.send_fds(sock, [hello], [lock.fd])
     return lock

@@ -102,3 +102,35 @@ def test_the_guardians_reader_never_waits_whatever_the_sender_does_with_its_desc
     finally:
         for fd in (r, w, f, mine):
             os.close(fd)
+
+
+def test_a_drive_lock_must_be_a_memfd(tmp_path):
+    from beambots.guardian._claim import adopt_lock
+
+    f = os.open(tmp_path / "plain", os.O_RDWR | os.O_CREAT)
+    with pytest.raises(ValueError, match="not a drive lock"):
+        adopt_lock(f)  # closed either way
+    mem = os.memfd_create("t")
+    mine = adopt_lock(os.dup(mem))
+    os.close(mine)
+    os.close(mem)
+
+
+def test_a_drive_lock_is_counted_within_one_process_and_exclusive_across_descriptions():
+    """Two runs of one process may drive at once: the first takes the flock, the last
+    to end releases it; another description (the other process's) waits meanwhile."""
+    from beambots.guardian._claim import DriveLock
+
+    a = DriveLock.create()
+    b = DriveLock(os.open(f"/proc/self/fd/{a.fd}", os.O_RDWR))  # another description: the other process's kind
+    try:
+        assert a.acquire(0.0) and a.acquire(0.0)  # two runs here
+        assert b.acquire(0.0) is False
+        a.release()
+        assert b.acquire(0.0) is False  # one run still drives
+        a.release()
+        assert b.acquire(0.0) is True
+        b.release()
+    finally:
+        a.close()
+        b.close()

@@ -178,11 +178,12 @@ def test_a_shared_guardian_that_took_a_disarm_and_stopped_leaves_it_to_no_second
         os.close(gate_fd)
 
 
-def test_a_shared_guardian_acting_for_its_robot_waits_for_the_robots_own_run(rundir, fifo, tmp_path):
+def test_a_stopping_shared_guardian_leaves_the_callbacks_to_the_robots_own_run(rundir, fifo, tmp_path):
     """The robot runs a late disarm in-process (its guardian was stopped past the
-    acknowledgement deadline); the guardian then stops (SIGTERM) and acts for the robot,
-    whose callbacks are still running. It holds back until the robot's run ends: the
-    drive lock, which the robot holds while it runs them itself (docs/guardian.md)."""
+    acknowledgement deadline); the guardian then stops (SIGTERM) and acts for every
+    robot it serves. This robot holds its drive lock (its own run is under way), so
+    the guardian does not run them beside it, nor wait for it: it leaves them to that
+    run and exits (docs/guardian.md, "The drive lock")."""
     gate = tmp_path / "gate.fifo"
     os.mkfifo(gate)
     gate_fd = os.open(gate, os.O_RDWR)  # the test's own end: opening never blocks, lines wait in the pipe
@@ -204,14 +205,12 @@ def test_a_shared_guardian_acting_for_its_robot_waits_for_the_robots_own_run(run
         assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(os.getpid())]]  # in-process
         os.kill(r.pid, signal.SIGCONT)
         r.guardian.proc.send_signal(signal.SIGTERM)  # it acts for every robot it serves
-        r.guardian.wait_log(r"robot 'r1' is running its disarm callbacks itself \(in-process\): waiting for that "
-                            r"run to end \(at most [\d.]+ s\) before running them here")
-        assert fifo.drain() == []  # the guardian has not started them beside the robot's run
+        r.guardian.wait_log(r"robot 'r1' is running its disarm callbacks itself \(in-process\): the stopping "
+                            r"guardian leaves them to that run")
+        assert r.guardian.wait() == 0  # gone, without running them
+        assert fifo.drain() == []
         os.write(gate_fd, b"go\n")  # the robot's run ends
         assert done.wait(WAIT)
-        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(r.pid)]]  # only then the guardian's
-        os.write(gate_fd, b"go\n")
-        assert r.guardian.wait() == 0
         t.join(WAIT)
     finally:
         os.write(gate_fd, b"go\n" * 4)
@@ -220,20 +219,51 @@ def test_a_shared_guardian_acting_for_its_robot_waits_for_the_robots_own_run(run
         os.close(gate_fd)
 
 
+def test_a_guardian_acting_for_a_lost_robot_waits_for_the_robots_own_run(rundir, fifo):
+    """A robot found lost (silent past its window) while its own in-process run holds
+    its drive lock: the guardian runs the callbacks only once the lock is free, never
+    beside that run. The robot is a hand-made peer that holds the lock itself."""
+    from test_guardian_server_paths import Conn
+
+    from beambots.guardian._claim import DriveLock
+
+    sg = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+    try:
+        control = Conn(sg.socket, "r1", window=0.3)
+        runner = Conn(sg.socket, "r1", "runner", control.session)
+        assert runner.request({"type": "register", "id": 1, "path": ["base", "a"], "callback": "gcallbacks:mark",
+                               "opts": {"fifo": fifo.path, "tag": "a"}})["type"] == "registered"
+        mine = DriveLock(os.open(f"/proc/self/fd/{control.lock.fd}", os.O_RDWR))  # as its in-process run
+        assert mine.acquire(0.0)
+        control.send({"type": "transition", "from_state": "disarmed", "to_state": "armed", "event": "arm",
+                      "cause": "api"})  # then no heartbeat: lost after 0.3 s
+        sg.wait_log(r"robot 'r1' is running its disarm callbacks itself \(in-process\): waiting for that run to end")
+        assert fifo.drain() == []
+        mine.release()  # its run ends
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(sg.proc.pid)]]
+        sg.wait_log(r"robot 'r1': every callback succeeded")
+        mine.close()
+        runner.close()
+        control.close()
+    finally:
+        assert sg.stop() == 0
+
+
 def test_an_in_process_run_waits_for_the_guardians_run_and_never_runs_beside_it(fifo, caplog):
     """The other side of the drive lock: while the guardian holds it (running the
     callbacks of a robot it found lost), the robot's in-process run waits, and past
     its timeout reports every callback failed instead of running them beside it."""
-    from beambots.guardian._claim import hold
+    from beambots.guardian._claim import DriveLock
     from beambots.safety import Entry
 
     g = GuardianClient.spawn(robot="r1", window=5.0)
-    theirs = os.open(f"/proc/self/fd/{g.drive_lock.fd}", os.O_RDWR)  # a description of its own, as the guardian's
+    theirs = DriveLock(os.open(f"/proc/self/fd/{g.drive_lock.fd}", os.O_RDWR))  # a description of its own
     try:
         entries = (Entry(("base", "a"), gcallbacks.mark, {"fifo": fifo.path, "tag": "a"}),)
-        with hold(theirs, 0.0) as held, caplog.at_level("CRITICAL", logger="beambots.guardian.client"):
-            assert held
+        assert theirs.acquire(0.0)
+        with caplog.at_level("CRITICAL", logger="beambots.guardian.client"):
             report = g.runner._in_process("r1", entries, 0.2)
+        theirs.release()
         ((path, ok, kind, detail, _seconds),) = report.results
         assert (path, ok, kind) == (("base", "a"), False, "timeout")
         assert "has been running this robot's disarm callbacks" in detail and "not run in-process too" in detail
@@ -242,5 +272,64 @@ def test_an_in_process_run_waits_for_the_guardians_run_and_never_runs_beside_it(
         report = g.runner._in_process("r1", entries, 0.2)  # released: it runs
         assert report.ok and [x.split()[:3] for x in fifo.lines(1)] == [["ran", "a", str(os.getpid())]]
     finally:
-        os.close(theirs)
+        theirs.close()
         g.close()
+
+
+def test_a_callback_abandoned_past_its_timeout_keeps_the_drive_lock_until_it_returns(fifo, tmp_path):
+    """An in-process run returns at its timeout, but its late callback is still
+    driving the hardware: the drive lock is released when that callback returns, not
+    when the run's report does."""
+    from beambots.guardian._claim import DriveLock
+    from beambots.safety import Entry
+
+    gate = tmp_path / "gate.fifo"
+    os.mkfifo(gate)
+    gate_fd = os.open(gate, os.O_RDWR)
+    g = GuardianClient.spawn(robot="r1", window=5.0)
+    theirs = DriveLock(os.open(f"/proc/self/fd/{g.drive_lock.fd}", os.O_RDWR))  # as the guardian would try it
+    try:
+        entries = (Entry(("base", "a"), gcallbacks.gate, {"fifo": fifo.path, "tag": "a", "gate": str(gate)}),)
+        report = g.runner._in_process("r1", entries, 0.2)
+        ((_path, ok, kind, _detail, _seconds),) = report.results
+        assert (ok, kind) == (False, "timeout") and report.abandoned == (("base", "a"),)
+        assert fifo.lines(1)  # it started, and is still blocked on the gate
+        assert theirs.acquire(0.0) is False  # still the robot's: its callback still drives
+        os.write(gate_fd, b"go\n")  # the late callback returns
+        assert theirs.acquire(WAIT)  # and only now the lock is free
+        theirs.release()
+    finally:
+        os.write(gate_fd, b"go\n" * 2)
+        theirs.close()
+        g.close()
+        os.close(gate_fd)
+
+
+def test_a_disarm_request_waits_for_the_robots_own_in_process_run(rundir, fifo):
+    """A request the guardian took while the robot's own in-process run holds the
+    drive lock (a topology failure during a disarm runs the callbacks again, and that
+    run can go to a guardian that is back): it runs once that run is over."""
+    from test_guardian_server_paths import Conn
+
+    from beambots.guardian._claim import DriveLock
+
+    sg = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+    try:
+        control = Conn(sg.socket, "r1")
+        runner = Conn(sg.socket, "r1", "runner", control.session)
+        entry = {"path": ["base", "a"], "callback": "gcallbacks:mark", "opts": {"fifo": fifo.path, "tag": "a"}}
+        mine = DriveLock(os.open(f"/proc/self/fd/{control.lock.fd}", os.O_RDWR))
+        assert mine.acquire(0.0)  # the robot's in-process run
+        runner.claim.arm()
+        runner.send({"type": "disarm", "id": 5, "timeout": 5.0, "entries": [entry]})
+        assert runner.next({"accepted"})["id"] == 5
+        sg.wait_log(r"robot 'r1': disarm request 5 waits for the robot's own in-process run of its callbacks to end")
+        assert fifo.drain() == []
+        mine.release()
+        assert runner.next({"result"})["results"][0]["ok"] is True
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(sg.proc.pid)]]
+        mine.close()
+        runner.close()
+        control.close()
+    finally:
+        assert sg.stop() == 0

@@ -263,10 +263,24 @@ def test_a_silence_is_the_robots_only_when_nothing_it_said_is_waiting(session, c
         assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
     assert "this guardian was late (stopped or starved: its words are waiting unread), not the robot" in caplog.text
     s.reader.read_line()  # read, not handled yet
-    assert s.reader.received > s.handled
+    assert s.reader.lines_out > s.lines_handled
     assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
-    s.handled = s.reader.received + 1e-6  # handled, and it was not a heartbeat (a transition, say)
+    s.lines_handled += 1  # handled, and it was not a heartbeat (a transition, say)
     assert _silence(s, 100.6, late=False) is None  # still silent: lost
+
+
+def test_half_a_line_is_not_words_waiting(session):
+    """A robot that stopped in the middle of a line says nothing more: its half line
+    must not put its loss off, once or forever."""
+    from beambots.guardian._server import CATCH_UP, _silence
+
+    s = session.s
+    session.robot_end.sendall(b'{"type":"heartbeat","seq":1}\n{"type":"heartbeat","se')
+    assert s.reader.read_line() is not None  # the whole line; the half stays in the buffer
+    s.lines_handled += 1
+    assert _silence(s, 100.6, late=False) is None  # lost
+    session.robot_end.sendall(b'q":2}\n')  # the rest comes: that is progress
+    assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
 
 
 def test_a_robot_that_said_something_else_and_then_hung_is_lost(rundir):
@@ -289,7 +303,6 @@ def test_a_late_watch_puts_an_action_off_once_per_silence(session):
     from beambots.guardian._server import CATCH_UP, _silence
 
     s = session.s
-    s.reader.received = 0.0
     assert _silence(s, 101.0, late=True) == 101.0 + CATCH_UP  # the readers catch up first
     assert _silence(s, 101.2, late=True) is None  # and then, still silent: lost (a late guardian still acts)
     s.last_beat = 102.0  # a new silence after the robot was heard again

@@ -219,3 +219,35 @@ def test_a_replacement_runner_is_used(ctl: SafetyController) -> None:
     ctl.arm("g")
     ctl.disarm("g")
     assert calls == [("g", [("x",)], 1.5)] and ctl.state("g") is SafetyState.DISARMED
+
+
+def test_a_run_is_settled_only_when_its_abandoned_callbacks_have_returned():
+    """``LaunchedRun.when_settled``: the report comes at the timeout, but a late
+    callback still drives the hardware until it returns (the guardian's drive lock is
+    released then)."""
+    import threading as _threading
+
+    from beambots.safety import Entry, ThreadExecutor
+
+    go = _threading.Event()
+    started = _threading.Event()
+    settled = _threading.Event()
+
+    def slow(opts):
+        started.set()
+        go.wait(60)
+
+    ex = ThreadExecutor(warm=1)
+    try:
+        run = ex.launch("r", [Entry(("a",), slow, {})], 0.05)
+        report = run.wait()
+        assert report.abandoned == (("a",),) and started.is_set()
+        run.when_settled(settled.set)
+        assert not settled.is_set()  # still running
+        go.set()
+        assert settled.wait(60)
+        done = _threading.Event()
+        run.when_settled(done.set)  # asked after it settled: called at once
+        assert done.is_set()
+    finally:
+        go.set()

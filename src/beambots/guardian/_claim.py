@@ -26,17 +26,19 @@ the request, the robot waits for the guardian's answer instead of running them t
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import errno
 import fcntl
 import os
 import stat
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["Claim", "take", "adopt", "claim", "DriveLock", "adopt_lock", "hold"]
+from beambots.safety import DisarmReport, Entry, ThreadExecutor
+
+__all__ = ["Claim", "take", "adopt", "claim", "DriveLock", "adopt_lock", "run_holding"]
 
 # One-byte reads and writes of a non-blocking pipe through libc with ctypes.PyDLL,
 # which keeps the GIL: os.read/os.write release it around the syscall, and with
@@ -181,58 +183,105 @@ def _try_lock(fd: int) -> bool:
     raise OSError(err, os.strerror(err))
 
 
-@contextlib.contextmanager
-def hold(fd: int, within: float, on_wait: Callable[[], None] | None = None) -> Iterator[bool]:
-    """Hold the drive lock ``fd`` for the block; yields False when the other side kept
-    it for ``within`` seconds (the block then runs without it, or gives up: its call).
-
-    ``on_wait`` is called once, when the lock is found held (for a log line).
-    """
-    held = _try_lock(fd)
-    if not held:
-        if on_wait is not None:
-            on_wait()
-        deadline = time.monotonic() + within
-        while not held and time.monotonic() < deadline:
-            time.sleep(_POLL)
-            held = _try_lock(fd)
-    try:
-        yield held
-    finally:
-        if held:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-
-
 def adopt_lock(fd: int) -> int:
     """The guardian's description of the drive lock ``fd`` from a robot's control hello
     (``fd`` is closed either way): ``flock`` excludes descriptions, not processes, so
     the guardian's must be its own.
 
     Raises:
-        ValueError: it is not a regular file (a memfd).
+        ValueError: it is not a memfd.
         OSError: it cannot be opened again.
     """
     try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise ValueError("the descriptor passed with the control hello is not a drive lock (a memfd)")
+        try:
+            fcntl.fcntl(fd, fcntl.F_GET_SEALS)  # only a memfd has seals to tell
+        except OSError:
+            raise ValueError("the descriptor passed with the control hello is not a drive lock (a memfd)") from None
         return os.open(f"/proc/self/fd/{fd}", os.O_RDWR | os.O_CLOEXEC)
     finally:
         os.close(fd)
 
 
 class DriveLock:
-    """The robot's drive lock: one memfd for the guardian client's life, passed with
-    every control hello, so that a session the guardian still acts on after a
-    reconnect excludes the robot's runs as well as the current one does."""
+    """This process's hold on a robot's drive lock (``flock`` on a memfd).
 
-    def __init__(self) -> None:
-        self.fd = os.memfd_create("beambots-drive", os.MFD_CLOEXEC)
+    Counted: several runs of one process may drive the robot's callbacks at once (a
+    topology failure during a disarm runs them again): the first takes the ``flock``,
+    the last to end releases it. A run ends when every callback it started has
+    returned, the abandoned ones included (:func:`run_holding`).
+    """
 
-    def hold(self, within: float, on_wait: Callable[[], None] | None = None) -> contextlib.AbstractContextManager[bool]:
-        return hold(self.fd, within, on_wait)
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self._count = 0
+        self._closing = False
+        self._mutex = threading.Lock()
+
+    @classmethod
+    def create(cls) -> DriveLock:
+        """A new drive lock (the robot's: one memfd for the guardian client's life)."""
+        return cls(os.memfd_create("beambots-drive", os.MFD_CLOEXEC))
+
+    def acquire(self, within: float, on_wait: Callable[[], None] | None = None) -> bool:
+        """Hold the lock; False when the other process kept it for ``within`` seconds.
+
+        ``on_wait`` is called once, when the other process is found holding it.
+        """
+        deadline: float | None = None
+        while True:
+            with self._mutex:
+                if self._count or _try_lock(self.fd):
+                    self._count += 1
+                    return True
+            if deadline is None:
+                if on_wait is not None:
+                    on_wait()
+                deadline = time.monotonic() + within
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(_POLL)
+
+    def release(self) -> None:
+        with self._mutex:
+            self._count -= 1
+            if self._count:
+                return
+            try:
+                fcntl.flock(self.fd, fcntl.LOCK_UN)
+            except OSError:  # pragma: no cover -- unlocking a held flock on an open memfd does not fail
+                pass
+            if self._closing:
+                self._close_now()
 
     def close(self) -> None:
-        try:
-            os.close(self.fd)
-        except OSError:  # pragma: no cover -- close(2) of a memfd we own does not fail
-            pass
+        """Close the descriptor now, or when the last run holding it ends."""
+        with self._mutex:
+            self._closing = True
+            if not self._count:
+                self._close_now()
+
+    def _close_now(self) -> None:
+        if self.fd >= 0:
+            try:
+                os.close(self.fd)
+            except OSError:  # pragma: no cover -- close(2) of a memfd we own does not fail
+                pass
+            self.fd = -1
+
+
+def run_holding(lock: DriveLock, executor: ThreadExecutor, robot: str, entries: Sequence[Entry], timeout: float,
+                within: float, on_wait: Callable[[], None] | None = None) -> DisarmReport | None:
+    """Run ``entries`` on ``executor`` holding ``lock`` until every callback has returned
+    (late ones included); None, running nothing, when the lock stayed the other
+    process's for ``within`` seconds."""
+    if not lock.acquire(within, on_wait):
+        return None
+    try:
+        launched = executor.launch(robot, entries, timeout)
+    except BaseException:
+        lock.release()
+        raise
+    try:
+        return launched.wait()
+    finally:
+        launched.when_settled(lock.release)

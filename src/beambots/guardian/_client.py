@@ -141,7 +141,7 @@ class GuardianClient:
         # in-process runs here, the guardian's run for a lost robot): for the client's
         # life, and never closed by close(): a guardian acting on this robot after it
         # must still find an in-process run here (the finalizer closes it with the object).
-        self.drive_lock = DriveLock()
+        self.drive_lock = DriveLock.create()
         weakref.finalize(self, self.drive_lock.close)
         try:
             self._connect()

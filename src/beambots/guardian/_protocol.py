@@ -30,7 +30,6 @@ import math
 import os
 import re
 import socket
-import time
 from collections.abc import Callable, Mapping
 from typing import Any, Final
 
@@ -342,9 +341,10 @@ class LineReader:
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self._buf = bytearray()
-        #: ``time.monotonic()`` when a read last returned data (0.0: never). Read by
-        #: another thread (a float store is atomic): words received and not yet handled.
-        self.received = 0.0
+        #: Lines returned so far. Counted before a line leaves the buffer, so that
+        #: another thread always sees it in one place or the other (a watch asking
+        #: whether words are waiting: :meth:`has_line`, or more lines out than handled).
+        self.lines_out = 0
 
     def read_line(self) -> bytes | None:
         """The next line, or None at end of stream. Blocks per the socket's mode.
@@ -357,6 +357,7 @@ class LineReader:
             i = self._buf.find(b"\n")
             if i >= 0:
                 line = bytes(self._buf[:i])
+                self.lines_out += 1
                 del self._buf[:i + 1]
                 return line
             if len(self._buf) > MAX_LINE:
@@ -364,7 +365,6 @@ class LineReader:
             data = self.sock.recv(65536)
             if not data:
                 return None
-            self.received = time.monotonic()
             self._buf += data
 
     def read_line_and_fds(self, max_fds: int) -> tuple[bytes | None, list[int]]:
@@ -384,6 +384,7 @@ class LineReader:
                 i = self._buf.find(b"\n")
                 if i >= 0:
                     line = bytes(self._buf[:i])
+                    self.lines_out += 1
                     del self._buf[:i + 1]
                     return line, fds
                 if len(self._buf) > MAX_LINE:
@@ -402,16 +403,15 @@ class LineReader:
                     raise ProtocolError(f"{len(fds)} descriptors passed, at most {max_fds} expected")
                 if not data:
                     return None, fds
-                self.received = time.monotonic()
                 self._buf += data
         except BaseException:
             for fd in fds:
                 os.close(fd)
             raise
 
-    def buffered(self) -> bool:
-        """Bytes were received and not returned as a line yet."""
-        return bool(self._buf)
+    def has_line(self) -> bool:
+        """A whole line was received and not returned yet (half a line does not count)."""
+        return b"\n" in self._buf
 
     def take_buffered(self) -> bytes:
         """What was received but not returned as a line yet (the buffer is emptied)."""

@@ -30,7 +30,7 @@ from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 from beambots.safety._executor import TIMEOUT
 
 from . import _protocol as P
-from ._claim import Claim
+from ._claim import Claim, run_holding
 
 if TYPE_CHECKING:
     from ._client import GuardianClient
@@ -460,17 +460,17 @@ class GuardianRunner:
                          within)
 
         start = time.monotonic()
-        with self._client.drive_lock.hold(within, waiting) as held:
-            if not held:
-                waited = time.monotonic() - start
-                detail = (f"the guardian (pid {self._client.guardian_pid}) has been running this robot's disarm "
-                          f"callbacks for {waited:.1f} s (it found the robot lost); not run in-process too")
-                log.critical("guardian runner: robot %r: %s: the robot goes to error", robot, detail)
-                return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
-                                                          for e in entries), waited)
-            log.critical("guardian runner: robot %r: guardian unavailable; running %d disarm callbacks in-process",
-                         robot, len(entries))
-            return fallback.run(robot, entries, timeout)
+        log.critical("guardian runner: robot %r: guardian unavailable; running %d disarm callbacks in-process (once "
+                     "no other process drives them)", robot, len(entries))
+        report = run_holding(self._client.drive_lock, fallback, robot, entries, timeout, within, waiting)
+        if report is not None:
+            return report
+        waited = time.monotonic() - start
+        detail = (f"the guardian (pid {self._client.guardian_pid}) has been running this robot's disarm "
+                  f"callbacks for {waited:.1f} s (it found the robot lost); not run in-process too")
+        log.critical("guardian runner: robot %r: %s: the robot goes to error", robot, detail)
+        return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
+                                                  for e in entries), waited)
 
 
 class _GuardianRun:

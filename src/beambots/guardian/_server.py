@@ -52,6 +52,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety._executor import TIMEOUT
 
 from . import _claim
 from . import _protocol as P
@@ -144,8 +145,8 @@ class _Session:
         self.acted_beat: float | None = None  # last_beat when a heartbeat loss was acted on
         self.last_beat = time.monotonic()  # written by the reader only; a float store is atomic
         self.reader: P.LineReader | None = None  # the control reader, once the session reads
-        self.handled = 0.0  # monotonic time the reader last finished handling a line (written by it only)
-        self.drive = -1  # the robot's drive lock (:mod:`._claim`), ours to flock; set from the control hello
+        self.lines_handled = 0  # lines of the control reader handled so far (written by the reader only)
+        self.drive: _claim.DriveLock | None = None  # the robot's drive lock (:mod:`._claim`), from the control hello
         self.postponed_beat: float | None = None  # last_beat when a due action was put off (a late watch)
         self.acting = False
         self.idle = threading.Event()  # set while no action runs (guarded with `lock`)
@@ -423,13 +424,13 @@ class Guardian:
             self._refuse(conn, pid, f"bad hello: {exc}")
             return
         conn.settimeout(POLL)
-        try:
-            if hello["role"] == P.Role.CONTROL:
-                self._control(conn, reader, hello, pid, uid, fds[0])
-            else:
+        if hello["role"] == P.Role.CONTROL:
+            self._control(conn, reader, hello, pid, uid, fds[0])  # the session's drive lock owns the descriptor
+        else:
+            try:
                 self._runner(conn, reader, hello, pid, uid, fds[0])
-        finally:
-            os.close(fds[0])
+            finally:
+                os.close(fds[0])
 
     def _send(self, s: _Session, conn: socket.socket, msg: dict[str, Any]) -> bool:
         try:
@@ -461,8 +462,12 @@ class Guardian:
     # ----------------------------------------------------------------- control
     def _control(self, conn: socket.socket, reader: P.LineReader, hello: dict[str, Any], pid: int, uid: int,
                  drive: int) -> None:
+        """A control connection: its session, refused or served; ``drive`` (the robot's
+        drive lock) is the session's from here, closed with it or with the refusal."""
+        lock = _claim.DriveLock(drive)
         robot = hello["robot"]
         if "session" in hello:
+            lock.close()
             self._refuse(conn, pid, "hello: a control connection carries no session token")
             return
         with self._cond:
@@ -478,13 +483,12 @@ class Guardian:
                 self._served += 1
                 s = _Session(robot, secrets.token_hex(16), conn, _Process(pid), uid,
                              float(hello.get("window", self.window)), float(hello.get("timeout", 5.0)))
-                s.drive = drive
+                s.drive = lock
                 self._sessions[robot] = s
-        if stopping:
-            self._refuse(conn, pid, f"hello: robot {robot!r}: the guardian is stopping")
-            return
-        if busy:
-            self._refuse(conn, pid, f"hello: robot {robot!r} already has a session with this guardian")
+        if stopping or busy:
+            lock.close()
+            self._refuse(conn, pid, f"hello: robot {robot!r}: the guardian is stopping" if stopping else
+                         f"hello: robot {robot!r} already has a session with this guardian")
             return
         log.info("guardian: robot %r (pid %d) connected, window %.3f s, timeout %.3f s", robot, pid, s.window,
                  s.timeout)
@@ -504,6 +508,7 @@ class Guardian:
         """
         robot = s.robot
         reason: str = P.Lost.CHANNEL_CLOSED
+        s.lines_handled = reader.lines_out  # the hello was read and handled before
         s.reader = reader
         if self._send(s, conn, {"type": P.Msg.WELCOME, "v": P.VERSION, "session": s.token, "pid": os.getpid()}):
             try:
@@ -517,7 +522,7 @@ class Guardian:
                     if line is None:
                         break
                     self._on_control(s, P.decode(line, P.TO_GUARDIAN[P.Role.CONTROL]))
-                    s.handled = time.monotonic()
+                    s.lines_handled += 1
             except P.ProtocolError as exc:
                 reason = f"dropped: {exc}"
                 log.warning("guardian: robot %r: refused message from pid %d, dropping its connection: %s",
@@ -544,6 +549,8 @@ class Guardian:
         self._close_session_sockets(s)
         s.idle.wait()  # a heartbeat-loss action may still be using the pidfd
         s.process.close()
+        if s.drive is not None:
+            s.drive.close()  # now, or when the last run holding it has ended
         with self._cond:
             if self._sessions.get(robot) is s:
                 del self._sessions[robot]
@@ -746,7 +753,22 @@ class Guardian:
                 entries.append(Entry(path, fn, e["opts"]))
             except LookupError as exc:
                 unresolved[i] = CallbackResult(path, False, "exception", f"guardian: {exc}", 0.0)
-        report = self.executor.run(s.robot, entries, timeout)
+        assert s.drive is not None  # a session is made with its drive lock
+
+        def waiting() -> None:
+            log.critical("guardian: robot %r: disarm request %d waits for the robot's own in-process run of its "
+                         "callbacks to end (at most %.1f s)", s.robot, msg["id"], timeout + DRIVE_GRACE)
+
+        report = _claim.run_holding(s.drive, self.executor, s.robot, entries, timeout, timeout + DRIVE_GRACE,
+                                    waiting)
+        if report is None:
+            # The robot is running them itself (in-process) and has been for longer than
+            # their timeout: not beside that run.
+            detail = (f"guardian: the robot's own in-process run held its drive lock for {timeout + DRIVE_GRACE:g} s; "
+                      "not run in the guardian too")
+            log.critical("guardian: robot %r: disarm request %d not run: %s", s.robot, msg["id"], detail)
+            report = DisarmReport(s.robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, 0.0)
+                                                          for e in entries), 0.0)
         ran = iter(report.results)
         results = [unresolved[i] if i in unresolved else next(ran) for i in range(len(msg["entries"]))]
         return result_message(msg["id"], report.seconds, results)
@@ -871,21 +893,36 @@ class Guardian:
                 s.acting = False
                 s.idle.set()
 
-    def _run_driving(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport:
-        """Run the lost robot's callbacks holding its drive lock: a robot that is alive
-        and running them itself (in-process) holds it, and they run here only once its
-        run is over (or it died: the kernel releases the lock), never beside it."""
-        def waiting() -> None:
-            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for that "
-                         "run to end (at most %.1f s) before running them here", s.robot, s.timeout + DRIVE_GRACE)
+    def _run_driving(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport | None:
+        """Run the lost robot's callbacks holding its drive lock (:mod:`._claim`).
 
-        with _claim.hold(s.drive, s.timeout + DRIVE_GRACE, waiting) as held:
-            if not held:
-                # Its run outlived its own timeout: the process is stopped or hung in the
-                # middle of it. Fail safe: disarm from here (if it resumes, both drive).
-                log.critical("guardian: robot %r still holds its drive lock after %.1f s (stopped or hung in its own "
-                             "disarm): running the callbacks here anyway", s.robot, s.timeout + DRIVE_GRACE)
-            return self._run_callbacks(s, entries, reason)
+        A robot that is alive and running them itself (in-process) holds it: for a
+        robot found lost they run here once its run is over, every callback of it
+        returned (or it died: the kernel releases the lock), never beside it. A
+        stopping guardian does not wait for that run: it leaves the callbacks to it
+        (None: no run here, the step ends as failed).
+        """
+        stopping = reason == P.Lost.GUARDIAN_STOPPING
+        within = 0.0 if stopping else s.timeout + DRIVE_GRACE
+
+        def waiting() -> None:
+            if not stopping:
+                log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for "
+                             "that run to end (at most %.1f s) before running them here", s.robot, within)
+
+        assert s.drive is not None  # a session is made with its drive lock
+        report = _claim.run_holding(s.drive, self.executor, s.robot, entries, s.timeout, within, waiting)
+        if report is None and stopping:
+            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): the stopping "
+                         "guardian leaves them to that run", s.robot)
+            return None
+        if report is None:
+            # Its run outlived its own timeout: the process is stopped or hung in the
+            # middle of it. Fail safe: disarm from here (if it resumes, both drive).
+            log.critical("guardian: robot %r still holds its drive lock after %.1f s (stopped or hung in its own "
+                         "disarm): running the callbacks here anyway", s.robot, within)
+            report = self.executor.run(s.robot, entries, s.timeout)
+        return self._ran(s, report, reason)
 
     def _await_requests(self, s: _Session) -> None:
         """Let a disarm the robot asked for (still running here when it was lost) end first,
@@ -899,9 +936,8 @@ class Guardian:
                 log.error("guardian: robot %r: a disarm it requested is still running after %.1f s; running the "
                           "callbacks for the loss beside it", s.robot, s.timeout + GONE_WAIT + POLL)
 
-    def _run_callbacks(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport:
-        """The cell's ``run_callbacks``: every registered callback, journaled as a guardian run."""
-        report = self.executor.run(s.robot, entries, s.timeout)
+    def _ran(self, s: _Session, report: DisarmReport, reason: str) -> DisarmReport:
+        """The cell's ``run_callbacks`` has run here: logged and journaled as a guardian run."""
         if report.ok:
             log.critical("guardian: robot %r: every callback succeeded in %.4f s", s.robot, report.seconds)
         else:
@@ -947,9 +983,11 @@ def _silence(s: _Session, now: float, late: bool) -> float | None:
 
 def _words_waiting(s: _Session) -> bool:
     """The robot said something this guardian has not handled yet: its control socket
-    holds unread bytes, or its reader received some and has not handled them."""
+    holds unread bytes, its reader holds a whole line, or has returned one that is not
+    handled yet. Half a line does not count: a robot that stopped in the middle of one
+    says nothing more, and is lost."""
     reader = s.reader
-    if reader is not None and (reader.buffered() or reader.received > s.handled):
+    if reader is not None and (reader.has_line() or reader.lines_out > s.lines_handled):
         return True
     try:
         readable, _, _ = select.select([s.control], [], [], 0)

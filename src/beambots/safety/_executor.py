@@ -152,7 +152,7 @@ class _Run:
     """Book-keeping of one disarm run, shared by the caller and the workers."""
 
     __slots__ = ("robot", "entries", "results", "remaining", "lock", "cond", "finalized", "deadline",
-                 "started", "clock")
+                 "started", "clock", "outstanding", "on_settled")
 
     def __init__(self, robot: str, entries: Sequence[Entry], deadline: float, started: float,
                  clock: Callable[[], float]) -> None:
@@ -168,6 +168,10 @@ class _Run:
         self.deadline = deadline
         self.started = started
         self.clock = clock
+        # Callbacks not returned yet, abandoned ones included (a late one still drives
+        # the hardware), and what to call once there are none (LaunchedRun.when_settled).
+        self.outstanding = len(entries)
+        self.on_settled: Callable[[], None] | None = None
 
 
 class _Call:
@@ -194,6 +198,8 @@ class _Call:
                        exc_info=True)
         t1 = clock()
         with run.lock:
+            run.outstanding -= 1
+            settled = run.on_settled if run.outstanding == 0 else None
             if run.finalized:
                 late = True
             else:
@@ -211,6 +217,11 @@ class _Call:
         if late:
             _log.warning("abandoned disarm callback %s of robot %r returned after %.3f s; "
                          "its thread exits", "/".join(entry.path), run.robot, t1 - t0)
+        if settled is not None:
+            try:
+                settled()
+            except Exception:  # noqa: BLE001 - the worker must outlive whatever its run's owner asked
+                _log.error("disarm run of robot %r: its settled hook failed", run.robot, exc_info=True)
         return not late
 
 
@@ -227,6 +238,17 @@ class LaunchedRun:
     def wait(self) -> DisarmReport:
         """Block until every callback returned or its timeout passed (abandoning the late)."""
         return self._executor._wait(self._run, self._timeout)
+
+    def when_settled(self, fn: Callable[[], None]) -> None:
+        """Call ``fn`` once every callback of the run has returned, the abandoned ones
+        included (now, on this thread, when they all have; else on the thread of the
+        last to return). Once per run."""
+        run = self._run
+        with run.lock:
+            if run.outstanding:
+                run.on_settled = fn
+                return
+        fn()
 
 
 class ThreadExecutor:
