@@ -134,3 +134,42 @@ def test_a_drive_lock_is_counted_within_one_process_and_exclusive_across_descrip
     finally:
         a.close()
         b.close()
+
+
+def _reopened(fd: int):
+    from beambots.guardian._claim import DriveLock
+
+    return DriveLock(os.open(f"/proc/self/fd/{fd}", os.O_RDWR))
+
+
+def test_a_robot_reconnecting_shares_its_drive_lock_and_a_new_memfd_inherits_a_run_still_driving(tmp_path):
+    """The guardian's drive lock follows the robot's name: a session with the same
+    memfd (a reconnect) counts with the runs of the earlier one; a session with another
+    (a new client, a restarted robot) is held for as long as a run of the earlier one
+    still drives, so the robot's runs under it wait for that run too."""
+    from beambots.guardian import Guardian
+
+    g = Guardian(str(tmp_path / "unused.sock"))
+    first = os.memfd_create("a")
+    second = os.memfd_create("b")
+    robot_view = _reopened(second)  # the robot's own description of its new memfd
+    try:
+        with g._cond:
+            lock = g._drive_for("r1", _reopened(first))
+            again = _reopened(first)
+            assert g._drive_for("r1", again) is lock and again.fd == -1  # the same memfd: one lock, one count
+        assert lock.acquire(0.0)  # a run of the guardian, for the earlier session, still driving
+        g._drive_done("r1", lock)
+        g._drive_done("r1", lock)  # both sessions over; the run goes on
+        with g._cond:
+            new = g._drive_for("r1", _reopened(second))  # a new client: another memfd
+        assert new is not lock and new.held()
+        assert robot_view.acquire(0.0) is False  # the robot's in-process run waits for the earlier run
+        lock.release()  # that run's last callback returned
+        assert robot_view.acquire(0.0) is True
+        robot_view.release()
+        assert lock.fd == -1  # closed once no session and no run used it
+    finally:
+        robot_view.close()
+        os.close(first)
+        os.close(second)

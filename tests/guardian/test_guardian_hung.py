@@ -333,3 +333,54 @@ def test_a_disarm_request_waits_for_the_robots_own_in_process_run(rundir, fifo):
         control.close()
     finally:
         assert sg.stop() == 0
+
+
+def test_a_guardian_runs_anyway_for_a_robot_stopped_in_its_own_run_but_never_beside_a_live_one(rundir, fifo):
+    """Past the bound (its timeout + 1 s), the drive lock's holder decides: a robot
+    process stopped in the middle of its own run drives nothing, so the guardian runs
+    the callbacks anyway (fail safe); a live one is still driving (a callback past its
+    timeout), so the guardian waits on."""
+    import subprocess
+    import sys
+
+    from test_guardian_server_paths import Conn
+
+    from beambots.guardian._claim import DriveLock
+
+    sg = StandaloneGuardian(rundir / "guardian.sock", window=30.0)
+    child = None
+    try:
+        # A live holder: this process, silent past its window, holding its lock past the bound.
+        control = Conn(sg.socket, "live", window=0.3, timeout=0.3)
+        runner = Conn(sg.socket, "live", "runner", control.session)
+        assert runner.request({"type": "register", "id": 1, "path": ["base", "a"], "callback": "gcallbacks:mark",
+                               "opts": {"fifo": fifo.path, "tag": "live"}})["type"] == "registered"
+        mine = DriveLock(os.open(f"/proc/self/fd/{control.lock.fd}", os.O_RDWR))
+        assert mine.acquire(0.0)
+        control.send({"type": "transition", "from_state": "disarmed", "to_state": "armed", "event": "arm",
+                      "cause": "api"})
+        sg.wait_log(r"robot 'live' \(pid \d+\) is alive and still holds its drive lock after 1.3 s \(a callback past "
+                    r"its timeout is still running there\): waiting on, not running them beside it")
+        assert fifo.drain() == []
+        mine.release()
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "live", str(sg.proc.pid)]]
+        # A stopped holder: a robot process that stopped itself in the middle of its run.
+        here = os.path.dirname(__file__)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([here, *sys.path]))
+        child = subprocess.Popen([sys.executable, os.path.join(here, "held_lock_robot.py"), sg.socket, fifo.path],
+                                 stdout=subprocess.PIPE, text=True, env=env)
+        assert child.stdout is not None and child.stdout.readline() == "ready\n"
+        os.waitid(os.P_PID, child.pid, os.WSTOPPED | os.WNOWAIT)
+        sg.wait_log(rf"robot 'r1' \(pid {child.pid}\) is stopped in the middle of its own disarm run and holds its "
+                    r"drive lock: running the callbacks here anyway")
+        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "a", str(sg.proc.pid)]]
+        mine.close()
+        runner.close()
+        control.close()
+    finally:
+        if child is not None:
+            child.kill()
+            child.wait()
+            assert child.stdout is not None
+            child.stdout.close()
+        assert sg.stop() == 0

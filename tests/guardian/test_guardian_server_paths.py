@@ -42,13 +42,13 @@ class Conn:
     """One connection to the guardian, after its hello was welcomed."""
 
     def __init__(self, path: str, robot: str, role: str = "control", session: str | None = None, *,
-                 window: float = 30.0) -> None:
+                 window: float = 30.0, timeout: float = 5.0) -> None:
         self.sock = _connect(path)
         self.reader = P.LineReader(self.sock)
         hello: dict[str, Any] = {"type": "hello", "v": P.VERSION, "role": role, "robot": robot}
         self.claim: Claim | None = None
         if role == "control":
-            hello.update(window=window, timeout=5.0)
+            hello.update(window=window, timeout=timeout)
             self.lock = send_control_hello(self.sock, P.encode(hello))  # with its drive lock
         else:
             hello["session"] = session

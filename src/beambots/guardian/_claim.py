@@ -216,6 +216,39 @@ class DriveLock:
         self._count = 0
         self._closing = False
         self._mutex = threading.Lock()
+        self._on_free: list[Callable[[], None]] = []  # called once the count is back to 0
+
+    def same_file(self, fd: int) -> bool:
+        """``fd`` is another descriptor of this lock's memfd (a robot reconnecting)."""
+        if self.fd < 0:
+            return False
+        a, b = os.fstat(self.fd), os.fstat(fd)
+        return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+    def held(self) -> bool:
+        """Some run of this process holds it."""
+        with self._mutex:
+            return self._count > 0
+
+    def inherit(self, old: DriveLock) -> bool:
+        """Hold this lock for as long as runs of this process hold ``old`` (the same
+        robot's lock of an earlier session, another memfd: a new client, a restarted
+        robot), so that the robot's runs under this one wait for them too. False when
+        the robot already holds this one (it runs them itself already)."""
+        if not old.held():
+            return True
+        if not self.acquire(0.0):
+            return False
+        old.when_free(self.release)
+        return True
+
+    def when_free(self, fn: Callable[[], None]) -> None:
+        """Call ``fn`` once no run of this process holds the lock (now, if none does)."""
+        with self._mutex:
+            if self._count:
+                self._on_free.append(fn)
+                return
+        fn()
 
     @classmethod
     def create(cls) -> DriveLock:
@@ -252,6 +285,9 @@ class DriveLock:
                 pass
             if self._closing:
                 self._close_now()
+            free, self._on_free = self._on_free, []
+        for fn in free:
+            fn()
 
     def close(self) -> None:
         """Close the descriptor now, or when the last run holding it ends."""

@@ -114,6 +114,14 @@ class _Process:
                 return False
             time.sleep(0.005)  # only without pidfd (Linux < 5.3): no event to wait on
 
+    def stopped(self) -> bool:
+        """True while the process is stopped (``SIGSTOP``, a debugger): it drives nothing."""
+        try:
+            with open(f"/proc/{self.pid}/stat", "rb") as f:
+                return f.read().rsplit(b")", 1)[1].split()[0] in (b"T", b"t")
+        except (OSError, IndexError):
+            return False
+
     def close(self) -> None:
         if self.fd is not None:
             os.close(self.fd)
@@ -190,6 +198,10 @@ class Guardian:
         self.executor = ThreadExecutor(warm=16)
         self.journal: Any = None
         self._sessions: dict[str, _Session] = {}
+        # Each robot's drive lock and the sessions using it (guarded by _cond): a robot
+        # that reconnects with the same memfd shares the lock's count with the runs of
+        # its earlier session, which may still drive (a callback past its timeout).
+        self._drives: dict[str, tuple[_claim.DriveLock, int]] = {}
         self._cond = threading.Condition()  # guards _sessions; wakes the watch thread
         self._stopping = threading.Event()
         self._stopped = False
@@ -483,7 +495,7 @@ class Guardian:
                 self._served += 1
                 s = _Session(robot, secrets.token_hex(16), conn, _Process(pid), uid,
                              float(hello.get("window", self.window)), float(hello.get("timeout", 5.0)))
-                s.drive = lock
+                s.drive = self._drive_for(robot, lock)
                 self._sessions[robot] = s
         if stopping or busy:
             lock.close()
@@ -550,11 +562,58 @@ class Guardian:
         s.idle.wait()  # a heartbeat-loss action may still be using the pidfd
         s.process.close()
         if s.drive is not None:
-            s.drive.close()  # now, or when the last run holding it has ended
+            self._drive_done(robot, s.drive)
         with self._cond:
             if self._sessions.get(robot) is s:
                 del self._sessions[robot]
         log.info("guardian: robot %r session ended (%s)", robot, reason)
+
+    def _drive_for(self, robot: str, lock: _claim.DriveLock) -> _claim.DriveLock:
+        """The drive lock a new session of ``robot`` uses (caller holds ``_cond``).
+
+        The same memfd as an earlier session's (the robot reconnected): that lock, so
+        the runs of both count together. Another memfd (a new client, a restarted
+        robot) while runs of the earlier one still drive: the new lock is held for as
+        long as they do, so the robot's runs under it wait for them.
+        """
+        old = self._drives.get(robot)
+        if old is not None and old[0].same_file(lock.fd):
+            lock.close()
+            self._drives[robot] = (old[0], old[1] + 1)
+            return old[0]
+        if old is not None and not lock.inherit(old[0]):
+            log.critical("guardian: robot %r: a run of its earlier session still drives its callbacks, and its new "
+                         "session already runs them itself", robot)
+        if old is not None and old[1] == 0:
+            old[0].close()
+        self._drives[robot] = (lock, 1)
+        return lock
+
+    def _drive_done(self, robot: str, lock: _claim.DriveLock) -> None:
+        """A session of ``robot`` ended: its drive lock closes once no session uses it
+        and no run holds it."""
+        with self._cond:
+            entry = self._drives.get(robot)
+            if entry is not None and entry[0] is lock:
+                if entry[1] > 1:
+                    self._drives[robot] = (lock, entry[1] - 1)
+                    return
+                if not lock.held():
+                    del self._drives[robot]
+                else:
+                    # Kept for the next session of this robot to inherit from while a run
+                    # of this one still drives; closed once that run ends.
+                    self._drives[robot] = (lock, 0)
+                    lock.when_free(lambda: self._forget_drive(robot, lock))
+                    return
+        lock.close()  # now, or when the last run holding it has ended
+
+    def _forget_drive(self, robot: str, lock: _claim.DriveLock) -> None:
+        with self._cond:
+            entry = self._drives.get(robot)
+            if entry is not None and entry[0] is lock and entry[1] == 0:
+                del self._drives[robot]
+        lock.close()
 
     def stop_async(self) -> None:
         """Ask the accept loop to stop (safe from any thread, including readers)."""
@@ -896,33 +955,50 @@ class Guardian:
     def _run_driving(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport | None:
         """Run the lost robot's callbacks holding its drive lock (:mod:`._claim`).
 
-        A robot that is alive and running them itself (in-process) holds it: for a
-        robot found lost they run here once its run is over, every callback of it
-        returned (or it died: the kernel releases the lock), never beside it. A
-        stopping guardian does not wait for that run: it leaves the callbacks to it
-        (None: no run here, the step ends as failed).
+        A robot running them itself (in-process) holds it, until every callback of
+        its run has returned. For a robot found lost they run here once that run is
+        over (or the robot died: the kernel releases the lock), never beside it, for
+        as long as the robot process is alive and not stopped. A robot stopped in the
+        middle of its run drives nothing: they run here anyway (fail safe; if it
+        resumes, both drive). A stopping guardian does not wait for a live robot's
+        run: it leaves the callbacks to it (None: no run here, the step ends failed).
         """
         stopping = reason == P.Lost.GUARDIAN_STOPPING
-        within = 0.0 if stopping else s.timeout + DRIVE_GRACE
-
+        drive = s.drive
+        assert drive is not None  # a session is made with its drive lock
         def waiting() -> None:
-            if not stopping:
-                log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for "
-                             "that run to end (at most %.1f s) before running them here", s.robot, within)
+            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for that "
+                         "run to end (at most %.1f s while it is alive) before running them here", s.robot,
+                         s.timeout + DRIVE_GRACE)
 
-        assert s.drive is not None  # a session is made with its drive lock
-        report = _claim.run_holding(s.drive, self.executor, s.robot, entries, s.timeout, within, waiting)
-        if report is None and stopping:
-            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): the stopping "
-                         "guardian leaves them to that run", s.robot)
-            return None
-        if report is None:
-            # Its run outlived its own timeout: the process is stopped or hung in the
-            # middle of it. Fail safe: disarm from here (if it resumes, both drive).
-            log.critical("guardian: robot %r still holds its drive lock after %.1f s (stopped or hung in its own "
-                         "disarm): running the callbacks here anyway", s.robot, within)
-            report = self.executor.run(s.robot, entries, s.timeout)
-        return self._ran(s, report, reason)
+        said = False
+        while True:
+            # A stopping guardian does not wait for the robot's run; for a lost robot,
+            # its run's own bound, then again while the robot process is alive.
+            within = 0.0 if stopping else (s.timeout + DRIVE_GRACE if not said else POLL)
+            on_wait = waiting if not (stopping or said) else None
+            report = _claim.run_holding(drive, self.executor, s.robot, entries, s.timeout, within, on_wait)
+            if report is not None:
+                return self._ran(s, report, reason)
+            if s.process.stopped() or s.process.gone():
+                # Stopped in the middle of its own run: it drives nothing now (gone: a child
+                # it forked keeps the lock's description open). Fail safe: disarm from
+                # here (a stopped one that resumes drives too: docs/guardian.md).
+                log.critical("guardian: robot %r (pid %d) is %s in the middle of its own disarm run and holds its "
+                             "drive lock: running the callbacks here anyway", s.robot, s.process.pid,
+                             "stopped" if not s.process.gone() else "gone")
+                return self._ran(s, self.executor.run(s.robot, entries, s.timeout), reason)
+            if stopping:
+                log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): the stopping "
+                             "guardian leaves them to that run", s.robot)
+                return None
+            if not said:
+                # Alive and still holding it: a callback past its timeout is still running
+                # there (the lock is held until it returns). Never beside it.
+                log.critical("guardian: robot %r (pid %d) is alive and still holds its drive lock after %.1f s (a "
+                             "callback past its timeout is still running there): waiting on, not running them beside "
+                             "it", s.robot, s.process.pid, s.timeout + DRIVE_GRACE)
+                said = True
 
     def _await_requests(self, s: _Session) -> None:
         """Let a disarm the robot asked for (still running here when it was lost) end first,
