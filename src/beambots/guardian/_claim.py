@@ -46,14 +46,25 @@ __all__ = ["Claim", "take", "adopt", "claim", "DriveLock", "adopt_lock", "run_ho
 # more, on the disarm's path (the claim is re-armed before the report is returned).
 try:
     _libc: Any = ctypes.PyDLL(None, use_errno=True)
-    _read, _write, _flock = _libc.read, _libc.write, _libc.flock
+    _read, _write, _flock, _close = _libc.read, _libc.write, _libc.flock, _libc.close
     for _f in (_read, _write):
         _f.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_size_t)
         _f.restype = ctypes.c_ssize_t
     _flock.argtypes = (ctypes.c_int, ctypes.c_int)
     _flock.restype = ctypes.c_int
+    _close.argtypes = (ctypes.c_int,)
+    _close.restype = ctypes.c_int
 except (OSError, AttributeError):  # pragma: no cover -- not glibc/musl: os.read/os.write below
-    _read = _write = _flock = None
+    _read = _write = _flock = _close = None
+
+
+def close_holding_gil(fd: int) -> None:
+    """close(2) without releasing the GIL (os.close releases it: with CPU-bound threads
+    waiting, getting it back costs a switch interval, on the way to an in-process run)."""
+    if _close is None:  # pragma: no cover -- without glibc/musl
+        os.close(fd)
+    else:
+        _close(fd)
 
 
 def take(fd: int) -> bool:
@@ -157,10 +168,7 @@ class Claim:
 
     def close(self) -> None:
         for fd in (self.read_fd, self._write_fd, self._mine):
-            try:
-                os.close(fd)
-            except OSError:  # pragma: no cover -- close(2) of a pipe end we own does not fail
-                pass
+            close_holding_gil(fd)
 
 
 # ------------------------------------------------------------------ the drive lock

@@ -30,7 +30,7 @@ from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
 from beambots.safety._executor import TIMEOUT
 
 from . import _protocol as P
-from ._claim import Claim, run_holding
+from ._claim import Claim, close_holding_gil, run_holding
 
 if TYPE_CHECKING:
     from ._client import GuardianClient
@@ -214,10 +214,15 @@ class _RunnerConn:
         return reply
 
     def close(self) -> None:
+        # Without releasing the GIL: a timed-out connection is closed on the way to the
+        # in-process run (socket.close and os.close release it; each costs a switch
+        # interval or more with CPU-bound threads waiting).
         try:
-            self.sock.close()
-        except OSError:  # pragma: no cover -- close(2) of an open socket fd does not fail
-            pass
+            fd = self.sock.detach()
+        except OSError:  # pragma: no cover -- detach() of a socket object does not fail
+            fd = -1
+        if fd >= 0:
+            close_holding_gil(fd)
         self.claim.close()
 
 
