@@ -167,8 +167,12 @@ class Claim:
         return take(self._mine)
 
     def close(self) -> None:
-        for fd in (self.read_fd, self._write_fd, self._mine):
-            close_holding_gil(fd)
+        """Close all three ends, once (a second call closes nothing: the numbers may
+        belong to other files by then)."""
+        fds, (self.read_fd, self._write_fd, self._mine) = (self.read_fd, self._write_fd, self._mine), (-1, -1, -1)
+        for fd in fds:
+            if fd >= 0:
+                close_holding_gil(fd)
 
 
 # ------------------------------------------------------------------ the drive lock
