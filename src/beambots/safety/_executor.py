@@ -152,7 +152,7 @@ class _Run:
     """Book-keeping of one disarm run, shared by the caller and the workers."""
 
     __slots__ = ("robot", "entries", "results", "remaining", "lock", "cond", "finalized", "deadline",
-                 "started", "clock", "outstanding", "on_settled")
+                 "started", "clock", "late", "on_settled")
 
     def __init__(self, robot: str, entries: Sequence[Entry], deadline: float, started: float,
                  clock: Callable[[], float]) -> None:
@@ -168,9 +168,11 @@ class _Run:
         self.deadline = deadline
         self.started = started
         self.clock = clock
-        # Callbacks not returned yet, abandoned ones included (a late one still drives
-        # the hardware), and what to call once there are none (LaunchedRun.when_settled).
-        self.outstanding = len(entries)
+        # Callbacks abandoned at the deadline and not returned yet (a late one still
+        # drives the hardware), and what to call once every callback of the run has
+        # returned (LaunchedRun.when_settled). Counted apart from `remaining`, so the
+        # common path (nothing late, nobody asking) costs nothing more.
+        self.late = 0
         self.on_settled: Callable[[], None] | None = None
 
 
@@ -197,11 +199,13 @@ class _Call:
             _log.error("disarm callback %s of robot %r raised", "/".join(entry.path), run.robot,
                        exc_info=True)
         t1 = clock()
+        settled = None
         with run.lock:
-            run.outstanding -= 1
-            settled = run.on_settled if run.outstanding == 0 else None
             if run.finalized:
                 late = True
+                run.late -= 1
+                if run.late == 0:
+                    settled = run.on_settled
             else:
                 late = False
                 if t1 > run.deadline:
@@ -214,6 +218,7 @@ class _Call:
                 run.remaining -= 1
                 if run.remaining == 0:
                     run.cond.notify_all()
+                    settled = run.on_settled
         if late:
             _log.warning("abandoned disarm callback %s of robot %r returned after %.3f s; "
                          "its thread exits", "/".join(entry.path), run.robot, t1 - t0)
@@ -245,7 +250,7 @@ class LaunchedRun:
         last to return). Once per run."""
         run = self._run
         with run.lock:
-            if run.outstanding:
+            if run.late if run.finalized else run.remaining:
                 run.on_settled = fn
                 return
         fn()
@@ -446,6 +451,7 @@ class ThreadExecutor:
                     break
                 run.cond.wait(min(run.deadline - now, self._poll))
             run.finalized = True
+            run.late = run.remaining  # abandoned: each still counts until it returns
             end = clock()
             if run.remaining:
                 for i, r in enumerate(run.results):
