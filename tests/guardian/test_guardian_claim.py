@@ -173,3 +173,61 @@ def test_a_robot_reconnecting_shares_its_drive_lock_and_a_new_memfd_inherits_a_r
         robot_view.close()
         os.close(first)
         os.close(second)
+
+
+def test_a_reconnect_that_takes_up_an_ended_sessions_lock_keeps_it_open(tmp_path):
+    """A session ends while a run of it still drives; the robot reconnects with the same
+    memfd and the new session takes the lock up. When the old run ends, the lock must
+    stay open for the new session (it used to be closed under it)."""
+    from beambots.guardian import Guardian
+
+    g = Guardian(str(tmp_path / "unused.sock"))
+    mem = os.memfd_create("a")
+    try:
+        with g._cond:
+            lock = g._drive_for("r1", _reopened(mem))
+        assert lock.acquire(0.0)  # the old session's run, still driving
+        g._drive_done("r1", lock)  # the old session ends
+        with g._cond:
+            assert g._drive_for("r1", _reopened(mem)) is lock  # the reconnect takes it up
+        lock.release()  # the old run ends
+        assert lock.fd >= 0 and lock.acquire(0.0)  # still usable by the new session
+        lock.release()
+        g._drive_done("r1", lock)  # the new session ends: now it closes
+        assert lock.fd == -1
+    finally:
+        os.close(mem)
+
+
+def test_a_process_counts_as_stopped_only_when_every_thread_is():
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from beambots.guardian._server import _Process
+
+    me = _Process(os.getpid())
+    try:
+        assert me.stopped() is False
+    finally:
+        me.close()
+    child = subprocess.Popen([sys.executable, "-c", "import threading, time\n"
+                              "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()\n"
+                              "print('up', flush=True)\ntime.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    p = _Process(child.pid)
+    try:
+        assert child.stdout is not None and child.stdout.readline() == "up\n"
+        assert p.stopped() is False
+        os.kill(child.pid, signal.SIGSTOP)
+        os.waitid(os.P_PID, child.pid, os.WSTOPPED | os.WNOWAIT)
+        end = time.monotonic() + 60.0
+        while not p.stopped():  # a group stop reaches each thread in turn
+            assert time.monotonic() < end, "the stopped child never read as stopped"
+            time.sleep(0.01)
+    finally:
+        child.kill()
+        child.wait()
+        assert child.stdout is not None
+        child.stdout.close()
+        p.close()

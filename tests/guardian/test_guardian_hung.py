@@ -339,7 +339,7 @@ def test_a_guardian_runs_anyway_for_a_robot_stopped_in_its_own_run_but_never_bes
     """Past the bound (its timeout + 1 s), the drive lock's holder decides: a robot
     process stopped in the middle of its own run drives nothing, so the guardian runs
     the callbacks anyway (fail safe); a live one is still driving (a callback past its
-    timeout), so the guardian waits on."""
+    timeout), so the guardian does not run them beside it, and the step ends failed."""
     import subprocess
     import sys
 
@@ -360,10 +360,11 @@ def test_a_guardian_runs_anyway_for_a_robot_stopped_in_its_own_run_but_never_bes
         control.send({"type": "transition", "from_state": "disarmed", "to_state": "armed", "event": "arm",
                       "cause": "api"})
         sg.wait_log(r"robot 'live' \(pid \d+\) is alive and still holds its drive lock after 1.3 s \(a callback past "
-                    r"its timeout is still running there\): waiting on, not running them beside it")
-        assert fifo.drain() == []
+                    r"its timeout is still running there\): not running them beside it; the step ends failed")
+        notice = control.next({"guardian_disarm"})
+        assert notice["state"] == "error"  # told, and journaled as error: the disarm ended
         mine.release()
-        assert [line.split()[:3] for line in fifo.lines(1)] == [["ran", "live", str(sg.proc.pid)]]
+        assert fifo.drain() == []  # never run beside the live run
         # A stopped holder: a robot process that stopped itself in the middle of its run.
         here = os.path.dirname(__file__)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([here, *sys.path]))

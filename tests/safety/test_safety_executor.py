@@ -251,3 +251,33 @@ def test_a_run_is_settled_only_when_its_abandoned_callbacks_have_returned():
         assert done.is_set()
     finally:
         go.set()
+
+
+def test_a_worker_that_cannot_be_started_fails_its_callbacks_and_strands_nothing(monkeypatch):
+    """No thread can be started (RLIMIT_NPROC, say): the run reports those callbacks
+    failed at once, settles, and the next run starts normally."""
+    import threading as _threading
+
+    from beambots.safety import Entry, ThreadExecutor
+
+    ran: list[str] = []
+    ex = ThreadExecutor(warm=0)
+    real_start = _threading.Thread.start
+    calls = {"n": 0}
+
+    def failing_start(self):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("can't start new thread")
+        return real_start(self)
+
+    monkeypatch.setattr(_threading.Thread, "start", failing_start)
+    run = ex.launch("r", [Entry(("a",), lambda o: ran.append("a"), {})], 5.0)
+    report = run.wait()
+    ((path, ok, kind, detail, _),) = report.results
+    assert (path, ok, kind) == (("a",), False, "exception") and "no disarm worker thread could be started" in detail
+    settled = _threading.Event()
+    run.when_settled(settled.set)
+    assert settled.is_set()  # nothing left running or queued
+    report = ex.run("r", [Entry(("b",), lambda o: ran.append("b"), {})], 5.0)
+    assert report.ok and ran == ["b"]

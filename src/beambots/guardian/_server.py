@@ -115,12 +115,17 @@ class _Process:
             time.sleep(0.005)  # only without pidfd (Linux < 5.3): no event to wait on
 
     def stopped(self) -> bool:
-        """True while the process is stopped (``SIGSTOP``, a debugger): it drives nothing."""
+        """True while every thread of the process is stopped (``SIGSTOP``; a debugger
+        may stop one thread and leave the others running): it drives nothing."""
         try:
-            with open(f"/proc/{self.pid}/stat", "rb") as f:
-                return f.read().rsplit(b")", 1)[1].split()[0] in (b"T", b"t")
+            tasks = os.listdir(f"/proc/{self.pid}/task")
+            for tid in tasks:
+                with open(f"/proc/{self.pid}/task/{tid}/stat", "rb") as f:
+                    if f.read().rsplit(b")", 1)[1].split()[0] not in (b"T", b"t"):
+                        return False
         except (OSError, IndexError):
             return False
+        return bool(tasks)
 
     def close(self) -> None:
         if self.fd is not None:
@@ -609,9 +614,13 @@ class Guardian:
         lock.close()  # now, or when the last run holding it has ended
 
     def _forget_drive(self, robot: str, lock: _claim.DriveLock) -> None:
+        """The last run of an ended session's lock is over: close it, unless a new
+        session of the robot took it up (the same memfd) meanwhile."""
         with self._cond:
             entry = self._drives.get(robot)
-            if entry is not None and entry[0] is lock and entry[1] == 0:
+            if entry is not None and entry[0] is lock:
+                if entry[1] > 0:
+                    return  # in use again: its session's end closes it
                 del self._drives[robot]
         lock.close()
 
@@ -955,50 +964,52 @@ class Guardian:
     def _run_driving(self, s: _Session, entries: list[Entry], reason: str) -> DisarmReport | None:
         """Run the lost robot's callbacks holding its drive lock (:mod:`._claim`).
 
-        A robot running them itself (in-process) holds it, until every callback of
-        its run has returned. For a robot found lost they run here once that run is
-        over (or the robot died: the kernel releases the lock), never beside it, for
-        as long as the robot process is alive and not stopped. A robot stopped in the
-        middle of its run drives nothing: they run here anyway (fail safe; if it
-        resumes, both drive). A stopping guardian does not wait for a live robot's
-        run: it leaves the callbacks to it (None: no run here, the step ends failed).
+        A robot running them itself (in-process) holds it until every callback of its
+        run has returned. For a robot found lost they run here once that run is over
+        (or the robot died: the kernel releases the lock), waiting at most its timeout
+        plus :data:`DRIVE_GRACE`; never beside it. Past that, or at once for a stopping
+        guardian: a robot stopped in the middle of its run (every thread) drives
+        nothing, and they run here anyway (fail safe; if it resumes, both drive); a
+        live one is still driving, and they do not run here (None: the step ends
+        failed, error, journaled and told).
         """
         stopping = reason == P.Lost.GUARDIAN_STOPPING
         drive = s.drive
         assert drive is not None  # a session is made with its drive lock
-        def waiting() -> None:
-            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for that "
-                         "run to end (at most %.1f s while it is alive) before running them here", s.robot,
-                         s.timeout + DRIVE_GRACE)
+        within = 0.0 if stopping else s.timeout + DRIVE_GRACE
 
-        said = False
-        while True:
-            # A stopping guardian does not wait for the robot's run; for a lost robot,
-            # its run's own bound, then again while the robot process is alive.
-            within = 0.0 if stopping else (s.timeout + DRIVE_GRACE if not said else POLL)
-            on_wait = waiting if not (stopping or said) else None
-            report = _claim.run_holding(drive, self.executor, s.robot, entries, s.timeout, within, on_wait)
-            if report is not None:
-                return self._ran(s, report, reason)
-            if s.process.stopped() or s.process.gone():
-                # Stopped in the middle of its own run: it drives nothing now (gone: a child
-                # it forked keeps the lock's description open). Fail safe: disarm from
-                # here (a stopped one that resumes drives too: docs/guardian.md).
-                log.critical("guardian: robot %r (pid %d) is %s in the middle of its own disarm run and holds its "
-                             "drive lock: running the callbacks here anyway", s.robot, s.process.pid,
-                             "stopped" if not s.process.gone() else "gone")
-                return self._ran(s, self.executor.run(s.robot, entries, s.timeout), reason)
-            if stopping:
-                log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): the stopping "
-                             "guardian leaves them to that run", s.robot)
-                return None
-            if not said:
-                # Alive and still holding it: a callback past its timeout is still running
-                # there (the lock is held until it returns). Never beside it.
-                log.critical("guardian: robot %r (pid %d) is alive and still holds its drive lock after %.1f s (a "
-                             "callback past its timeout is still running there): waiting on, not running them beside "
-                             "it", s.robot, s.process.pid, s.timeout + DRIVE_GRACE)
-                said = True
+        def waiting() -> None:
+            if not stopping:
+                log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): waiting for "
+                             "that run to end (at most %.1f s) before running them here", s.robot, within)
+
+        try:
+            report = _claim.run_holding(drive, self.executor, s.robot, entries, s.timeout, within, waiting)
+        except OSError as exc:  # pragma: no cover -- a drive lock that cannot be tried is a bug
+            log.critical("guardian: robot %r: its drive lock cannot be used (%s): running the callbacks here anyway",
+                         s.robot, exc)
+            report = self.executor.run(s.robot, entries, s.timeout)
+        if report is not None:
+            return self._ran(s, report, reason)
+        if s.process.stopped() or s.process.gone():
+            # Stopped in the middle of its own run: it drives nothing now (gone: a child
+            # it forked keeps the lock's description open). Fail safe: disarm from here
+            # (a stopped one that resumes drives too: docs/guardian.md).
+            log.critical("guardian: robot %r (pid %d) is %s in the middle of its own disarm run and holds its drive "
+                         "lock: running the callbacks here anyway", s.robot, s.process.pid,
+                         "gone" if s.process.gone() else "stopped")
+            return self._ran(s, self.executor.run(s.robot, entries, s.timeout), reason)
+        if stopping:
+            log.critical("guardian: robot %r is running its disarm callbacks itself (in-process): the stopping "
+                         "guardian leaves them to that run", s.robot)
+            return None
+        # Alive and still holding it: a callback past its timeout is still running there
+        # (the lock is held until it returns). Never beside it; and a disarm must end:
+        # this step ends failed (error), for an operator to look at.
+        log.critical("guardian: robot %r (pid %d) is alive and still holds its drive lock after %.1f s (a callback "
+                     "past its timeout is still running there): not running them beside it; the step ends failed",
+                     s.robot, s.process.pid, within)
+        return None
 
     def _await_requests(self, s: _Session) -> None:
         """Let a disarm the robot asked for (still running here when it was lost) end first,

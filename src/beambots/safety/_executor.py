@@ -351,7 +351,13 @@ class ThreadExecutor:
             self._threads += 1
         t = threading.Thread(target=self._worker, args=(park, parked),
                              name="beambots-disarm-worker", daemon=True)
-        t.start()
+        try:
+            t.start()
+        except BaseException:
+            with self._lock:
+                self._threads -= 1
+                self._changed.notify_all()
+            raise
 
     def _signal_one(self) -> None:
         """Wake an idle worker or spawn one; the caller has counted it in _pending."""
@@ -362,7 +368,12 @@ class ThreadExecutor:
         else:
             park = _thread.allocate_lock()
             park.acquire()
-            self._spawn(park, parked=False)
+            try:
+                self._spawn(park, parked=False)
+            except BaseException:
+                with self._lock:
+                    self._pending -= 1  # nobody is coming: the next launch must signal again
+                raise
 
     def _worker(self, park: _thread.LockType, parked: bool) -> None:
         fresh = not parked
@@ -392,7 +403,11 @@ class ThreadExecutor:
                 if chain:
                     # Before running our call: someone else takes the next one, so a
                     # hanging callback never delays the start of another.
-                    self._signal_one()
+                    try:
+                        self._signal_one()
+                    except Exception:  # noqa: BLE001 - no thread to start: this one still runs its call
+                        _log.error("could not start another disarm worker; the queued callbacks wait for this one",
+                                   exc_info=True)
                 try:
                     reusable = call.execute()
                 finally:
@@ -435,8 +450,33 @@ class ThreadExecutor:
                 if signal:
                     self._pending += 1
             if signal:
-                self._signal_one()
+                try:
+                    self._signal_one()
+                except Exception as exc:  # noqa: BLE001 - e.g. RLIMIT_NPROC: fail those calls, strand none
+                    self._strand(run, calls, exc)
         return LaunchedRun(self, run, timeout)
+
+    def _strand(self, run: _Run, calls: list[_Call], exc: Exception) -> None:
+        """No worker could be started for ``calls``: take back those still queued and
+        report them failed now (left queued, nothing might ever run them, and their run
+        would never settle)."""
+        with self._lock:
+            taken_back = []
+            for call in calls:
+                try:
+                    self._queue.remove(call)
+                except ValueError:
+                    continue  # a worker already has it
+                taken_back.append(call)
+        detail = f"no disarm worker thread could be started: {type(exc).__name__}: {exc}"
+        _log.critical("robot %r: %s; %d disarm callbacks not run", run.robot, detail, len(taken_back))
+        with run.lock:
+            for call in taken_back:
+                entry = run.entries[call.index]
+                run.results[call.index] = CallbackResult(entry.path, False, EXCEPTION, detail, 0.0)
+                run.remaining -= 1
+            if run.remaining == 0:
+                run.cond.notify_all()
 
     def _wait(self, run: _Run, timeout: float) -> DisarmReport:
         """Wait for a launched run: every callback returned or the deadline passed."""
