@@ -2,11 +2,14 @@
 
 Two arbiters, both the kernel's, passed with the hellos (``SCM_RIGHTS``):
 
-* a runner connection's **claim pipe** decides who runs one disarm request;
-* the session's **drive lock** (``flock`` on a memfd that each side opens through a
-  description of its own) is held by whichever runs the callbacks outside a request:
-  the robot's in-process runs, the guardian's run for a lost robot. ``flock`` is
-  released by the kernel when its holder dies, so a dead holder never blocks the other.
+* a runner connection's **claim pipe** decides who runs one disarm request that missed
+  its acknowledgement deadline;
+* the robot's **drive lock** (``flock`` on a memfd that each side opens through a
+  description of its own) is held by every run of the callbacks, in either process,
+  until its last callback has returned (:func:`run_holding`): a guardian request, the
+  guardian's run for a lost robot or at its stop, the robot's in-process runs. The
+  kernel releases a ``flock`` when its holder dies, so a dead holder never blocks the
+  other (docs/guardian.md, "The drive lock").
 
 The claim pipe:
 
