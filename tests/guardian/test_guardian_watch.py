@@ -257,7 +257,9 @@ def test_a_silence_is_the_robots_only_when_nothing_it_said_is_waiting(session, c
 
     s = session.s
     assert _silence(s, 100.4, late=False) == 100.5  # inside the window: look again at its end
-    assert _silence(s, 100.6, late=False) is None  # silent past it, nothing waiting: lost
+    assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP  # silent past it: confirmed once, a moment later
+    assert _silence(s, 100.7, late=False) is None  # still silent, nothing waiting: lost
+    s.postponed_beat = None  # a new silence, for what follows
     session.robot_end.sendall(b'{"type":"heartbeat","seq":1}\n')  # a beat the reader has not read yet
     with caplog.at_level("INFO", logger="beambots.guardian"):
         assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
@@ -278,9 +280,10 @@ def test_half_a_line_is_not_words_waiting(session):
     session.robot_end.sendall(b'{"type":"heartbeat","seq":1}\n{"type":"heartbeat","se')
     assert s.reader.read_line() is not None  # the whole line; the half stays in the buffer
     s.lines_handled += 1
-    assert _silence(s, 100.6, late=False) is None  # lost
+    assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP  # confirmed once
+    assert _silence(s, 100.7, late=False) is None  # and lost: half a line puts nothing off
     session.robot_end.sendall(b'q":2}\n')  # the rest comes: that is progress
-    assert _silence(s, 100.6, late=False) == 100.6 + CATCH_UP
+    assert _silence(s, 100.8, late=False) == 100.8 + CATCH_UP
 
 
 def test_a_robot_that_said_something_else_and_then_hung_is_lost(rundir):

@@ -1052,18 +1052,23 @@ class Guardian:
 def _silence(s: _Session, now: float, late: bool) -> float | None:
     """When to look at watched session ``s`` again, or None: its robot is lost (act now).
 
-    ``late``: the watch woke more than :data:`LATE_WAKE` past its deadline.
+    A silence is confirmed once, :data:`CATCH_UP` later, before it is acted on: the
+    watch may have run while a reader had just taken the robot's words out of the
+    socket and not yet into its buffer (a gap of a few bytecodes, wide under load),
+    and in that wait the readers run. While words are waiting it is put off again.
+    ``late``: the watch woke more than :data:`LATE_WAKE` past its deadline (this
+    guardian was stopped or starved; said in the log).
     """
     deadline = s.last_beat + s.window
     if now <= deadline:
         return deadline
     waiting = _words_waiting(s)
-    if waiting or (late and s.postponed_beat != s.last_beat):
-        if s.postponed_beat != s.last_beat:
+    if waiting or s.postponed_beat != s.last_beat:
+        if s.postponed_beat != s.last_beat and (waiting or late):
             log.info("guardian: robot %r: %.3f s since its last heartbeat was handled, but this guardian was late "
                      "(stopped or starved: %s), not the robot; its readers catch up first", s.robot,
                      now - s.last_beat, "its words are waiting unread" if waiting else "the watch woke late")
-        s.postponed_beat = s.last_beat  # put off once per silence for a late wake; for waiting words, always
+        s.postponed_beat = s.last_beat  # confirmed once per silence; while words wait, put off again
         return now + CATCH_UP
     return None
 
