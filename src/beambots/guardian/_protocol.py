@@ -353,19 +353,28 @@ class LineReader:
             ProtocolError: a line grew past the limit (the rest is not read).
             TimeoutError / OSError: from the socket.
         """
-        while True:
-            i = self._buf.find(b"\n")
-            if i >= 0:
-                line = bytes(self._buf[:i])
-                self.lines_out += 1
-                del self._buf[:i + 1]
-                return line
-            if len(self._buf) > MAX_LINE:
-                raise ProtocolError(f"line longer than the {MAX_LINE}-byte limit")
+        while (line := self._take_line()) is None:
             data = self.sock.recv(65536)
             if not data:
                 return None
             self._buf += data
+        return line
+
+    def _take_line(self) -> bytes | None:
+        """The first whole line of the buffer, taken out of it (None: none yet).
+
+        Raises:
+            ProtocolError: the buffer holds more than a line may (the rest is not read).
+        """
+        i = self._buf.find(b"\n")
+        if i < 0:
+            if len(self._buf) > MAX_LINE:
+                raise ProtocolError(f"line longer than the {MAX_LINE}-byte limit")
+            return None
+        line = bytes(self._buf[:i])
+        self.lines_out += 1  # before the line leaves the buffer (see lines_out)
+        del self._buf[:i + 1]
+        return line
 
     def read_line_and_fds(self, max_fds: int) -> tuple[bytes | None, list[int]]:
         """The next line and the descriptors passed with it (``SCM_RIGHTS``): a hello.
@@ -380,15 +389,7 @@ class LineReader:
         """
         fds: list[int] = []
         try:
-            while True:
-                i = self._buf.find(b"\n")
-                if i >= 0:
-                    line = bytes(self._buf[:i])
-                    self.lines_out += 1
-                    del self._buf[:i + 1]
-                    return line, fds
-                if len(self._buf) > MAX_LINE:
-                    raise ProtocolError(f"line longer than the {MAX_LINE}-byte limit")
+            while (line := self._take_line()) is None:
                 size = array.array("i").itemsize
                 data, ancillary, flags, _ = self.sock.recvmsg(65536, socket.CMSG_SPACE((max_fds + 1) * size),
                                                               socket.MSG_CMSG_CLOEXEC)
@@ -404,6 +405,7 @@ class LineReader:
                 if not data:
                     return None, fds
                 self._buf += data
+            return line, fds
         except BaseException:
             for fd in fds:
                 os.close(fd)
