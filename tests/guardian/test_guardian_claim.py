@@ -14,7 +14,7 @@ import os
 
 import pytest
 
-from beambots.guardian._claim import Claim, adopt, claim, take
+from beambots.guardian._claim import Claim, adopt, take
 
 
 def test_an_armed_claim_holds_one_byte_however_often_it_is_armed():
@@ -68,7 +68,7 @@ def test_the_guardian_takes_nothing_from_a_claim_whose_robot_is_gone():
     theirs = adopt(os.dup(c.read_fd))  # the guardian's reader, as from the hello
     try:
         c.close()  # the robot ended: every writer gone, nothing armed
-        assert claim(theirs) is False  # end of file: the robot took it, then closed: not the guardian's
+        assert take(theirs) is False  # end of file: the robot took it, then closed: not the guardian's
     finally:
         os.close(theirs)
     c = Claim()
@@ -76,7 +76,7 @@ def test_the_guardian_takes_nothing_from_a_claim_whose_robot_is_gone():
     theirs = adopt(os.dup(c.read_fd))
     try:
         c.close()  # a robot that died with a request outstanding: the byte is still there
-        assert claim(theirs) is True
+        assert take(theirs) is True
     finally:
         os.close(theirs)
 
@@ -90,12 +90,12 @@ def test_the_guardians_reader_never_waits_whatever_the_sender_does_with_its_desc
     mine = adopt(os.dup(r))
     try:
         fcntl.fcntl(r, fcntl.F_SETFL, 0)
-        assert claim(mine) is False  # empty: answered at once
+        assert take(mine) is False  # empty: answered at once
         os.write(w, b"\x01")
-        assert claim(mine) is True
+        assert take(mine) is True
         from_write_end = adopt(os.dup(w))  # a write end passed by mistake reads the same pipe
         os.write(w, b"\x01")
-        assert claim(from_write_end) is True
+        assert take(from_write_end) is True
         os.close(from_write_end)
         with pytest.raises(ValueError, match="not a pipe"):
             adopt(os.dup(f))

@@ -39,9 +39,10 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from beambots.safety import DisarmReport, Entry, ThreadExecutor
+from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
+from beambots.safety._executor import TIMEOUT
 
-__all__ = ["Claim", "take", "adopt", "claim", "DriveLock", "adopt_lock", "run_holding"]
+__all__ = ["Claim", "take", "adopt", "DriveLock", "adopt_lock", "run_holding", "not_run"]
 
 # One-byte reads and writes of a non-blocking pipe through libc with ctypes.PyDLL,
 # which keeps the GIL: os.read/os.write release it around the syscall, and with
@@ -88,7 +89,9 @@ def take(fd: int) -> bool:
         if err == errno.EAGAIN:
             return False  # empty: the other side took it
         raise OSError(err, os.strerror(err))
-    return n == 1  # 0: end of file, every writer gone (the robot ended): not ours either
+    # 0: end of file. The byte is gone and every writer closed: the other side took it,
+    # then closed (a robot that died without taking it left the byte there).
+    return n == 1
 
 
 def _own_reader(fd: int) -> int:
@@ -117,19 +120,6 @@ def adopt(fd: int) -> int:
         return _own_reader(fd)
     finally:
         os.close(fd)
-
-
-def claim(fd: int) -> bool:
-    """Take the claim byte from the guardian's reader ``fd``: True when it is ours.
-
-    An empty pipe means the robot took it; so does end of file (the byte is gone and
-    every writer closed: the robot took it, then closed the connection). A robot that
-    died without taking it left the byte there, and the guardian gets it.
-    """
-    try:
-        return bool(os.read(fd, 1))
-    except BlockingIOError:
-        return False
 
 
 class Claim:
@@ -318,6 +308,13 @@ class DriveLock:
             except OSError:  # pragma: no cover -- close(2) of a memfd we own does not fail
                 pass
             self.fd = -1
+
+
+def not_run(robot: str, entries: Sequence[Entry], timeout: float, detail: str, seconds: float) -> DisarmReport:
+    """The report of a run that did not run here because the other process drives
+    these callbacks: every one failed (``timeout``), ``detail`` saying why."""
+    return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, seconds)
+                                              for e in entries), seconds)
 
 
 def run_holding(lock: DriveLock, executor: ThreadExecutor, robot: str, entries: Sequence[Entry], timeout: float,

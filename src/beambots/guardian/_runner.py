@@ -27,10 +27,9 @@ from typing import TYPE_CHECKING, Any
 
 from beambots.errors import BeambotsError, RegistrationError
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
-from beambots.safety._executor import TIMEOUT
 
 from . import _protocol as P
-from ._claim import Claim, close_holding_gil, run_holding
+from ._claim import Claim, close_holding_gil, not_run, run_holding
 
 if TYPE_CHECKING:
     from ._client import GuardianClient
@@ -442,8 +441,7 @@ class GuardianRunner:
         log.critical("guardian runner: robot %r: %s: %s run in neither process again (two runners never drive "
                      "them at once), and the robot goes to error", robot, detail,
                      ", ".join("/".join(e.path) for e in entries))
-        return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
-                                                  for e in entries), waited)
+        return not_run(robot, entries, timeout, detail, waited)
 
     @staticmethod
     def _say_may_have_run(robot: str, entries: tuple[Entry, ...], why: str) -> None:
@@ -474,8 +472,7 @@ class GuardianRunner:
         detail = (f"the guardian (pid {self._client.guardian_pid}) has been running this robot's disarm "
                   f"callbacks for {waited:.1f} s (it found the robot lost); not run in-process too")
         log.critical("guardian runner: robot %r: %s: the robot goes to error", robot, detail)
-        return DisarmReport(robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, waited)
-                                                  for e in entries), waited)
+        return not_run(robot, entries, timeout, detail, waited)
 
 
 class _GuardianRun:

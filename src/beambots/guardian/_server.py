@@ -52,7 +52,6 @@ from collections.abc import Sequence
 from typing import Any
 
 from beambots.safety import CallbackResult, DisarmReport, Entry, ThreadExecutor
-from beambots.safety._executor import TIMEOUT
 
 from . import _claim
 from . import _protocol as P
@@ -755,7 +754,7 @@ class Guardian:
     def _take(self, s: _Session, conn: socket.socket, claim: int, request: int) -> bool:
         """Take disarm ``request``'s claim, then say ``accepted``: False (drop the
         connection) when the robot took the claim first or the answer cannot go."""
-        if not _claim.claim(claim):
+        if not _claim.take(claim):
             # The robot's deadline passed before this guardian read the request (it was
             # stopped, hung or starved), and the robot runs the callbacks itself: running
             # them here too would drive the same hardware from two processes at once.
@@ -835,8 +834,7 @@ class Guardian:
             detail = (f"guardian: the robot's own in-process run held its drive lock for {timeout + DRIVE_GRACE:g} s; "
                       "not run in the guardian too")
             log.critical("guardian: robot %r: disarm request %d not run: %s", s.robot, msg["id"], detail)
-            report = DisarmReport(s.robot, timeout, tuple(CallbackResult(e.path, False, TIMEOUT, detail, 0.0)
-                                                          for e in entries), 0.0)
+            report = _claim.not_run(s.robot, entries, timeout, detail, 0.0)
         ran = iter(report.results)
         results = [unresolved[i] if i in unresolved else next(ran) for i in range(len(msg["entries"]))]
         return result_message(msg["id"], report.seconds, results)
